@@ -1,0 +1,1 @@
+"""The user-facing command `pam-actuator` and its subcommands (one module each)."""

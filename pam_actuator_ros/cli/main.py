@@ -1,0 +1,48 @@
+"""`pam-actuator <subcommand>`: demo, calibrate, characteristics, bringup, bench.
+
+Each subcommand lives in its own module with ``add_arguments(parser)`` and ``run(args) -> int``;
+they are imported lazily so `pam-actuator calibrate` does not pay for rclpy.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+SUBCOMMANDS = {
+    "demo": "run the full node graph against the simulated plant, drive a scenario, report metrics",
+    "calibrate": "fit the muscle model a1…a6 to a measured force map (CSV)",
+    "characteristics": "plot the paper's characteristics (Fig. 3, 5, 6, 7) from the configured model",
+    "bringup": "start the node graph (--sim or --hardware)",
+    "bench": "benchmarks: model, can, plant, loop, soak",
+}
+
+
+class UsageError(Exception):
+    """Bad input: printed as one line, exit code 2."""
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="pam-actuator", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    modules = {}
+    argv = sys.argv[1:] if argv is None else argv
+    for name, help_text in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        # only import the module being run (plus cheap argument definitions for --help)
+        if argv and argv[0] == name:
+            modules[name] = importlib.import_module(f"pam_actuator_ros.cli.{name}")
+            modules[name].add_arguments(p)
+    args = parser.parse_args(argv)
+    try:
+        return int(modules[args.command].run(args) or 0)
+    except UsageError as e:
+        print(f"pam-actuator {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,155 @@
+"""Shared rclpy plumbing for the package's nodes (the only place that knows executor quirks)."""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from typing import Callable, Sequence
+
+from ..params import Param, ParamError
+
+# DDS must not multicast on the LAN unless the user asked for it (README: two hosts).
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+if "AMENT_PREFIX_PATH" not in os.environ:
+    os.environ["AMENT_PREFIX_PATH"] = sys.prefix
+
+import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult  # noqa: E402
+from rclpy.executors import ExternalShutdownException  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+
+OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
+                          DiagnosticStatus.STALE)
+
+MODEL_PARAMS = (
+    Param("muscle_file", str, "muscle_mas20.yaml", "", None,
+          "muscle coefficient file (written by `pam-actuator calibrate`); name in config/ or a path"),
+    Param("rig_file", str, "rig.yaml", "", None, "rig geometry, limits and load file; name in config/ or a path"),
+)
+
+_PTYPE = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER, float: Parameter.Type.DOUBLE,
+          str: Parameter.Type.STRING, list: Parameter.Type.DOUBLE_ARRAY}
+
+
+class PamNode(Node):
+    """A node whose parameters come from a declarative table and that reports diagnostics.
+
+    Subclasses set ``PARAMS`` (a sequence of Param), read ``self.p[name]`` and override
+    ``diagnostics()`` → (level, message, {key: value}). ``RUNTIME_PARAMS`` names the parameters
+    that may change while running; ``on_param_change(name, value)`` is then called.
+    """
+
+    PARAMS: Sequence[Param] = ()
+    RUNTIME_PARAMS: frozenset = frozenset()
+
+    def __init__(self, name: str, **kwargs):
+        super().__init__(name, **kwargs)
+        self._table = {p.name: p for p in self.PARAMS}
+        self.p = {}
+        for prm in self.PARAMS:
+            desc = ParameterDescriptor(description=f"{prm.description} [{prm.unit}]" if prm.unit else prm.description,
+                                       dynamic_typing=True)
+            raw = self.declare_parameter(prm.name, prm.default, desc).value
+            self.p[prm.name] = prm.check(raw)  # raises ParamError naming the key
+        self.counters: dict[str, int] = {}
+        self._last_warn: dict[str, float] = {}
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    # --- parameters ----------------------------------------------------------------------
+    def _on_set_parameters(self, params):
+        for prm in params:
+            if prm.name not in self._table:
+                continue
+            if prm.name not in self.RUNTIME_PARAMS:
+                return SetParametersResult(successful=False, reason=f"{prm.name} cannot change at run time")
+            try:
+                value = self._table[prm.name].check(prm.value)
+            except ParamError as e:
+                return SetParametersResult(successful=False, reason=str(e))
+            self.p[prm.name] = value
+            self.on_param_change(prm.name, value)
+        return SetParametersResult(successful=True)
+
+    def on_param_change(self, name, value):
+        pass
+
+    # --- rejections and diagnostics -------------------------------------------------------
+    def count(self, key: str, n: int = 1):
+        self.counters[key] = self.counters.get(key, 0) + n
+
+    def reject(self, key: str, message: str, period: float = 2.0):
+        """Count a rejected input and warn at most once per ``period`` seconds per key."""
+        self.count(key)
+        now = time.monotonic()
+        if now - self._last_warn.get(key, -1e9) >= period:
+            self._last_warn[key] = now
+            self.get_logger().warning(f"{message} (rejected so far: {self.counters[key]})")
+
+    def diagnostics(self):
+        return OK, "running", {}
+
+    def _publish_diagnostics(self):
+        level, message, values = self.diagnostics()
+        st = DiagnosticStatus(level=level, name=f"{self.get_namespace().rstrip('/')}/{self.get_name()}",
+                              message=message, hardware_id="pam_actuator")
+        merged = {**{f"rejected.{k}": v for k, v in self.counters.items()}, **values}
+        st.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in merged.items()]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(arr)
+
+    def on_shutdown(self):
+        """Called once before the node is destroyed (SIGINT/SIGTERM or normal exit)."""
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def load_actuator(node: PamNode):
+    """The static model from the node's muscle_file/rig_file parameters."""
+    from ..model import Muscle, RotaryActuator, load_load, load_muscle, load_rig
+    from ..paths import config_file
+    rig_path = config_file(node.p["rig_file"])
+    return RotaryActuator(Muscle(load_muscle(config_file(node.p["muscle_file"]))), load_rig(rig_path),
+                          load_load(rig_path))
+
+
+def run(factory: Callable[[], Node], args=None) -> int:
+    """Start rclpy, build the node, spin until SIGINT/SIGTERM; returns the process exit code.
+
+    EventsExecutor is spun with a timeout: in this rclpy wheel an untimed spin burns a core and
+    ignores signals. A bad parameter ends the process with one line naming the key (exit 2).
+    """
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    code = 0
+    try:
+        try:
+            node = factory()
+        except (ParamError, FileNotFoundError, ValueError) as e:
+            print(f"[ERROR] {e}", file=sys.stderr)
+            return 2
+        from rclpy.experimental import EventsExecutor
+        executor = EventsExecutor()
+        executor.add_node(node)
+        try:
+            while rclpy.ok():
+                executor.spin_once(timeout_sec=0.1)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+    finally:
+        if node is not None:
+            try:
+                node.on_shutdown()
+            finally:
+                node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code

@@ -1,0 +1,34 @@
+"""Test environment: DDS on localhost only and a ROS_DOMAIN_ID of its own for every test.
+
+Set once here (autouse) so that every rclpy started by a test, in-process or as a subprocess
+that inherits os.environ, obeys the network rule and cannot see another test's graph.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import zlib
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture(autouse=True)
+def ros_domain(request, monkeypatch):
+    """A per-test domain id in 1…100 (stable per test name, shifted by the pid to avoid clashes
+    between concurrent runs)."""
+    domain = 1 + (zlib.crc32(request.node.nodeid.encode()) + os.getpid()) % 100
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    return domain
+
+
+@pytest.fixture
+def bin_dir() -> Path:
+    """Where the venv's console scripts are."""
+    return Path(sys.executable).parent

@@ -1,0 +1,75 @@
+"""The package is a correct ament_python package: colcon builds it and every executable starts."""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+NODES = ["valve_driver", "sensor_bridge", "feedforward", "position_controller", "stiffness_manager",
+         "simulated_plant"]
+
+
+def test_package_xml_format3_with_ros_dependencies():
+    root = ET.parse(ROOT / "package.xml").getroot()
+    assert root.get("format") == "3"
+    assert root.findtext("name") == "pam_actuator_ros"
+    deps = {e.text for e in root if e.tag.endswith("depend")}
+    for d in ("rclpy", "std_msgs", "sensor_msgs", "diagnostic_msgs", "python3-numpy", "python3-scipy",
+              "python3-can", "python3-yaml"):
+        assert d in deps, d
+    assert root.find("export/build_type").text == "ament_python"
+
+
+@pytest.fixture(scope="module")
+def colcon_install(tmp_path_factory):
+    """`colcon build` of this package into a fresh workspace (what a full ROS install does)."""
+    colcon = Path(sys.executable).parent / "colcon"
+    assert colcon.exists(), "colcon is installed by scripts/bootstrap.sh"
+    ws = tmp_path_factory.mktemp("ws")
+    (ws / "src").mkdir()
+    src = ws / "src" / "pam_actuator_ros"
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".venv", ".git", "build", "install", "log",
+                                                             "__pycache__", "*.egg-info", "out"))
+    env = dict(os.environ, COLCON_HOME=str(ws / ".colcon"))
+    r = subprocess.run([str(colcon), "build", "--base-paths", "src"], cwd=ws, env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return ws / "install"
+
+
+def test_colcon_puts_every_executable_where_ros2_run_looks(colcon_install):
+    lib = colcon_install / "pam_actuator_ros" / "lib" / "pam_actuator_ros"
+    share = colcon_install / "pam_actuator_ros" / "share"
+    assert (share / "ament_index" / "resource_index" / "packages" / "pam_actuator_ros").exists()
+    assert (share / "pam_actuator_ros" / "package.xml").exists()
+    assert (share / "pam_actuator_ros" / "config" / "sim.yaml").exists()
+    for n in NODES:
+        assert (lib / n).exists() and os.access(lib / n, os.X_OK), n
+
+
+@pytest.mark.parametrize("node", NODES)
+def test_colcon_installed_executable_starts(colcon_install, node):
+    """Start the colcon-installed script as `ros2 run` would and stop it with SIGINT."""
+    exe = colcon_install / "pam_actuator_ros" / "lib" / "pam_actuator_ros" / node
+    site = next((colcon_install / "pam_actuator_ros" / "lib").glob("python3*/site-packages"))
+    env = dict(os.environ, PYTHONPATH=f"{site}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+               AMENT_PREFIX_PATH=f"{colcon_install / 'pam_actuator_ros'}{os.pathsep}{sys.prefix}")
+    proc = subprocess.Popen([sys.executable, str(exe), "--ros-args", "-r", "__ns:=/pam_test"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        time.sleep(2.0)
+        assert proc.poll() is None, proc.communicate()[0]
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=15)
+    assert proc.returncode == 0, out
+    # it ran from the colcon install, not from the checkout
+    assert "Traceback" not in out
