@@ -20,6 +20,7 @@ from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
+DEFAULT_NAMESPACE = "/pam"
 OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
                           DiagnosticStatus.STALE)
 
@@ -45,6 +46,7 @@ class PamNode(Node):
     RUNTIME_PARAMS: frozenset = frozenset()
 
     def __init__(self, name: str, **kwargs):
+        kwargs.setdefault("namespace", DEFAULT_NAMESPACE)  # `-r __ns:=...` still wins
         super().__init__(name, **kwargs)
         self._table = {p.name: p for p in self.PARAMS}
         self.p = {}
