@@ -1,0 +1,119 @@
+"""Scenario parsing (segment kinds, clear errors naming the field) and the demo metrics."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pam_actuator_ros.model import Muscle, RotaryActuator, load_load, load_muscle, load_rig
+from pam_actuator_ros.paths import config_file
+from pam_actuator_ros.scenario import ScenarioError, load_scenario, parse_scenario
+from pam_actuator_ros.scenario.metrics import Traces, evaluate, overlaps, step_metrics, valve_openings_per_s
+
+EXAMPLE = {"duration": 20.0, "events": [
+    {"t": 0.0, "angle_deg": 0.0, "stiffness": 20.0, "method": "stiffness"},
+    {"t": 1.0, "angle_deg": 30.0},
+    {"t": 5.0, "angle_deg": -20.0},
+    {"t": 9.0, "sine": {"amplitude_deg": 20.0, "frequency_hz": 0.5, "offset_deg": 0.0, "duration": 6.0}},
+    {"t": 16.0, "stiffness": 28.0},
+    {"t": 18.0, "payload_kg": 0.5}]}
+
+
+def test_segment_kinds_and_bounds():
+    sc = parse_scenario(EXAMPLE)
+    assert [s.kind for s in sc.segments] == ["step", "step", "step", "sine", "stiffness", "payload"]
+    assert [s.t_end for s in sc.segments] == [1.0, 5.0, 9.0, 16.0, 18.0, 20.0]
+    assert sc.segments[1].previous_angle_deg == 0.0 and sc.segments[1].angle_deg == 30.0
+    assert sc.segments[4].stiffness == 28.0 and sc.segments[4].method == "stiffness"
+    assert sc.segments[5].payload_kg == 0.5 and sc.segments[5].stiffness == 28.0
+
+
+def test_sine_target_and_hold_after_it_ends():
+    sc = parse_scenario(EXAMPLE)
+    assert sc.angle_deg(9.5) == pytest.approx(20.0 * math.sin(2 * math.pi * 0.5 * 0.5))
+    assert sc.angle_deg(15.5) == pytest.approx(0.0, abs=1e-9)  # 3 whole periods → back at offset
+    assert sc.angle_deg(3.0) == 30.0
+
+
+def test_default_scenario_file_parses():
+    sc = load_scenario(config_file("scenarios/default.yaml"))
+    assert sc.duration > 0 and len(sc.segments) >= 5
+
+
+@pytest.mark.parametrize("mutate, field", [
+    (lambda d: d.pop("duration"), "duration"),
+    (lambda d: d["events"][1].update(angle_deg="thirty"), "events[1].angle_deg"),
+    (lambda d: d["events"][0].update(method="magic"), "events[0].method"),
+    (lambda d: d["events"][2].update(t=0.5), "events[2].t"),
+    (lambda d: d["events"][3]["sine"].pop("frequency_hz"), "events[3].sine.frequency_hz"),
+    (lambda d: d["events"][4].update(stiffnes=3.0), "events[4].stiffnes"),
+    (lambda d: d["events"][4].update(stiffness=-3.0), "events[4].stiffness"),
+    (lambda d: d["events"][5].update(t=25.0), "events[5].t"),
+    (lambda d: d["events"][1].update(angle_deg=float("nan")), "events[1].angle_deg"),
+])
+def test_malformed_scenario_names_the_field(mutate, field):
+    import copy
+    d = copy.deepcopy(EXAMPLE)
+    mutate(d)
+    with pytest.raises(ScenarioError) as e:
+        parse_scenario(d)
+    assert str(e.value).startswith(field)
+
+
+def test_step_metrics_on_a_known_response():
+    # first-order response to a 30° step with time constant 0.1 s: settles into ±0.5° at
+    # t = τ·ln(30/0.5) ≈ 0.409 s, no overshoot, no steady-state error at the end
+    t = np.arange(0, 4, 1e-3)
+    a = 30.0 * (1 - np.exp(-t / 0.1))
+    m = step_metrics(t, a - 30.0, a, 30.0, 0.0, 0.0, 4.0)
+    assert m["settling_s"] == pytest.approx(0.1 * math.log(60), abs=2e-3)
+    assert m["overshoot_pct"] == 0.0
+    assert m["ss_error_deg"] < 1e-9 and m["limit_cycle_pp_deg"] < 1e-9
+    # a 10 % overshoot is seen as such, and an error that never settles gives None
+    a2 = a + 3.0 * np.exp(-((t - 2.0) / 0.1) ** 2)  # +3° bump where a ≈ 30°
+    assert step_metrics(t, a2 - 30, a2, 30.0, 0.0, 0.0, 4.0)["overshoot_pct"] == pytest.approx(10.0, abs=0.05)
+    never = step_metrics(t, np.full_like(t, 1.0), a, 30.0, 0.0, 0.0, 4.0)
+    assert never["settling_s"] is None
+
+
+def test_valve_counters():
+    bits = np.array([0, 1, 1, 0, 1, 0, 0b0011, 0b1100, 0b0110])
+    assert overlaps(bits) == 2
+    per_s = valve_openings_per_s(np.arange(bits.size), bits, 2.0)
+    assert per_s["muscle_1_inlet"] == pytest.approx(3 / 2.0)  # rises at index 1, 4, 6
+    assert per_s["muscle_2_outlet"] == pytest.approx(1 / 2.0)
+
+
+def test_evaluate_on_ideal_traces_gives_zero_errors_and_real_stiffness_error():
+    rig = config_file("rig.yaml")
+    act = RotaryActuator(Muscle(load_muscle(config_file("muscle_mas20.yaml"))), load_rig(rig), load_load(rig))
+    sc = parse_scenario({"duration": 3.0, "events": [{"t": 0.0, "angle_deg": 0.0, "stiffness": 20.0},
+                                                      {"t": 1.0, "angle_deg": 10.0}]})
+    t = np.arange(0, 3, 2e-3)
+    target = np.array([sc.angle_deg(x) for x in t])
+    inv = act.inverse(np.radians(target), stiffness=np.full(t.size, 20.0))
+    # pressures 5 % above the stiffness solution: the stiffness error must show it
+    tr = Traces(t=t, phi=np.radians(target), t_p=t, p1_gauge=inv.p1, p2_gauge=inv.p2,
+                t_valves=t, valves=np.zeros(t.size, int), t_cmd=t, latency_s=np.full(t.size, 1e-3))
+    res = evaluate(sc, tr, act)
+    s1 = res["segments"][1]
+    assert s1["settling_s"] == 0.0 and s1["ss_error_deg"] == 0.0 and s1["feasible"]
+    assert s1["stiffness_error_pct"] == pytest.approx(0.0, abs=1e-6)
+    assert res["safety"]["inlet_outlet_overlaps"] == 0
+    assert res["loop"]["rate_hz"] == pytest.approx(500.0, rel=1e-6)
+    assert res["loop"]["latency_p99_ms"] == pytest.approx(1.0)
+    tr.p1_gauge = inv.p1 * 1.05
+    tr.p2_gauge = inv.p2 * 1.05
+    assert evaluate(sc, tr, act)["segments"][1]["stiffness_error_pct"] > 1.0
+
+
+def test_infeasible_stiffness_is_marked_not_counted():
+    rig = config_file("rig.yaml")
+    act = RotaryActuator(Muscle(load_muscle(config_file("muscle_mas20.yaml"))), load_rig(rig), load_load(rig))
+    sc = parse_scenario({"duration": 2.0, "events": [{"t": 0.0, "angle_deg": 0.0, "stiffness": 60.0}]})
+    t = np.arange(0, 2, 2e-3)
+    z = np.zeros(t.size)
+    res = evaluate(sc, Traces(t=t, phi=z, t_p=t, p1_gauge=z + 6e5, p2_gauge=z + 6e5, t_valves=t,
+                              valves=z.astype(int)), act)
+    assert res["segments"][0]["feasible"] is False and res["segments"][0]["stiffness_error_pct"] is None
