@@ -1,0 +1,162 @@
+"""The node graph as separate processes, plus the CAN bridge when the bus is python-can-remote."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+# start order: the plant (devices on the bus) first, the controller last
+NODE_ORDER = ("simulated_plant", "valve_driver", "sensor_bridge", "stiffness_manager", "feedforward",
+              "position_controller")
+HARDWARE_NODES = tuple(n for n in NODE_ORDER if n != "simulated_plant")
+# stop order: the valve driver first (it writes "all closed" on SIGINT), then the command source
+STOP_ORDER = ("valve_driver", "position_controller", "feedforward", "stiffness_manager", "sensor_bridge",
+              "simulated_plant")
+
+
+class GraphError(RuntimeError):
+    pass
+
+
+def _bin(name: str) -> str:
+    exe = Path(sys.executable).parent / name
+    return str(exe) if exe.exists() else name
+
+
+def read_bus_settings(params_file: Path) -> dict:
+    """The `can.*` parameters of the params file's `/**` section."""
+    doc = yaml.safe_load(Path(params_file).read_text()) or {}
+    common = (doc.get("/**") or {}).get("ros__parameters") or {}
+    return {k: v for k, v in common.items() if k.startswith("can.")}
+
+
+class NodeGraph:
+    """Spawn nodes with one params file; ``namespace`` per actuator; logs go to ``log_dir``.
+
+    When the params file says ``can.interface: remote`` a python-can-remote server is started on
+    127.0.0.1 and its URL is handed to every node through a generated overlay params file.
+    """
+
+    def __init__(self, params_file, *, namespace="/pam", nodes=NODE_ORDER, log_dir=None, env=None,
+                 overlay: dict | None = None, bridge=True, node_args: dict | None = None):
+        self.params_file = Path(params_file)
+        self.namespace = namespace
+        self.nodes = tuple(nodes)
+        self.log_dir = Path(log_dir) if log_dir else None
+        self.env = dict(os.environ if env is None else env)
+        self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        self.env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+        self.env["PYTHONUNBUFFERED"] = "1"
+        self.overlay = dict(overlay or {})
+        self.want_bridge = bridge
+        self.node_args = node_args or {}
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.bridge = None
+        self.channel = None
+        self._overlay_file = None
+        self._logs = {}
+
+    # --- start ------------------------------------------------------------------------------
+    def start(self):
+        bus = read_bus_settings(self.params_file)
+        if self.want_bridge and bus.get("can.interface") == "remote":
+            from ..bus.bridge import start_bridge
+            self.bridge, self.channel = start_bridge()
+            self.overlay["can.channel"] = self.channel
+        if self.overlay:
+            d = self.log_dir or Path(os.environ.get("TMPDIR", "/tmp"))
+            d.mkdir(parents=True, exist_ok=True)
+            self._overlay_file = d / f"overlay-{os.getpid()}-{id(self)}.yaml"
+            self._overlay_file.write_text(yaml.safe_dump({"/**": {"ros__parameters": self.overlay}}))
+        for n in self.nodes:
+            self.start_node(n)
+        return self
+
+    def command(self, name: str) -> list[str]:
+        cmd = [_bin(name), "--ros-args", "-r", f"__ns:={self.namespace}", "--params-file", str(self.params_file)]
+        if self._overlay_file:
+            cmd += ["--params-file", str(self._overlay_file)]
+        for k, v in self.node_args.get(name, {}).items():
+            cmd += ["-p", f"{name}:{k}:={v}"]
+        return cmd
+
+    def start_node(self, name: str):
+        out = subprocess.DEVNULL
+        if self.log_dir:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            tag = self.namespace.strip("/").replace("/", "_")
+            out = open(self.log_dir / f"{tag}_{name}.log", "a")
+            self._logs[name] = out
+        self.procs[name] = subprocess.Popen(self.command(name), env=self.env, stdout=out,
+                                            stderr=subprocess.STDOUT, start_new_session=True)
+        return self.procs[name]
+
+    def check_alive(self):
+        """Raise GraphError naming the first node that exited, with its log's tail."""
+        for n, p in self.procs.items():
+            if p.poll() is not None:
+                raise GraphError(f"node {n} exited with code {p.returncode}{self._tail(n)}")
+
+    def _tail(self, name, lines=8) -> str:
+        if not self.log_dir:
+            return ""
+        tag = self.namespace.strip("/").replace("/", "_")
+        f = self.log_dir / f"{tag}_{name}.log"
+        if not f.exists():
+            return ""
+        return "; log tail:\n" + "\n".join(f.read_text(errors="replace").splitlines()[-lines:])
+
+    # --- stop -------------------------------------------------------------------------------
+    def kill_node(self, name: str, sig=signal.SIGKILL):
+        p = self.procs.get(name)
+        if p and p.poll() is None:
+            p.send_signal(sig)
+            p.wait(timeout=10)
+
+    def stop_node(self, name: str, timeout=8.0) -> int | None:
+        p = self.procs.get(name)
+        if p is None:
+            return None
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)  # a process that is not spinning ignores SIGTERM
+            try:
+                p.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                p.terminate()
+                try:
+                    p.wait(timeout=3)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        f = self._logs.pop(name, None)
+        if f:
+            f.close()
+        return p.returncode
+
+    def stop(self) -> dict:
+        """Stop in the safe order; returns each node's exit code."""
+        codes = {}
+        for n in [n for n in STOP_ORDER if n in self.procs] + [n for n in self.procs if n not in STOP_ORDER]:
+            codes[n] = self.stop_node(n)
+        if self.bridge is not None:
+            self.bridge.terminate()
+            try:
+                self.bridge.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.bridge.kill()
+                self.bridge.wait()
+            self.bridge = None
+        if self._overlay_file and self._overlay_file.exists():
+            self._overlay_file.unlink()
+        return codes
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()

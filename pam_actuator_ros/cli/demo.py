@@ -1,0 +1,253 @@
+"""`pam-actuator demo`: the whole node graph against the simulated plant, driven by a scenario.
+
+Starts the six nodes as separate processes (plus the CAN bridge), publishes the scenario's
+set-points, records every topic to an MCAP rosbag2, and evaluates the run on the plant's ground
+truth (sim/ topics): metrics.json, four plots and, with --json, one JSON line at the end.
+"""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..paths import config_file
+from .main import UsageError
+
+TRUTH_TOPICS = ("sim/joint_states", "sim/muscle_1/pressure", "sim/muscle_2/pressure", "sim/valve_outputs")
+
+
+def add_arguments(p):
+    p.add_argument("--scenario", default="scenarios/default.yaml",
+                   help="scenario YAML (a path, or a name in config/; default: scenarios/default.yaml)")
+    p.add_argument("--out", default="out/demo", help="output directory for plots, metrics and the bag")
+    p.add_argument("--params", default="sim.yaml", help="parameter file of the graph (default: config/sim.yaml)")
+    p.add_argument("--namespace", default="/pam")
+    p.add_argument("--json", action="store_true", help="last stdout line: the metrics as one JSON object")
+    p.add_argument("--no-bag", action="store_true", help="do not write the rosbag2 recording")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--ready-timeout", type=float, default=60.0, help="seconds to wait for the graph to come up")
+
+
+class _Collector:
+    """Ground-truth traces and loop timing, appended by the recorder's callbacks."""
+
+    def __init__(self, atm_pa: float):
+        self.atm = atm_pa
+        self.t0_ns = None
+        self.angle = []  # (t, phi)
+        self.p1 = []
+        self.p2 = []
+        self.valves = []
+        self.cmd = []
+        self.latency = []
+        self.meas_angle = None
+        self.last_js_stamp_ns = None
+        self.setpoints = []
+
+    def rel(self, t_ns):
+        return (t_ns - self.t0_ns) * 1e-9 if self.t0_ns is not None else None
+
+    def on_truth_js(self, msg, t_ns):
+        if msg.position and self.t0_ns is not None:
+            self.angle.append((self.rel(t_ns), msg.position[0]))
+
+    def on_p(self, which):
+        def cb(msg, t_ns):
+            if self.t0_ns is not None:
+                (self.p1 if which == 1 else self.p2).append((self.rel(t_ns), msg.fluid_pressure - self.atm))
+        return cb
+
+    def on_valves(self, msg, t_ns):
+        if self.t0_ns is not None:
+            self.valves.append((self.rel(t_ns), int(msg.data)))
+
+    def on_js(self, msg, t_ns):
+        if msg.position:
+            self.meas_angle = msg.position[0]
+        self.last_js_stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+    def on_cmd(self, msg, t_ns):
+        if self.t0_ns is None:
+            return
+        self.cmd.append(self.rel(t_ns))
+        if self.last_js_stamp_ns is not None:
+            lat = (t_ns - self.last_js_stamp_ns) * 1e-9
+            if 0 <= lat < 0.05:
+                self.latency.append(lat)
+
+
+def _set_remote_parameter(node, target_node: str, name: str, value):
+    """Set a parameter of another node through its set_parameters service (fire and forget)."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    key = (target_node, "client")
+    clients = node.__dict__.setdefault("_param_clients", {})
+    if key not in clients:
+        clients[key] = node.create_client(SetParameters, f"{target_node}/set_parameters")
+    cli = clients[key]
+    if isinstance(value, str):
+        pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+    else:
+        pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(value))
+    if not cli.service_is_ready():
+        cli.wait_for_service(timeout_sec=2.0)
+    return cli.call_async(SetParameters.Request(parameters=[Parameter(name=name, value=pv)]))
+
+
+def run(args) -> int:
+    from ..model import Muscle, RotaryActuator, load_load, load_muscle, load_rig
+    from ..scenario import ScenarioError, load_scenario
+    from ..scenario.metrics import Traces, evaluate
+    from ..scenario.plots import plot_all
+
+    try:
+        scenario = load_scenario(config_file(args.scenario))
+    except ScenarioError as e:
+        raise UsageError(f"scenario: {e}")
+    try:
+        params_file = config_file(args.params)
+        if not params_file.is_file():
+            raise FileNotFoundError(params_file)
+    except FileNotFoundError as e:
+        raise UsageError(f"parameter file not found: {e}")
+    rig_path = config_file("rig.yaml")
+    actuator = RotaryActuator(Muscle(load_muscle(config_file("muscle_mas20.yaml"))), load_rig(rig_path),
+                              load_load(rig_path))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    bag = out / "recording"
+    if bag.exists():
+        shutil.rmtree(bag)
+
+    from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy starts)
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from std_msgs.msg import Float64
+
+    from ..bringup import GraphError, NodeGraph
+    from ..recording import TopicRecorder
+
+    ns = args.namespace.rstrip("/")
+    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
+    say(f"[demo] scenario {args.scenario}: {scenario.duration:.1f} s, {len(scenario.segments)} segments; "
+        f"outputs in {out}/")
+    graph = NodeGraph(params_file, namespace=ns, log_dir=out / "logs")
+    rclpy.init(args=["pam_demo"])
+    node = rclpy.create_node("demo_driver", namespace=ns)
+    executor = EventsExecutor()
+    executor.add_node(node)
+    col = _Collector(actuator.rig.atmospheric_pressure_pa)
+    recorder = None
+    try:
+        say("[demo] starting the node graph (6 processes + CAN bridge) ...")
+        graph.start()
+        recorder = TopicRecorder(node, None if args.no_bag else bag, prefixes=(ns,))
+        recorder.on(f"{ns}/sim/joint_states", col.on_truth_js)
+        recorder.on(f"{ns}/sim/muscle_1/pressure", col.on_p(1))
+        recorder.on(f"{ns}/sim/muscle_2/pressure", col.on_p(2))
+        recorder.on(f"{ns}/sim/valve_outputs", col.on_valves)
+        recorder.on(f"{ns}/joint_states", col.on_js)
+        recorder.on(f"{ns}/valves/command", col.on_cmd)
+        pub_angle = node.create_publisher(Float64, "target_angle", 10)
+        pub_k = node.create_publisher(Float64, "target_stiffness", 10)
+
+        # wait for measured and ground-truth data to flow
+        deadline = time.monotonic() + args.ready_timeout
+        need = [f"{ns}/sim/joint_states", f"{ns}/joint_states", f"{ns}/valves/command"]
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+            graph.check_alive()
+            if all(recorder.counts.get(t, 0) > 20 for t in need):
+                break
+        else:
+            missing = [t for t in need if recorder.counts.get(t, 0) <= 20]
+            raise GraphError(f"graph not ready after {args.ready_timeout:.0f} s: no data on {', '.join(missing)} "
+                             f"(logs in {out / 'logs'})")
+        say("[demo] graph up; running the scenario")
+
+        first = scenario.segments[0]
+        col.t0_ns = node.get_clock().now().nanoseconds
+        t0 = time.monotonic()
+        applied = set()
+        next_pub = next_say = 0.0
+        while True:
+            t = time.monotonic() - t0
+            if t >= scenario.duration:
+                break
+            seg = scenario.segment_at(t)
+            if seg.t_start not in applied:
+                applied.add(seg.t_start)
+                if seg.method and (seg is first or seg.method != scenario.segment_at(seg.t_start - 1e-9).method):
+                    _set_remote_parameter(node, "stiffness_manager", "method", seg.method)
+                if seg.payload_kg is not None:
+                    _set_remote_parameter(node, "simulated_plant", "payload_kg", seg.payload_kg)
+            if t >= next_pub:
+                next_pub = t + 0.005
+                pub_angle.publish(Float64(data=math.radians(scenario.angle_deg(t))))
+                pub_k.publish(Float64(data=float(seg.stiffness)))
+            if t >= next_say:
+                next_say = t + 0.5
+                tgt = scenario.angle_deg(t)
+                ang = math.degrees(col.angle[-1][1]) if col.angle else float("nan")
+                say(f"  t={t:5.1f}/{scenario.duration:.1f} s  {seg.kind:<9} target {tgt:+6.1f}°  "
+                    f"angle {ang:+6.1f}°  error {ang - tgt:+5.2f}°  K* {seg.stiffness:.1f} N·m/rad")
+                graph.check_alive()
+            executor.spin_once(timeout_sec=0.001)
+    except GraphError as e:
+        print(f"[demo] error: {e}", file=sys.stderr)
+        return 1
+    finally:
+        codes = graph.stop()
+        if recorder is not None:
+            recorder.close()
+        node.destroy_node()
+        rclpy.shutdown()
+
+    def arr(rows, n=2):
+        return np.array(rows, float).reshape(-1, n)
+
+    a, p1, p2, v = arr(col.angle), arr(col.p1), arr(col.p2), arr(col.valves)
+    if len(a) < 10 or len(p1) < 10 or len(p2) < 10:
+        print("[demo] error: too little ground truth was recorded (sim/ topics)", file=sys.stderr)
+        return 1
+    tr = Traces(t=a[:, 0], phi=a[:, 1], t_p=p1[:, 0], p1_gauge=p1[:, 1],
+                p2_gauge=np.interp(p1[:, 0], p2[:, 0], p2[:, 1]), t_valves=v[:, 0], valves=v[:, 1].astype(int),
+                t_cmd=np.array(col.cmd), latency_s=np.array(col.latency))
+    metrics = evaluate(scenario, tr, actuator)
+    metrics["exit_codes"] = codes
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    figs = plot_all(scenario, tr, actuator, out / "plots")
+    _print_summary(metrics, say)
+    say(f"[demo] plots:     {', '.join(str(f) for f in figs)}")
+    say(f"[demo] metrics:   {out / 'metrics.json'}")
+    if not args.no_bag:
+        say(f"[demo] recording: {bag} (rosbag2, MCAP storage: ros2 bag info / Foxglove / PlotJuggler)")
+    if args.json:
+        print(json.dumps(metrics))
+    return 0
+
+
+def _fmt(v, spec=".2f"):
+    return "-" if v is None else format(v, spec)
+
+
+def _print_summary(m, say):
+    say("")
+    say(f"{'segment':<10}{'t_start':>8}{'settle s':>10}{'overshoot%':>11}{'ss err°':>9}{'ss max°':>9}"
+        f"{'cycle pp°':>10}{'rms°':>7}{'K err%':>8}{'drift°':>8}  feasible")
+    for s in m["segments"]:
+        say(f"{s['kind']:<10}{s['t_start']:>8.1f}{_fmt(s.get('settling_s')):>10}{_fmt(s.get('overshoot_pct'), '.1f'):>11}"
+            f"{_fmt(s.get('ss_error_deg')):>9}{_fmt(s.get('ss_error_max_deg')):>9}"
+            f"{_fmt(s.get('limit_cycle_pp_deg')):>10}{_fmt(s.get('rms_error_deg')):>7}"
+            f"{_fmt(s.get('stiffness_error_pct'), '.1f'):>8}{_fmt(s.get('angle_drift_deg')):>8}  {s['feasible']}")
+    lp, sf = m["loop"], m["safety"]
+    say(f"loop: {_fmt(lp.get('rate_hz'), '.0f')} Hz, period p99 error {_fmt(lp.get('period_p99_error_ms'))} ms, "
+        f"sensor→valve latency p99 {_fmt(lp.get('latency_p99_ms'))} ms")
+    opens = ", ".join(f"{k} {v:.1f}" for k, v in sf["valve_openings_per_s"].items())
+    say(f"safety: inlet+outlet overlaps {sf['inlet_outlet_overlaps']}, max pressure {sf['max_pressure_kpa']:.0f} kPa, "
+        f"valve openings/s: {opens}")
