@@ -1,0 +1,48 @@
+"""Start/stop a python-can-remote server on 127.0.0.1 (a subprocess) so several processes share one
+emulated bus when the kernel has no vcan. Used by tests, ``pam-actuator bringup --sim`` and demo."""
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def channel_url(port: int) -> str:
+    return f"ws://127.0.0.1:{port}/"
+
+
+def start_bridge(port: int | None = None, channel: str = "pam", timeout: float = 10.0):
+    """Start ``python -m can_remote`` on a virtual bus; returns (Popen, channel_url) once it accepts
+    connections. Raises RuntimeError if it does not come up within ``timeout`` seconds."""
+    port = port or free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "can_remote", "--interface=virtual", f"--channel={channel}",
+                             "-H", "127.0.0.1", "-p", str(port)],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"python-can-remote server exited with {proc.returncode} (port {port} in use?)")
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return proc, channel_url(port)
+        except OSError:
+            time.sleep(0.05)
+    stop_bridge(proc)
+    raise RuntimeError(f"python-can-remote server did not listen on 127.0.0.1:{port} within {timeout} s")
+
+
+def stop_bridge(proc: subprocess.Popen, timeout: float = 3.0):
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
