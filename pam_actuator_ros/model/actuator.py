@@ -92,11 +92,17 @@ class RotaryActuator:
         return g1 / g2, -c / g2, (k1, k2)
 
     def _feasible_p1(self, phi, torque):
-        """p1 interval on the torque line with both muscles taut and ≤ p_max."""
+        """p1 interval on the torque line with both muscles taut, below F_max and ≤ p_max.
+
+        Inside it the clamped forces equal the affine ones, so the line is exact.
+        """
         a, b, (k1, k2) = self._torque_line(phi, torque)
-        lo1, lo2 = self.muscle.slack_pressure(k1), self.muscle.slack_pressure(k2)
+        m = self.muscle
+        lo1, lo2 = m.slack_pressure(k1), m.slack_pressure(k2)
+        hi1 = np.minimum(self.p_max, m.saturation_pressure(k1))
+        hi2 = np.minimum(self.p_max, m.saturation_pressure(k2))
         p1_lo = np.maximum(lo1, (lo2 - b) / a)
-        p1_hi = np.minimum(self.p_max, (self.p_max - b) / a)
+        p1_hi = np.minimum(hi1, (hi2 - b) / a)
         return a, b, p1_lo, p1_hi, (k1, k2)
 
     def _stiffness_on_line(self, phi, a, b, p1, kk):

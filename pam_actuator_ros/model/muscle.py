@@ -67,5 +67,18 @@ class Muscle:
         return np.where(self._active(p, kappa), p * self.dg(kappa) + self.dh(kappa), 0.0)
 
     def slack_pressure(self, kappa):
-        """Gauge pressure [Pa] below which the muscle is slack (F = 0) at contraction κ."""
-        return np.maximum(0.0, -self.h(kappa) / self.g(kappa))
+        """Gauge pressure [Pa] below which the muscle is slack (F = 0) at contraction κ.
+
+        inf where g(κ) ≤ 0: beyond its contraction range pressure cannot tension the muscle.
+        """
+        g = self.g(kappa)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = np.maximum(0.0, -self.h(kappa) / g)
+        return np.where(g > 0, p, np.inf)
+
+    def saturation_pressure(self, kappa):
+        """Gauge pressure [Pa] above which F reaches F_max at contraction κ (inf if never)."""
+        g = self.g(kappa)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = (self.max_force - self.h(kappa)) / g
+        return np.where(g > 0, np.maximum(p, 0.0), np.inf)
