@@ -1,0 +1,31 @@
+"""ROS 2 launch file equivalent to `pam-actuator bringup --sim` (needs a full ROS 2 install).
+
+The CAN bus between processes: start a python-can-remote server first
+(`python3 -m can_remote --interface=virtual --channel=pam -H 127.0.0.1 -p 54701`) or use a
+SocketCAN vcan0 and pass can_interface:=socketcan can_channel:=vcan0.
+"""
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+NODES = ["simulated_plant", "valve_driver", "sensor_bridge", "stiffness_manager", "feedforward",
+         "position_controller"]
+
+
+def generate_launch_description():
+    params = os.path.join(get_package_share_directory("pam_actuator_ros"), "config", "sim.yaml")
+    args = [
+        DeclareLaunchArgument("namespace", default_value="pam"),
+        DeclareLaunchArgument("params_file", default_value=params),
+        DeclareLaunchArgument("can_interface", default_value="remote"),
+        DeclareLaunchArgument("can_channel", default_value="ws://127.0.0.1:54701/"),
+    ]
+    bus = {"can.interface": LaunchConfiguration("can_interface"), "can.channel": LaunchConfiguration("can_channel")}
+    nodes = [Node(package="pam_actuator_ros", executable=n, name=n, namespace=LaunchConfiguration("namespace"),
+                  parameters=[LaunchConfiguration("params_file"), bus], output="screen")
+             for n in NODES]
+    return LaunchDescription(args + nodes)

@@ -1,0 +1,99 @@
+"""`pam-actuator bringup`: start the node graph and keep it running until Ctrl-C / SIGTERM.
+
+--sim: the six nodes against the simulated plant (config/sim.yaml), plus the CAN bridge.
+--hardware: the five rig nodes on SocketCAN (config/hardware.yaml), no simulated plant.
+--composed: the hardware-facing nodes and the plant in one process on an in-process bus.
+--actuators N: N actuators side by side, namespaces /pam/arm_1 … /pam/arm_N, distinct node-IDs.
+Shutdown closes the valves first (valve driver), then stops the other nodes; exit code 0.
+"""
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+
+from ..paths import config_file
+from .main import UsageError
+
+IO_NODE_ID, ENCODER_NODE_ID = 0x10, 0x20
+
+
+def add_arguments(p):
+    mode = p.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--sim", action="store_true", help="against the simulated plant (config/sim.yaml)")
+    mode.add_argument("--hardware", action="store_true", help="against the rig (config/hardware.yaml, SocketCAN)")
+    p.add_argument("--composed", action="store_true",
+                   help="plant + valve_driver + sensor_bridge in one process (low-CPU configuration; --sim only)")
+    p.add_argument("--params", default=None, help="parameter file (default: sim.yaml or hardware.yaml)")
+    p.add_argument("--actuators", type=int, default=1, help="number of actuators side by side (namespaces /pam/arm_K)")
+    p.add_argument("--log-dir", default="out/bringup/logs", help="one log file per node")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until Ctrl-C)")
+
+
+def graphs_for(args, params_file: Path):
+    """One NodeGraph per actuator; all share one CAN bus (and one bridge)."""
+    from ..bringup import HARDWARE_NODES, NODE_ORDER, NodeGraph
+    nodes = NODE_ORDER if args.sim else HARDWARE_NODES
+    if args.composed:
+        nodes = ("composed_rig",) + tuple(n for n in nodes if n not in ("simulated_plant", "valve_driver", "sensor_bridge"))
+    out = []
+    for k in range(args.actuators):
+        ns = "/pam" if args.actuators == 1 else f"/pam/arm_{k + 1}"
+        ids = {"io_module.node_id": IO_NODE_ID + k, "encoder.node_id": ENCODER_NODE_ID + k}
+        node_args = {n: ids for n in ("valve_driver", "sensor_bridge", "simulated_plant", "composed_rig")} if k else {}
+        out.append(NodeGraph(params_file, namespace=ns, nodes=nodes, log_dir=args.log_dir, bridge=False,
+                             node_args=node_args))
+    return out
+
+
+def run(args) -> int:
+    if args.actuators < 1:
+        raise UsageError("--actuators must be >= 1")
+    if args.composed and not args.sim:
+        raise UsageError("--composed needs --sim (the composed process hosts the simulated plant)")
+    params_file = config_file(args.params or ("sim.yaml" if args.sim else "hardware.yaml"))
+    if not params_file.is_file():
+        raise UsageError(f"parameter file not found: {params_file}")
+    from ..bringup.graph import GraphError, read_bus_settings
+    stop = {"now": False}
+
+    def on_signal(signum, frame):
+        stop["now"] = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    bridge = None
+    graphs = graphs_for(args, params_file)
+    try:
+        bus = read_bus_settings(params_file)
+        if bus.get("can.interface") == "remote" and not args.composed:
+            from ..bus.bridge import start_bridge
+            bridge, channel = start_bridge()
+            for g in graphs:
+                g.overlay["can.channel"] = channel
+            print(f"[bringup] CAN bridge (python-can-remote) at {channel}", flush=True)
+        if args.composed:
+            for g in graphs:
+                g.overlay["can.interface"] = "virtual"
+        for g in graphs:
+            g.start()
+            print(f"[bringup] {g.namespace}: started {', '.join(g.nodes)} (logs in {args.log_dir})", flush=True)
+        t_end = None if args.duration is None else time.monotonic() + args.duration
+        while not stop["now"] and (t_end is None or time.monotonic() < t_end):
+            time.sleep(0.2)
+            for g in graphs:
+                g.check_alive()
+    except GraphError as e:
+        print(f"[bringup] error: {e}", flush=True)
+        return 1
+    finally:
+        print("[bringup] stopping: valves closed first, then the nodes", flush=True)
+        for g in graphs:
+            codes = g.stop()
+            bad = {n: c for n, c in codes.items() if c not in (0, None)}
+            if bad:
+                print(f"[bringup] {g.namespace}: non-zero exit codes {bad}", flush=True)
+        if bridge is not None:
+            bridge.terminate()
+            bridge.wait(timeout=5)
+    return 0
