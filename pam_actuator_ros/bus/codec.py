@@ -115,3 +115,26 @@ class AngleUnwrapper:
 
     def reset(self):
         self._prev = None
+
+
+class FilteredDerivative:
+    """Velocity from position samples: first-order low-pass (time constant tau) of the finite
+    difference, written as v += (dx - v*dt)/(tau + dt) so that bunched samples (dt -> 0, as after
+    bus jitter) move v by at most dx/tau instead of producing a spike."""
+
+    def __init__(self, tau_s: float):
+        self.tau_s = tau_s
+        self.value = 0.0
+        self._x = None
+        self._t = None
+
+    def update(self, x: float, t: float) -> float:
+        if self._x is not None:
+            dt = max(0.0, t - self._t)
+            self.value += ((x - self._x) - self.value * dt) / (self.tau_s + dt)
+        self._x, self._t = x, t
+        return self.value
+
+    def reset(self):
+        self._x = self._t = None
+        self.value = 0.0

@@ -1,7 +1,174 @@
-"""sensor_bridge node (placeholder until its issue lands)."""
-from ._placeholder import make_main
+"""sensor_bridge: sensor TPDOs -> muscle_1/pressure, muscle_2/pressure (FluidPressure, absolute Pa)
+and joint_states (position, filtered-derivative velocity, effort = model torque).
 
-main = make_main("sensor_bridge")
+joint_states is published on the arrival of each encoder sample (the controller acts on arrival),
+from the CAN receive thread, stamped with the receive time. Stale data (no PDO within
+stale_timeout) -> diagnostics ERROR and nothing is published until fresh data arrives, so the
+downstream watchdogs trip. Wrong-length / out-of-range frames are counted and dropped.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+from sensor_msgs.msg import FluidPressure, JointState
+
+from ..bus.codec import AngleUnwrapper, EncoderScale, FilteredDerivative, PressureScale
+from ..bus.master import SensorReceiver
+from ..params import Param
+from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, load_actuator, run
+from .valve_driver import CAN_PARAMS, eds
+
+JOINT = "pam_joint"
+
+
+class SensorBridge(PamNode):
+    PARAMS = CAN_PARAMS + MODEL_PARAMS + (
+        Param("pressure.full_scale", float, 1.0e6, "Pa", (1.0e3, 1.0e8), "transducer full scale (gauge) at raw_full_scale"),
+        Param("pressure.raw_full_scale", int, 32767, "", (1, 32767), "raw INT16 value at full scale"),
+        Param("pressure.raw_min_valid", int, -328, "", (-32768, 0), "raw values below this are out of range (dropped)"),
+        Param("encoder.counts_per_rev", int, 4096, "counts", (2, 1 << 30), "encoder resolution (0x6001)"),
+        Param("encoder.zero_offset", int, 0, "counts", (0, 1 << 30), "counts at joint angle 0 (set-up position)"),
+        Param("encoder.direction", int, 1, "", (-1, 1), "+1 if counts increase with positive joint angle, -1 otherwise"),
+        Param("velocity_time_constant", float, 0.005, "s", (0.0, 1.0), "low-pass time constant of the velocity derivative"),
+        Param("stale_timeout", float, 0.05, "s", (0.005, 10.0), "no pressure or encoder PDO for this long: stale"),
+        Param("watchdog_period", float, 0.01, "s", (0.001, 0.1), "period of the stale / bus check"),
+    )
+
+    def __init__(self):
+        super().__init__("sensor_bridge")
+        p = self.p
+        if p["encoder.direction"] == 0:
+            from ..params import ParamError
+            raise ParamError("encoder.direction", "must be +1 or -1")
+        self.actuator = load_actuator(self)
+        self.atm = self.actuator.rig.atmospheric_pressure_pa  # gauge (transducer, model) + atm = absolute (topics)
+        self.pscale = PressureScale(p["pressure.full_scale"], p["pressure.raw_full_scale"], p["pressure.raw_min_valid"],
+                                    self.atm)
+        self.escale = EncoderScale(p["encoder.counts_per_rev"], p["encoder.zero_offset"], p["encoder.direction"])
+        self.unwrap = AngleUnwrapper(self.escale)
+        self.velocity = FilteredDerivative(p["velocity_time_constant"])
+        from ..bus.master import Connector
+        self.connector = Connector(p["can.interface"], p["can.channel"], p["can.bitrate"],
+                                   self.get_logger().error, self.get_logger().info,
+                                   p["can.retry_initial"], p["can.retry_max"])
+        self.rx: SensorReceiver | None = None
+        self._lock = threading.Lock()
+        self.pressures = None  # (p1_abs, p2_abs)
+        self.pressure_at = None
+        self.encoder_at = None
+        self.stale = True
+        self.published = 0
+        self.pub_p = [self.create_publisher(FluidPressure, f"muscle_{i}/pressure", 10) for i in (1, 2)]
+        self.pub_js = self.create_publisher(JointState, "joint_states", 10)
+        self.create_timer(p["watchdog_period"], self.tick)
+        self.tick()
+
+    def _stamp(self, t_mono):
+        # receive time on the ROS clock: the node clock now minus the (tiny) age of the sample
+        now = self.get_clock().now()
+        return (now - rclpy_duration(time.monotonic() - t_mono)).to_msg()
+
+    def on_pressures(self, p1, p2, t):
+        with self._lock:
+            self.pressures, self.pressure_at = (p1, p2), t
+            if self._is_stale(t):
+                return
+            stamp = self._stamp(t)
+            for pub, p in zip(self.pub_p, (p1, p2)):
+                msg = FluidPressure(fluid_pressure=p, variance=0.0)
+                msg.header.stamp = stamp
+                pub.publish(msg)
+
+    def on_counts(self, counts, t):
+        with self._lock:
+            was_stale = self.encoder_at is None or t - self.encoder_at > self.p["stale_timeout"]
+            if was_stale:
+                self.unwrap.reset()
+                self.velocity.reset()
+            phi = self.unwrap.update(counts)
+            vel = self.velocity.update(phi, t)
+            self.encoder_at = t
+            if self._is_stale(t):
+                return
+            p1, p2 = self.pressures
+            effort = float(self.actuator.torque(p1 - self.atm, p2 - self.atm, phi))
+            msg = JointState(name=[JOINT], position=[phi], velocity=[vel],
+                             effort=[effort if math.isfinite(effort) else 0.0])
+            msg.header.stamp = self._stamp(t)
+            self.pub_js.publish(msg)
+            self.published += 1
+
+    def _is_stale(self, now):
+        to = self.p["stale_timeout"]
+        return (self.pressure_at is None or self.encoder_at is None or now - self.pressure_at > to
+                or now - self.encoder_at > to)
+
+    def tick(self):
+        now = time.monotonic()
+        if self.rx is None:
+            bus = self.connector.poll(now)
+            if bus is None:
+                return
+            try:
+                self.rx = SensorReceiver(bus, self.on_pressures, self.on_counts, self.p["can.io_node_id"],
+                                         self.p["can.encoder_node_id"], self.pscale, self.escale,
+                                         eds(self, "can.io_eds"), eds(self, "can.encoder_eds"))
+            except Exception as e:
+                try:
+                    bus.shutdown()
+                except Exception:
+                    pass
+                self.connector.lost(now, f"{type(e).__name__}: {e}")
+                return
+        broken = self.rx.healthy()
+        if broken:
+            try:
+                self.rx.close()
+            except Exception:
+                pass
+            self.rx = None
+            self.count("bus_lost")
+            self.connector.lost(now, broken)
+            return
+        with self._lock:
+            stale = self._is_stale(now)
+        if stale and not self.stale:
+            self.count("stale_episodes")
+        self.stale = stale
+
+    def diagnostics(self):
+        now = time.monotonic()
+        if self.rx is None:
+            return ERROR, f"CAN bus not open ({self.connector.last_error or 'connecting'})", {
+                "can.interface": self.p["can.interface"], "can.channel": self.p["can.channel"]}
+        vals = dict(self.rx.counters)
+        vals["joint_states_published"] = self.published
+        age = lambda t: "never" if t is None else round(1000 * (now - t), 1)  # noqa: E731
+        vals["pressure_age_ms"] = age(self.pressure_at)
+        vals["encoder_age_ms"] = age(self.encoder_at)
+        bad = self.rx.counters["bad_length"] + self.rx.counters["out_of_range"]
+        if self._is_stale(now):
+            return ERROR, "stale sensor data: not publishing", vals
+        if bad:
+            return WARN, f"publishing; {bad} malformed frame(s) dropped", vals
+        return OK, "publishing", vals
+
+    def on_shutdown(self):
+        if self.rx is not None:
+            self.rx.close()
+            self.rx = None
+
+
+def rclpy_duration(seconds: float):
+    from rclpy.duration import Duration
+    return Duration(nanoseconds=int(max(0.0, seconds) * 1e9))
+
+
+def main(args=None):
+    raise SystemExit(run(SensorBridge, args))
+
 
 if __name__ == "__main__":
     main()

@@ -1,0 +1,220 @@
+"""The master side of the bus, used by the valve_driver and sensor_bridge nodes (no rclpy here).
+
+``Connector`` opens the bus with back-off and says once, clearly, why it cannot; ``NmtMaster``
+starts the devices, produces the master heartbeat, watches the devices' heartbeats and writes the
+valve outputs through RPDO1; ``SensorReceiver`` decodes the sensor TPDOs (checking length and
+range, counting what it drops). The PDO layouts come from the same EDS files as the emulation.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable
+
+import can
+import canopen
+
+from ..paths import config_file
+from .codec import EncoderScale, PressureScale
+from .interfaces import open_bus, what_to_check
+
+OPERATIONAL = "OPERATIONAL"
+
+
+class Connector:
+    """Open (interface, channel, bitrate) with exponential back-off. ``poll(now)`` returns a bus
+    once it is open; failures are reported through ``log_error`` once per outage (not per retry)."""
+
+    def __init__(self, interface: str, channel: str, bitrate: int | None, log_error: Callable[[str], None],
+                 log_info: Callable[[str], None] = lambda s: None, retry_initial_s: float = 0.5,
+                 retry_max_s: float = 10.0):
+        self.interface, self.channel, self.bitrate = interface, channel, bitrate
+        self.log_error, self.log_info = log_error, log_info
+        self.retry_initial_s, self.retry_max_s = retry_initial_s, retry_max_s
+        self._delay = retry_initial_s
+        self._next_try = 0.0
+        self._reported = False
+        self.failures = 0
+        self.last_error = ""
+
+    def poll(self, now: float) -> can.BusABC | None:
+        if now < self._next_try:
+            return None
+        try:
+            bus = open_bus(self.interface, self.channel, self.bitrate)
+        except Exception as e:  # python-can raises many types (CanError, OSError, ValueError, ImportError)
+            self.failures += 1
+            self.last_error = f"{type(e).__name__}: {e}".strip()
+            if not self._reported:
+                self._reported = True
+                self.log_error(f"cannot open CAN bus interface={self.interface} channel={self.channel} "
+                               f"bitrate={self.bitrate}: {self.last_error}; {what_to_check(self.interface, self.channel)}"
+                               f" -- retrying with back-off up to {self.retry_max_s:g} s")
+            self._next_try = now + self._delay
+            self._delay = min(self._delay * 2.0, self.retry_max_s)
+            return None
+        if self._reported:
+            self.log_info(f"CAN bus {self.interface}:{self.channel} open after {self.failures} failed attempt(s)")
+        self._reported = False
+        self._delay = self.retry_initial_s
+        self.failures = 0
+        return bus
+
+    def lost(self, now: float, reason: str):
+        """The open bus failed: report once and retry soon."""
+        self.last_error = reason
+        self.log_error(f"CAN bus {self.interface}:{self.channel} lost ({reason}); "
+                       f"{what_to_check(self.interface, self.channel)} -- reconnecting")
+        self._reported = True
+        self._next_try = now + self.retry_initial_s
+
+
+def _network(bus: can.BusABC) -> canopen.Network:
+    net = canopen.Network(bus)
+    net.notifier = can.Notifier(bus, net.listeners, 0.5)
+    return net
+
+
+def close_network(net: canopen.Network, bus: can.BusABC):
+    try:
+        if net.notifier is not None:
+            net.notifier.stop(1.0)
+    finally:
+        try:
+            bus.shutdown()
+        except Exception:
+            pass
+
+
+class NmtMaster:
+    """NMT master for the I/O module and the encoder on an open bus."""
+
+    def __init__(self, bus: can.BusABC, io_node_id: int = 0x10, encoder_node_id: int = 0x20,
+                 master_node_id: int = 0x01, heartbeat_period_s: float = 0.02,
+                 io_eds: str | None = None, encoder_eds: str | None = None):
+        self.bus = bus
+        self.network = _network(bus)
+        self.master_node_id = master_node_id
+        self.heartbeat_period_s = heartbeat_period_s
+        self.nodes = {"io": self.network.add_node(io_node_id, str(io_eds or config_file("io_module.eds"))),
+                      "encoder": self.network.add_node(encoder_node_id,
+                                                       str(encoder_eds or config_file("encoder.eds")))}
+        self.nodes["io"].rpdo.read(from_od=True)
+        self._rpdo = self.nodes["io"].rpdo[1]
+        self.heard_at: dict[str, float | None] = {k: None for k in self.nodes}
+        self.heard_state: dict[str, int | None] = {k: None for k in self.nodes}
+        self._start_sent_at: dict[str, float] = {k: -1e9 for k in self.nodes}
+        for name, node in self.nodes.items():
+            node.nmt.add_heartbeat_callback(self._heartbeat_cb(name))
+        self._hb_task = None
+
+    def _heartbeat_cb(self, name):
+        def cb(state):
+            self.heard_at[name] = time.monotonic()
+            self.heard_state[name] = state
+        return cb
+
+    def start_heartbeat(self):
+        if self._hb_task is None:
+            self._hb_task = self.network.send_periodic(0x700 + self.master_node_id, [0x05], self.heartbeat_period_s)
+
+    def stop_heartbeat(self):
+        if self._hb_task is not None:
+            try:
+                self._hb_task.stop()
+            finally:
+                self._hb_task = None
+
+    def state(self, name: str) -> str:
+        return self.nodes[name].nmt.state
+
+    def heartbeat_age(self, name: str, now: float) -> float:
+        t = self.heard_at[name]
+        return float("inf") if t is None else now - t
+
+    def ensure_operational(self, now: float, retry_s: float = 0.5):
+        """Send NMT start to each device not reporting OPERATIONAL (boot-up, pre-op after its
+        heartbeat consumer fired, ...), at most once per ``retry_s``."""
+        for name, node in self.nodes.items():
+            if self.heard_state[name] != 0x05 and now - self._start_sent_at[name] >= retry_s:
+                self._start_sent_at[name] = now
+                node.nmt.send_command(0x01)
+
+    def write_outputs(self, bits: int):
+        self._rpdo[0].raw = bits & 0xFF
+        self._rpdo.transmit()
+
+    def healthy(self) -> str | None:
+        """None, or why the bus connection is broken (notifier thread died)."""
+        exc = self.network.notifier.exception if self.network.notifier is not None else None
+        return None if exc is None else f"{type(exc).__name__}: {exc}"
+
+    def close(self, final_outputs: int | None = 0):
+        try:
+            if final_outputs is not None:
+                self.write_outputs(final_outputs)
+        except Exception:
+            pass
+        self.stop_heartbeat()
+        close_network(self.network, self.bus)
+
+
+class SensorReceiver:
+    """Decodes the pressure TPDO of the I/O module and the position TPDO of the encoder.
+
+    Callbacks run in the CAN notifier thread: ``on_pressures(p1_abs_pa, p2_abs_pa, t)`` and
+    ``on_counts(counts, t)`` with t = time.monotonic() at receipt. Frames of the wrong length or
+    with values out of range are dropped and counted in ``counters``.
+    """
+
+    def __init__(self, bus: can.BusABC, on_pressures, on_counts, io_node_id: int = 0x10,
+                 encoder_node_id: int = 0x20, pressure_scale: PressureScale = PressureScale(),
+                 encoder_scale: EncoderScale = EncoderScale(), io_eds: str | None = None,
+                 encoder_eds: str | None = None):
+        self.bus = bus
+        self.network = _network(bus)
+        self.pressure_scale, self.encoder_scale = pressure_scale, encoder_scale
+        self.on_pressures, self.on_counts = on_pressures, on_counts
+        self.counters = {"pressure_frames": 0, "encoder_frames": 0, "bad_length": 0, "out_of_range": 0}
+        self._lock = threading.Lock()
+        io = self.network.add_node(io_node_id, str(io_eds or config_file("io_module.eds")))
+        enc = self.network.add_node(encoder_node_id, str(encoder_eds or config_file("encoder.eds")))
+        io.tpdo.read(from_od=True)
+        enc.tpdo.read(from_od=True)
+        self._pmap = next(m for m in io.tpdo.map.values() if m.enabled and len(m) and m[0].index == 0x6401)
+        self._emap = next(m for m in enc.tpdo.map.values() if m.enabled and len(m) and m[0].index == 0x6004)
+        self._plen = self._pmap.length // 8
+        self._elen = self._emap.length // 8
+        self._pmap.add_callback(self._on_pressure_pdo)
+        self._emap.add_callback(self._on_encoder_pdo)
+
+    def _count(self, key):
+        with self._lock:
+            self.counters[key] += 1
+
+    def _on_pressure_pdo(self, m):
+        t = time.monotonic()
+        if len(m.data) != self._plen:
+            return self._count("bad_length")
+        raw1, raw2 = m[0].raw, m[1].raw
+        if not (self.pressure_scale.valid(raw1) and self.pressure_scale.valid(raw2)):
+            return self._count("out_of_range")
+        self._count("pressure_frames")
+        self.on_pressures(self.pressure_scale.raw_to_abs_pa(raw1), self.pressure_scale.raw_to_abs_pa(raw2), t)
+
+    def _on_encoder_pdo(self, m):
+        t = time.monotonic()
+        if len(m.data) != self._elen:
+            return self._count("bad_length")
+        counts = m[0].raw
+        if not self.encoder_scale.valid(counts):
+            return self._count("out_of_range")
+        self._count("encoder_frames")
+        self.on_counts(counts, t)
+
+    def healthy(self) -> str | None:
+        exc = self.network.notifier.exception if self.network.notifier is not None else None
+        return None if exc is None else f"{type(exc).__name__}: {exc}"
+
+    def close(self):
+        close_network(self.network, self.bus)
