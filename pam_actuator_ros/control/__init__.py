@@ -1,0 +1,19 @@
+"""Control laws of the actuator: stiffness methods, feed-forward, set-point shaping, PID, valve laws.
+
+Pure Python/numpy, no rclpy, no clocks: every law takes the time as an argument so it runs the
+same in a node, in the headless closed-loop runner (closed_loop.py) and in unit tests.
+Pressures are GAUGE Pa here; the nodes convert to/from the absolute Pa carried on topics.
+"""
+from .stiffness import METHODS, StiffnessCommand, StiffnessManager
+from .feedforward import FeedForward, FeedForwardResult
+from .shaping import SetPointShaper, min_jerk
+from .pid import PID
+from .valves import (M1_IN, M1_OUT, M2_IN, M2_OUT, PwmRegulator, ThreeStateRegulator, make_regulator,
+                     safe_bits)
+from .controller import Controller
+from .params import CONTROLLER_PARAMS, FEEDFORWARD_PARAMS, LOAD_PARAMS, STIFFNESS_PARAMS
+
+__all__ = ["METHODS", "StiffnessCommand", "StiffnessManager", "FeedForward", "FeedForwardResult",
+           "SetPointShaper", "min_jerk", "PID", "ThreeStateRegulator", "PwmRegulator", "make_regulator",
+           "safe_bits", "M1_IN", "M1_OUT", "M2_IN", "M2_OUT", "Controller", "CONTROLLER_PARAMS",
+           "FEEDFORWARD_PARAMS", "STIFFNESS_PARAMS", "LOAD_PARAMS"]

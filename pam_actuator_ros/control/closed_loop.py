@@ -1,0 +1,181 @@
+"""Headless closed loop: stiffness manager → feed-forward → controller → simulated plant, in
+pure Python, faster than real time. For tuning, tests and quick metrics.
+
+``simulate(events, duration)`` takes the demo scenario's event list (angle_deg, stiffness,
+method, payload_kg, sine{amplitude_deg, frequency_hz, offset_deg, duration}) and returns the
+time series; ``segment_metrics(result)`` evaluates each event's segment like the demo does
+(ground truth angle, stiffness from true pressures and angle via the model).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..params import validate
+from .controller import Controller
+from .feedforward import FeedForward
+from .params import CONTROLLER_PARAMS, FEEDFORWARD_PARAMS, STIFFNESS_PARAMS
+from .stiffness import StiffnessManager
+
+
+def default_actuator():
+    from ..model import Muscle, RotaryActuator, load_load, load_muscle, load_rig
+    from ..paths import config_file
+    rig = config_file("rig.yaml")
+    return RotaryActuator(Muscle(load_muscle(config_file("muscle_mas20.yaml"))), load_rig(rig), load_load(rig))
+
+
+def _target_at(t, events):
+    """(angle [rad], in_sine) commanded at t by the event list (sine overrides while it lasts)."""
+    angle = 0.0
+    for ev in events:
+        if ev["t"] > t + 1e-12:
+            break
+        if "angle_deg" in ev:
+            angle = math.radians(ev["angle_deg"])
+        if "sine" in ev:
+            s = ev["sine"]
+            tau = t - ev["t"]
+            if tau <= s.get("duration", math.inf):
+                return math.radians(s.get("offset_deg", 0.0) + s["amplitude_deg"] * math.sin(
+                    2 * math.pi * s["frequency_hz"] * tau)), True
+            angle = math.radians(s.get("offset_deg", 0.0))
+    return angle, False
+
+
+def simulate(events, duration: float, controller_params=None, stiffness_params=None, ff_params=None,
+             plant_params=None, seed: int = 0, rate_hz: float = 500.0, target_rate_hz: float = 100.0,
+             actuator=None, initial=None):
+    """Run the scenario; returns a dict of numpy arrays (t, phi, target, ref, p1, p2, sp1, sp2,
+    valves, command, k_cmd, k_expected, feasible) plus 'controller'/'plant' objects.
+
+    ``initial``: (phi, p1, p2) gauge Pa to start the plant from (default: at rest at the first
+    target with the feed-forward pressures, as after a bumpless start)."""
+    from ..plant import Plant
+    act = actuator or default_actuator()
+    cp = validate(CONTROLLER_PARAMS, controller_params or {})
+    sp = validate(STIFFNESS_PARAMS, stiffness_params or {})
+    fp = validate(FEEDFORWARD_PARAMS, ff_params or {})
+    events = sorted(events, key=lambda e: e["t"])
+    sm = StiffnessManager(act, sp)
+    ff = FeedForward(act, fp)
+    ctl = Controller(act, cp)
+    plant = Plant(act, plant_params, seed=seed)
+    ev0 = events[0] if events else {}
+    if "method" in ev0:
+        sm.set_method(ev0["method"])
+    phi0, _ = _target_at(0.0, events)
+    cmd = sm.command(ev0.get("stiffness"), phi0)
+    f = ff.compute(cmd, phi0)
+    if initial is None:
+        initial = (phi0, f.p1, f.p2)
+    plant.reset(phi=initial[0], p1=initial[1], p2=initial[2])
+    period = 1.0 / rate_hz
+    n = int(round(duration * rate_hz))
+    tgt_every = max(1, int(round(rate_hz / target_rate_hz)))
+    keys = ("t", "phi", "target", "ref", "p1", "p2", "sp1", "sp2", "valves", "command", "k_cmd",
+            "k_expected", "feasible", "payload")
+    out = {k: np.empty(n) for k in keys}
+    ev_i = 0
+    last_target = None
+    atm = act.rig.atmospheric_pressure_pa
+    for i in range(n):
+        t = plant.t
+        changed = False
+        while ev_i < len(events) and events[ev_i]["t"] <= t + 1e-9:
+            ev = events[ev_i]
+            if "method" in ev:
+                sm.set_method(ev["method"])
+            if "stiffness" in ev:
+                sm.stiffness = float(ev["stiffness"])
+            if "payload_kg" in ev:
+                plant.payload_kg = float(ev["payload_kg"])
+            ev_i += 1
+            changed = True
+        target, in_sine = _target_at(t, events)
+        if changed or (i % tgt_every == 0 and target != last_target):
+            cmd = sm.command(angle=target)
+            f = ff.compute(cmd, target)
+            ctl.set_point(t, target, f.p1, f.p2, f.passive_muscle)
+            last_target = target
+        m = plant.measure()
+        bits = ctl.update(t, m.angle, m.p1_abs - atm, m.p2_abs - atm)
+        plant.set_valves(bits)
+        s = plant.state
+        row = (t, s.phi, target, ctl.ref, s.p1, s.p2, ctl.pressure_set_points[0], ctl.pressure_set_points[1],
+               s.valves, bits, cmd.k_requested, f.stiffness, not cmd.clamped, plant.payload_kg)
+        for k, v in zip(keys, row):
+            out[k][i] = v
+        plant.advance(period)
+    out["valves"] = out["valves"].astype(np.int64)
+    out["command"] = out["command"].astype(np.int64)
+    out["events"] = events
+    out["duration"] = duration
+    out["controller"] = ctl
+    out["plant"] = plant
+    out["actuator"] = act
+    return out
+
+
+def valve_openings_per_s(bits: np.ndarray, dt: float) -> list[float]:
+    """Rising edges per second of each of the 4 valve bits."""
+    b = np.asarray(bits, np.int64)
+    dur = len(b) * dt
+    return [float(np.count_nonzero((b[1:] >> k & 1) & ~(b[:-1] >> k & 1)) / dur) for k in range(4)]
+
+
+def segment_metrics(res, window: float = 0.5, band_deg: float = 0.5) -> list[dict]:
+    """Per-event metrics on the ground truth, the definitions of the demo's JSON."""
+    t, phi, tgt = res["t"], np.degrees(res["phi"]), np.degrees(res["target"])
+    act = res["actuator"]
+    events, duration = res["events"], res["duration"]
+    out = []
+    prev_angle = None
+    for j, ev in enumerate(events):
+        t0 = ev["t"]
+        t1 = events[j + 1]["t"] if j + 1 < len(events) else duration
+        sel = (t >= t0) & (t < t1)
+        last = sel & (t >= t1 - window)
+        if not sel.any():
+            continue
+        a, b = np.flatnonzero(sel)[[0, -1]]
+        seg = {"t_start": t0}
+        if "sine" in ev:
+            seg["kind"] = "sine"
+            s_end = t0 + ev["sine"].get("duration", t1 - t0)
+            ss = sel & (t < s_end)
+            seg["rms_error_deg"] = float(np.sqrt(np.mean((phi[ss] - tgt[ss]) ** 2)))
+        elif "angle_deg" in ev and ev["angle_deg"] != prev_angle:
+            seg["kind"] = "step"
+            goal = ev["angle_deg"]
+            start = prev_angle if prev_angle is not None else phi[a]
+            err = np.abs(phi[sel] - goal)
+            outside = np.flatnonzero(err > band_deg)
+            if len(outside) == 0:
+                seg["settling_s"] = 0.0
+            elif outside[-1] == len(err) - 1:
+                seg["settling_s"] = None
+            else:
+                seg["settling_s"] = float(t[sel][outside[-1] + 1] - t0)
+            span = goal - start
+            seg["overshoot_pct"] = (float(max(0.0, np.max((phi[sel] - goal) * np.sign(span))) / abs(span) * 100)
+                                    if abs(span) > 1e-9 else 0.0)
+            e_last = np.abs(phi[last] - goal)
+            seg["ss_error_deg"] = float(np.mean(e_last))
+            seg["ss_error_max_deg"] = float(np.max(e_last))
+            seg["limit_cycle_pp_deg"] = float(np.ptp(phi[last]))
+        elif "payload_kg" in ev and not ("stiffness" in ev or "method" in ev):
+            seg["kind"] = "payload"
+        else:
+            seg["kind"] = "stiffness"
+            seg["angle_drift_deg"] = float(np.max(np.abs(phi[sel] - tgt[sel])))
+        if "angle_deg" in ev:
+            prev_angle = ev["angle_deg"]
+        k_meas = act.stiffness(res["p1"][last], res["p2"][last], res["phi"][last])
+        k_cmd = res["k_cmd"][last]
+        seg["feasible"] = bool(np.all(res["feasible"][last] > 0.5))
+        seg["stiffness_error_pct"] = float(np.mean(np.abs(k_meas - k_cmd) / k_cmd) * 100)
+        seg["valve_openings_per_s"] = valve_openings_per_s(res["valves"][a:b + 1], t[1] - t[0])
+        out.append(seg)
+    return out

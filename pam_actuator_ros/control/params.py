@@ -1,0 +1,90 @@
+"""Parameter tables of the three control nodes (one source for node declaration, core and README).
+
+The core classes take a dict validated against these tables (``params.validate``), so the tuned
+defaults live here and nowhere else. SI units; pressures are gauge Pa.
+"""
+from __future__ import annotations
+
+from ..params import Param
+
+# Shared by stiffness_manager and feedforward (same names, so `/**:` in a params file sets both).
+LOAD_PARAMS = (
+    Param("payload_kg", float, -1.0, "kg", (-1.0, 20.0),
+          "payload assumed by the inverse map; -1 = the rig file's load.payload_kg"),
+    Param("load_torque", float, 0.0, "N·m", (-50.0, 50.0),
+          "constant external torque on the shaft assumed by the inverse map (besides gravity)"),
+    Param("max_angle", float, -1.0, "rad", (-1.0, 1.3),
+          "largest |target angle| accepted; -1 = the rig file's rig.max_angle_rad"),
+    Param("joint_name", str, "pam_joint", "", None, "joint name expected in joint_command/joint_states"),
+)
+
+STIFFNESS_PARAMS = LOAD_PARAMS + (
+    Param("method", str, "stiffness", "", None,
+          "stiffness method (run-time changeable): antagonistic | passive_spring | stiff | stiffness",
+          ("antagonistic", "passive_spring", "stiff", "stiffness")),
+    Param("default_stiffness", float, 20.0, "N·m/rad", (0.0, 1000.0),
+          "stiffness used until target_stiffness arrives"),
+    Param("max_stiffness", float, 200.0, "N·m/rad", (0.0, 1e4), "target_stiffness above this is rejected"),
+    Param("passive_pressure", float, 580e3, "Pa", (0.0, 1e6),
+          "passive_spring: gauge pressure of the passive muscle (paper: p_max; a margin below the "
+          "supply keeps it reachable); clamped to p_max"),
+    Param("setup_pressure", float, 220e3, "Pa", (0.0, 1e6),
+          "stiff: equal low set-up gauge pressure (paper: 200 kPa, the lowest with both muscles taut)"),
+    Param("role_hysteresis", float, 0.0175, "rad", (0.0, 0.5),
+          "passive_spring/stiff: |target angle| beyond which the passive/active roles swap"),
+    Param("publish_rate", float, 20.0, "Hz", (0.1, 1000.0),
+          "re-publication rate of stiffness/command (it is also published on every change)"),
+)
+
+FEEDFORWARD_PARAMS = LOAD_PARAMS + (
+    Param("publish_rate", float, 20.0, "Hz", (0.1, 1000.0),
+          "re-publication rate of feedforward/set_point (it is also published on every input)"),
+)
+
+CONTROLLER_PARAMS = (
+    Param("joint_name", str, "pam_joint", "", None, "joint name expected in joint_states"),
+    Param("feedforward.enabled", bool, True, "", None,
+          "use the feed-forward pressure difference; false = feedback alone around the mean "
+          "pressure (same gains) for comparison. Run-time changeable"),
+    Param("watchdog_timeout", float, 0.05, "s", (0.002, 5.0),
+          "joint_states or a pressure older than this: all valves closed, diagnostics ERROR"),
+    Param("pressure_limit", float, 640e3, "Pa", (0.0, 1.5e6),
+          "measured gauge pressure above this vents that muscle"),
+    # set-point shaping
+    Param("shaping.time", float, 0.32, "s", (0.0, 5.0),
+          "minimum-jerk duration of an angle jump (0 = no shaping)"),
+    Param("shaping.jump_angle", float, 0.035, "rad", (0.0, 1.0),
+          "a target change larger than this is a jump and is shaped; smaller ones (a streamed "
+          "trajectory) pass through unshaped"),
+    Param("shaping.pressure_time", float, 0.5, "s", (0.0, 10.0),
+          "blend time of a pressure-only set-point change (stiffness or method switch)"),
+    Param("shaping.jump_pressure", float, 5e3, "Pa", (0.0, 1e6),
+          "a pressure set-point change larger than this is blended over shaping.pressure_time"),
+    # PID on the angle -> antagonistic pressure difference dp (+dp muscle 1, -dp muscle 2)
+    Param("pid.kp", float, 2.0e5, "Pa/rad", (0.0, 1e9), "proportional gain"),
+    Param("pid.ki", float, 1.0e6, "Pa/(rad·s)", (0.0, 1e10), "integral gain"),
+    Param("pid.kd", float, 0.0, "Pa·s/rad", (0.0, 1e8), "derivative gain (on the filtered measurement)"),
+    Param("pid.derivative_filter", float, 0.008, "s", (0.0, 1.0), "time constant of the velocity filter"),
+    Param("pid.integral_limit", float, 150e3, "Pa", (0.0, 1e6), "|integral term| limit (anti-windup)"),
+    Param("pid.output_limit", float, 300e3, "Pa", (0.0, 1e6), "|dp| limit"),
+    Param("pid.integral_band", float, 0.05, "rad", (0.0, 1.0),
+          "integrate only while |error| < this (conditional integration, anti-windup)"),
+    # optional disturbance-torque observer
+    Param("observer.enabled", bool, False, "", None,
+          "estimate a lumped disturbance torque from angle and pressures and compensate it"),
+    Param("observer.bandwidth", float, 20.0, "Hz", (0.1, 500.0), "observer bandwidth"),
+    Param("observer.damping", float, 0.05, "N·m·s/rad", (0.0, 10.0), "viscous damping assumed by the observer"),
+    # inner pressure regulators
+    Param("valve.law", str, "three_state", "", None, "pressure regulator: three_state | pwm",
+          ("three_state", "pwm")),
+    Param("valve.on_threshold", float, 3e3, "Pa", (0.0, 1e5), "three_state: open a valve at this |error|"),
+    Param("valve.off_threshold", float, 0.5e3, "Pa", (0.0, 1e5), "three_state: close it within this |error|"),
+    Param("valve.look_ahead", float, 0.003, "s", (0.0, 0.1),
+          "predict the pressure this far ahead (the valve delay) before deciding to close"),
+    Param("valve.min_pulse", float, 0.003, "s", (0.0, 0.1),
+          "shortest opening and shortest hold between opposite openings (>= the valve switching time)"),
+    Param("valve.rate_filter", float, 0.004, "s", (0.0, 0.1), "time constant of the pressure-rate estimate"),
+    Param("pwm.frequency", float, 50.0, "Hz", (1.0, 500.0), "pwm: carrier frequency"),
+    Param("pwm.full_duty_error", float, 40e3, "Pa", (1.0, 1e6), "pwm: |error| giving 100 % duty"),
+    Param("pwm.deadband", float, 1.5e3, "Pa", (0.0, 1e5), "pwm: no pulse below this |error|"),
+)

@@ -1,0 +1,49 @@
+"""PID on the arm angle with the output in Pa (the antagonistic pressure difference).
+
+Derivative on a filtered measurement (no kick on set-point changes, encoder quantisation
+smoothed); anti-windup by conditional integration (only near the target, and not further into
+a saturated output) plus an integral clamp; ``reset(phi)`` starts bumplessly (zero output).
+"""
+from __future__ import annotations
+
+import math
+
+
+class PID:
+    def __init__(self, kp: float, ki: float, kd: float, derivative_filter: float, integral_limit: float,
+                 output_limit: float, integral_band: float = math.inf):
+        self.kp, self.ki, self.kd = kp, ki, kd
+        self.tau = derivative_filter
+        self.i_lim, self.u_lim, self.band = integral_limit, output_limit, integral_band
+        self.reset(0.0, None)
+
+    def reset(self, phi: float, t: float | None, integral: float = 0.0):
+        self.integral = integral
+        self.phi_f = phi
+        self.vel = 0.0
+        self.t = t
+        self.saturated = 0  # +1 / -1 when the last output hit a limit (in that direction)
+
+    def update(self, t: float, ref: float, phi: float, extra: float = 0.0) -> float:
+        """Output dp [Pa]; ``extra`` (e.g. the observer's compensation) is added before the
+        output limit so the anti-windup sees the total."""
+        dt = 0.0 if self.t is None else max(t - self.t, 0.0)
+        self.t = t
+        if dt > 0.0:
+            a = dt / (self.tau + dt)
+            phi_f_new = self.phi_f + a * (phi - self.phi_f)
+            self.vel = (phi_f_new - self.phi_f) / dt
+            self.phi_f = phi_f_new
+        else:
+            self.phi_f = phi
+        e = ref - phi
+        if dt > 0.0 and abs(e) < self.band and not (self.saturated * e > 0):
+            self.integral = min(max(self.integral + self.ki * e * dt, -self.i_lim), self.i_lim)
+        u = self.kp * e + self.integral - self.kd * self.vel + extra
+        self.saturated = 1 if u > self.u_lim else (-1 if u < -self.u_lim else 0)
+        return min(max(u, -self.u_lim), self.u_lim)
+
+    def hold_saturation(self, direction: int):
+        """Tell the PID that the pressures (not dp itself) saturated in ``direction``."""
+        if direction:
+            self.saturated = direction

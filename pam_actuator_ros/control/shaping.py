@@ -1,0 +1,71 @@
+"""Set-point shaping inside the controller: a jump of the target is replaced by a minimum-jerk
+transition (an unshaped 30° step overshoots ~29 %, control-notes.md), while a streamed trajectory
+(small increments) passes through without lag.
+
+The shaped reference is target + offset(t): on a jump the offset starts at (current reference −
+new target) and decays to 0 along the minimum-jerk profile. Angle and feed-forward pressures are
+shaped together, so the pressures follow the angle; a pressure-only change (stiffness or method
+switch) is blended the same way, which keeps the torque exactly (both ends lie on the same
+affine torque line), so the arm does not move.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def min_jerk(s):
+    """Minimum-jerk profile 10s³ − 15s⁴ + 6s⁵ for s in [0, 1] (clipped outside)."""
+    s = np.clip(s, 0.0, 1.0)
+    return s ** 3 * (10.0 + s * (-15.0 + 6.0 * s))
+
+
+class SetPointShaper:
+    """Shapes the vector (angle, p1, p2). ``reset(x)`` starts at x with no pending transition."""
+
+    def __init__(self, angle_time: float, jump_angle: float, pressure_time: float, jump_pressure: float):
+        self.angle_time = angle_time
+        self.jump_angle = jump_angle
+        self.pressure_time = pressure_time
+        self.jump_pressure = jump_pressure
+        self.target = None
+        self.offset0 = np.zeros(3)
+        self.t0 = 0.0
+        self.duration = 0.0
+
+    def reset(self, x):
+        self.target = np.asarray(x, float).copy()
+        self.offset0 = np.zeros(3)
+        self.duration = 0.0
+
+    def _offset(self, t):
+        if self.duration <= 0.0:
+            return np.zeros(3)
+        return self.offset0 * (1.0 - min_jerk((t - self.t0) / self.duration))
+
+    def set_target(self, t: float, x):
+        x = np.asarray(x, float)
+        if self.target is None:
+            self.reset(x)
+            return
+        ref = self.target + self._offset(t)
+        d = x - self.target
+        if abs(d[0]) > self.jump_angle and self.angle_time > 0:
+            duration = self.angle_time
+        elif max(abs(d[1]), abs(d[2])) > self.jump_pressure and self.pressure_time > 0:
+            duration = self.pressure_time
+        else:
+            duration = None  # streamed increment: keep the running transition, if any
+        if duration is not None:
+            remaining = self.duration - (t - self.t0) if self.duration > 0 else 0.0
+            self.offset0 = ref - x
+            self.t0 = t
+            self.duration = max(duration, remaining)
+        self.target = x
+
+    def sample(self, t: float) -> np.ndarray:
+        """The shaped (angle, p1, p2) at time t."""
+        return self.target + self._offset(t)
+
+    @property
+    def busy_until(self) -> float:
+        return self.t0 + self.duration
