@@ -1,0 +1,142 @@
+"""Emulated devices against the master helpers, across the python-can-remote bridge (no ROS)."""
+import time
+
+import pytest
+
+from pam_actuator_ros.bus.bridge import free_port, start_bridge, stop_bridge
+from pam_actuator_ros.bus.codec import EncoderScale
+from pam_actuator_ros.bus.emulated import EmulatedRig
+from pam_actuator_ros.bus.interfaces import open_bus
+from pam_actuator_ros.bus.master import Connector, NmtMaster, SensorReceiver
+
+
+def wait_for(pred, timeout=3.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.002)
+    return pred()
+
+
+@pytest.fixture(scope="module")
+def bridge():
+    proc, url = start_bridge()
+    yield url
+    stop_bridge(proc)
+
+
+@pytest.fixture
+def rig(bridge):
+    r = EmulatedRig(bridge)
+    yield r
+    r.close()
+
+
+@pytest.fixture
+def master(bridge):
+    m = NmtMaster(open_bus("remote", bridge))
+    yield m
+    m.close()
+
+
+def test_master_starts_devices_and_drives_outputs(rig, master):
+    assert rig.states == {"io": "PRE-OPERATIONAL", "encoder": "PRE-OPERATIONAL"}
+    master.start_heartbeat()
+    assert wait_for(lambda: master.heard_state["io"] is not None and master.heard_state["encoder"] is not None)
+    master.ensure_operational(time.monotonic(), 0.0)
+    assert wait_for(lambda: rig.states == {"io": "OPERATIONAL", "encoder": "OPERATIONAL"})
+    assert wait_for(lambda: master.state("io") == "OPERATIONAL")
+    master.write_outputs(0x09)
+    assert wait_for(lambda: rig.outputs == 0x09)
+    assert master.nodes["io"].sdo[0x6200][1].raw == 0x09  # driven outputs readable by SDO
+
+
+def test_heartbeat_loss_closes_outputs_and_drops_to_preop(rig, master):
+    master.start_heartbeat()
+    assert wait_for(lambda: master.heard_state["io"] is not None)
+    master.ensure_operational(time.monotonic(), 0.0)
+    assert wait_for(lambda: rig.states["io"] == "OPERATIONAL")
+    master.write_outputs(0x05)
+    assert wait_for(lambda: rig.outputs == 0x05)
+    seen = []
+    rig.add_output_callback(seen.append)
+    master.stop_heartbeat()
+    stopped = time.monotonic()
+    assert wait_for(lambda: rig.outputs == 0, timeout=2.0)
+    print(f"outputs 0 after {1000 * (time.monotonic() - stopped):.1f} ms (consumer {rig.consumer_timeout_s * 1000:.0f} ms)")
+    assert seen[-1] == 0 and rig.heartbeat_lost_count == 1
+    assert rig.states["io"] == "PRE-OPERATIONAL"
+    master.write_outputs(0x05)  # ignored until the master starts it again
+    time.sleep(0.05)
+    assert rig.outputs == 0
+    master.start_heartbeat()
+    assert wait_for(lambda: master.heard_state["io"] == 0x7F)
+    master.ensure_operational(time.monotonic(), 0.0)
+    assert wait_for(lambda: rig.states["io"] == "OPERATIONAL")
+    master.write_outputs(0x05)
+    assert wait_for(lambda: rig.outputs == 0x05)
+
+
+def test_sdo_configures_consumer_time_and_pdo_period(rig, master):
+    io = master.nodes["io"]
+    io.sdo[0x1016][1].raw = (0x01 << 16) | 40
+    assert rig.consumer_timeout_s == pytest.approx(0.040)
+    io.sdo[0x1801][5].raw = 5
+    assert rig.io.tpdo[2].event_timer == 5
+    assert io.sdo[0x6206][1].raw == 0xFF and io.sdo[0x6207][1].raw == 0
+
+
+def test_sensors_reach_the_receiver_and_bad_frames_are_counted(rig, master, bridge):
+    got = {"p": None, "c": None}
+    rx = SensorReceiver(open_bus("remote", bridge), lambda p1, p2, t: got.__setitem__("p", (p1, p2)),
+                        lambda c, t: got.__setitem__("c", c))
+    try:
+        rig.set_pressures(101325.0 + 3.0e5, 101325.0 + 1.5e5)
+        rig.set_angle(0.25)
+        master.start_heartbeat()
+        assert wait_for(lambda: master.heard_state["io"] is not None)
+        master.ensure_operational(time.monotonic(), 0.0)
+        assert wait_for(lambda: got["p"] is not None and got["c"] is not None)
+        assert got["p"][0] == pytest.approx(101325.0 + 3.0e5, abs=31) and got["p"][1] == pytest.approx(101325.0 + 1.5e5, abs=31)
+        assert EncoderScale().counts_to_angle(got["c"]) == pytest.approx(0.25, abs=2e-3)
+        before = dict(rx.counters)
+        rig.send_malformed("pressure", 3)
+        rig.send_malformed("encoder", 2)
+        assert wait_for(lambda: rx.counters["bad_length"] >= before["bad_length"] + 2)
+        rig.set_raw_pressures(-5000, 100)
+        assert wait_for(lambda: rx.counters["out_of_range"] > before["out_of_range"])
+        assert got["p"][0] > 101325.0  # the bad values never reached the callback
+    finally:
+        rx.close()
+
+
+def test_emulated_module_counts_wrong_length_rpdo(rig, master):
+    master.start_heartbeat()
+    assert wait_for(lambda: master.heard_state["io"] is not None)
+    master.ensure_operational(time.monotonic(), 0.0)
+    assert wait_for(lambda: rig.states["io"] == "OPERATIONAL")
+    master.write_outputs(0x01)
+    assert wait_for(lambda: rig.outputs == 0x01)
+    master.network.send_message(0x210, b"\x04\x00")
+    assert wait_for(lambda: rig.counters["rpdo_bad_length"] == 1)
+    assert rig.outputs == 0x01
+
+
+def test_connector_reports_once_then_recovers():
+    port = free_port()
+    errors, infos = [], []
+    c = Connector("remote", f"ws://127.0.0.1:{port}/", None, errors.append, infos.append, 0.01, 0.05)
+    t = 0.0
+    for _ in range(6):
+        assert c.poll(t) is None
+        t += 0.1
+    assert len(errors) == 1 and "remote" in errors[0] and "python-can-remote server" in errors[0]
+    assert c.failures == 6
+    proc, url = start_bridge(port)
+    try:
+        bus = c.poll(t + 1.0)
+        assert bus is not None and infos
+        bus.shutdown()
+    finally:
+        stop_bridge(proc)
