@@ -45,8 +45,8 @@ from __future__ import annotations
 import math
 import random
 from collections import deque
-from dataclasses import dataclass, field
-from typing import Callable, Optional
+from dataclasses import dataclass
+from typing import Callable, NamedTuple, Optional
 
 import numpy as np
 
@@ -58,8 +58,7 @@ RHO0 = 1.185  # kg/m³, ANR reference density (ISO 8778) used by ISO 6358 conduc
 T0 = 293.15  # K
 
 
-@dataclass(frozen=True)
-class PlantState:
+class PlantState(NamedTuple):
     """Ground truth. Pressures gauge [Pa]; ``valves`` = bits actually open (delay, faults)."""
     t: float
     phi: float
@@ -72,8 +71,7 @@ class PlantState:
     m2: float
 
 
-@dataclass(frozen=True)
-class Measurement:
+class Measurement(NamedTuple):
     """What the transducers and the encoder report at ``t``.
 
     ``p1_abs``/``p2_abs`` [Pa absolute] are the ADC readings converted back (noise + quantisation);
@@ -156,6 +154,8 @@ class Plant:
         self._steps = 0  # physics steps done; t = steps·h (no drift)
         self._t_req = 0.0  # time requested by advance()
         self._last_enc = None
+        self._k = self._constants()
+        self._sensor_setup()
         self.reset()
 
     # --- geometry ------------------------------------------------------------------------
@@ -220,9 +220,8 @@ class Plant:
     @property
     def state(self) -> PlantState:
         p1, p2 = self.pa1 - self.atm, self.pa2 - self.atm
-        return PlantState(t=self.t, phi=self.phi, omega=self.omega, p1=p1, p2=p2,
-                          torque=self.muscle_torque(self.phi, p1, p2), valves=self.effective_valves(),
-                          m1=self.m1, m2=self.m2)
+        return PlantState(self._steps * self.h, self.phi, self.omega, p1, p2,
+                          self.muscle_torque(self.phi, p1, p2), self.effective_valves(), self.m1, self.m2)
 
     # --- inputs ----------------------------------------------------------------------------
     def set_valves(self, bits: int):
@@ -247,41 +246,35 @@ class Plant:
         if n > 0:
             self._run(n)
 
-    def _run(self, n: int):
-        # locals for speed: this is the hot loop
-        h = self.h
+    def _constants(self):
+        """Everything the hot loop needs that only the parameters determine (computed once)."""
         prm = self.params
         pn, vp, mech = prm.pneumatics, prm.valves, prm.mechanics
-        rig, ld = self.actuator.rig, self.actuator.load
+        rig = self.actuator.rig
+        tfac = RHO0 * math.sqrt(T0 / pn.supply_temperature_k)
+        return (self.h, self._coef, rig.pulley_radius_m, rig.pulley_radius_m / rig.rest_length_m * 100.0,
+                rig.setup_contraction * 100.0, self.phi_limit, self.atm, pn.supply_pressure_pa,
+                pn.polytropic_index, pn.polytropic_index * R_AIR * pn.supply_temperature_k,
+                vp.critical_pressure_ratio, tfac, vp.inlet_conductance_m3_s_pa * tfac,
+                vp.outlet_conductance_m3_s_pa * tfac, self.rest_volume_m3 / (self._beta2 - 1.0), self._beta2,
+                pn.dead_volume_m3, mech.viscous_friction_nms_rad, mech.coulomb_friction_nm,
+                mech.stiction_velocity_rad_s, prm.pneumatic_substeps)
+
+    def _run(self, n: int):
+        # locals for speed: this is the hot loop
+        (h, coef, r, r_l0_pct, ksu_pct, lim, atm, psup_g, n_poly, k_dp, b, tfac, c_in, c_out, v0, beta2,
+         vdead, bv, tc, vs, nsub) = self._k
+        a1, a2, a3, a4, a5, a6, fmax = coef
+        exp, sqrt, sin = math.exp, math.sqrt, math.sin
         f = self.faults
-        a1, a2, a3, a4, a5, a6, fmax = self._coef
-        exp, sqrt = math.exp, math.sqrt
-        r = rig.pulley_radius_m
-        r_l0_pct = r / rig.rest_length_m * 100.0
-        ksu_pct = rig.setup_contraction * 100.0
-        lim = self.phi_limit
-        atm = self.atm
-        psup = atm + (0.0 if f.supply_loss else pn.supply_pressure_pa)
-        n_poly = pn.polytropic_index
-        rt = R_AIR * pn.supply_temperature_k
-        k_dp = n_poly * rt  # dp = k_dp·dm/V
-        b = vp.critical_pressure_ratio
-        tfac = RHO0 * sqrt(T0 / pn.supply_temperature_k)
-        c_in = vp.inlet_conductance_m3_s_pa * tfac
-        c_out = vp.outlet_conductance_m3_s_pa * tfac
+        ld = self.actuator.load
+        psup = atm if f.supply_loss else atm + psup_g
         c_l1 = f.leak_1_m3_s_pa * tfac
         c_l2 = f.leak_2_m3_s_pa * tfac
         one_b = 1.0 - b
-        v0 = self.rest_volume_m3 / (self._beta2 - 1.0)
-        beta2 = self._beta2
-        vdead = pn.dead_volume_m3
         m_grav = (self.payload_kg * ld.arm_length_m + ld.arm_mass_kg * ld.arm_com_m) * ld.gravity_m_s2
-        inv_j = 1.0 / self.inertia
-        bv = mech.viscous_friction_nms_rad
-        tc = mech.coulomb_friction_nm
-        vs = mech.stiction_velocity_rad_s
+        inv_j = 1.0 / (ld.arm_inertia_kgm2 + self.payload_kg * ld.arm_length_m ** 2)
         tau_ext = self.external_torque_nm
-        nsub = prm.pneumatic_substeps
         hs = h / nsub
         queue = self._queue
         stuck_open, stuck_closed = f.valve_stuck_open, f.valve_stuck_closed
@@ -289,10 +282,13 @@ class Plant:
         phi, omega, pa1, pa2, m1, m2 = self.phi, self.omega, self.pa1, self.pa2, self.m1, self.m2
         eff_cmd = self._eff_cmd
         steps = self._steps
-        u1 = 1.0 - (ksu_pct + r_l0_pct * phi) * 0.01
-        u2 = 1.0 - (ksu_pct - r_l0_pct * phi) * 0.01
+        e_su = exp(a3 * ksu_pct)
+        d = r_l0_pct * phi
+        k1, k2 = ksu_pct + d, ksu_pct - d
+        u1, u2 = 1.0 - k1 * 0.01, 1.0 - k2 * 0.01
         vol1 = v0 * (beta2 - u1 * u1) * u1 + vdead
         vol2 = v0 * (beta2 - u2 * u2) * u2 + vdead
+        leak1, leak2 = c_l1 > 0.0, c_l2 > 0.0
 
         def flow(c, p_port, p):
             """Signed mass flow into the muscle from a port at p_port (ISO 6358)."""
@@ -311,88 +307,91 @@ class Plant:
             return 0.0
 
         for _ in range(n):
-            t = steps * h
-            while queue and queue[0][0] <= t + 1e-12:
-                eff_cmd = queue.popleft()[1]
+            if queue and queue[0][0] <= steps * h + 1e-12:
+                while queue and queue[0][0] <= steps * h + 1e-12:
+                    eff_cmd = queue.popleft()[1]
             valves = (eff_cmd | stuck_open) & ~stuck_closed
-            # --- mechanics (semi-implicit Euler) ---
-            k1 = ksu_pct + r_l0_pct * phi
-            k2 = ksu_pct - r_l0_pct * phi
+            # --- mechanics (semi-implicit Euler); exp(a3·(κsu ± d)) = e_su·e^(±a3·d) ---
             pk1 = (pa1 - atm) * 1e-3
             pk2 = (pa2 - atm) * 1e-3
-            f1 = (a1 * pk1 + a2) * exp(a3 * k1) + a4 * k1 * pk1 + a5 * pk1 + a6
-            f2 = (a1 * pk2 + a2) * exp(a3 * k2) + a4 * k2 * pk2 + a5 * pk2 + a6
+            ed = exp(a3 * d)
+            f1 = (a1 * pk1 + a2) * e_su * ed + a4 * k1 * pk1 + a5 * pk1 + a6
+            f2 = (a1 * pk2 + a2) * e_su / ed + a4 * k2 * pk2 + a5 * pk2 + a6
             f1 = 0.0 if f1 < 0.0 else (fmax if f1 > fmax else f1)
             f2 = 0.0 if f2 < 0.0 else (fmax if f2 > fmax else f2)
-            tau = r * (f1 - f2) - m_grav * math.sin(phi) + tau_ext
+            tau = r * (f1 - f2) - m_grav * sin(phi) + tau_ext
             if -vs < omega < vs:
                 if -tc <= tau <= tc:
                     omega = 0.0
-                    acc = 0.0
                 else:
-                    acc = (tau - (tc if tau > 0 else -tc) - bv * omega) * inv_j
-                    omega += acc * h
+                    omega += (tau - (tc if tau > 0 else -tc) - bv * omega) * inv_j * h
             else:
                 fr = tc if omega > 0 else -tc
                 w_new = omega + (tau - fr - bv * omega) * inv_j * h
                 # Coulomb friction stops the arm, it never reverses it
                 omega = 0.0 if (w_new > 0) != (omega > 0) and -tc <= tau <= tc else w_new
-            phi += omega * h
-            if phi > lim:
-                phi = lim
-                if omega > 0:
-                    omega = 0.0
-            elif phi < -lim:
-                phi = -lim
-                if omega < 0:
-                    omega = 0.0
-            # --- pneumatics: exact polytropic volume change, then clamped flow sub-steps ---
-            u1 = 1.0 - (ksu_pct + r_l0_pct * phi) * 0.01
-            u2 = 1.0 - (ksu_pct - r_l0_pct * phi) * 0.01
-            nv1 = v0 * (beta2 - u1 * u1) * u1 + vdead
-            nv2 = v0 * (beta2 - u2 * u2) * u2 + vdead
-            if nv1 != vol1:
+            if omega != 0.0:
+                phi += omega * h
+                if phi > lim:
+                    phi = lim
+                    if omega > 0:
+                        omega = 0.0
+                elif phi < -lim:
+                    phi = -lim
+                    if omega < 0:
+                        omega = 0.0
+                # --- pneumatics: exact polytropic volume change ---
+                d = r_l0_pct * phi
+                k1, k2 = ksu_pct + d, ksu_pct - d
+                u1, u2 = 1.0 - k1 * 0.01, 1.0 - k2 * 0.01
+                nv1 = v0 * (beta2 - u1 * u1) * u1 + vdead
+                nv2 = v0 * (beta2 - u2 * u2) * u2 + vdead
                 pa1 *= (vol1 / nv1) ** n_poly
-                vol1 = nv1
-            if nv2 != vol2:
                 pa2 *= (vol2 / nv2) ** n_poly
-                vol2 = nv2
-            if valves & 3 or c_l1 > 0.0:
+                vol1, vol2 = nv1, nv2
+            # --- then the flows, in clamped explicit sub-steps ---
+            if valves & 3 or leak1:
                 for _s in range(nsub):
                     q = 0.0
                     lo = hi = pa1
                     if valves & 1:
                         q += flow(c_in, psup, pa1)
-                        lo = min(lo, psup)
-                        hi = max(hi, psup)
-                    if valves & 2:
-                        q += flow(c_out, atm, pa1)
-                        lo = min(lo, atm)
-                        hi = max(hi, atm)
-                    if c_l1 > 0.0:
-                        q += flow(c_l1, atm, pa1)
-                        lo = min(lo, atm)
-                        hi = max(hi, atm)
+                        if psup < lo:
+                            lo = psup
+                        elif psup > hi:
+                            hi = psup
+                    if valves & 2 or leak1:
+                        if valves & 2:
+                            q += flow(c_out, atm, pa1)
+                        if leak1:
+                            q += flow(c_l1, atm, pa1)
+                        if atm < lo:
+                            lo = atm
+                        elif atm > hi:
+                            hi = atm
                     p_new = pa1 + k_dp * q * hs / vol1
                     p_new = lo if p_new < lo else (hi if p_new > hi else p_new)
                     m1 += (p_new - pa1) * vol1 / k_dp
                     pa1 = p_new
-            if valves & 12 or c_l2 > 0.0:
+            if valves & 12 or leak2:
                 for _s in range(nsub):
                     q = 0.0
                     lo = hi = pa2
                     if valves & 4:
                         q += flow(c_in, psup, pa2)
-                        lo = min(lo, psup)
-                        hi = max(hi, psup)
-                    if valves & 8:
-                        q += flow(c_out, atm, pa2)
-                        lo = min(lo, atm)
-                        hi = max(hi, atm)
-                    if c_l2 > 0.0:
-                        q += flow(c_l2, atm, pa2)
-                        lo = min(lo, atm)
-                        hi = max(hi, atm)
+                        if psup < lo:
+                            lo = psup
+                        elif psup > hi:
+                            hi = psup
+                    if valves & 8 or leak2:
+                        if valves & 8:
+                            q += flow(c_out, atm, pa2)
+                        if leak2:
+                            q += flow(c_l2, atm, pa2)
+                        if atm < lo:
+                            lo = atm
+                        elif atm > hi:
+                            hi = atm
                     p_new = pa2 + k_dp * q * hs / vol2
                     p_new = lo if p_new < lo else (hi if p_new > hi else p_new)
                     m2 += (p_new - pa2) * vol2 / k_dp
@@ -405,33 +404,39 @@ class Plant:
         # the delayed commands that fell due exactly at the end are applied on the next call
 
     # --- sensors ---------------------------------------------------------------------------
-    def _adc(self, p_abs: float, bias: float, dropout: bool) -> tuple[int, float]:
+    def _sensor_setup(self):
         s = self.params.sensors
-        if dropout:
-            raw = 0
-        else:
-            g = p_abs - self.atm + bias
-            if s.pressure_noise_pa > 0.0:
-                g += self._rng.gauss(0.0, s.pressure_noise_pa)
-            raw = int(round(g / s.pressure_full_scale_pa * s.pressure_adc_counts))
-            raw = max(0, min(s.pressure_adc_counts, raw))
-        return raw, raw * s.pressure_full_scale_pa / s.pressure_adc_counts + self.atm
+        self._s = (s.pressure_noise_pa, s.pressure_adc_counts / s.pressure_full_scale_pa,
+                   s.pressure_full_scale_pa / s.pressure_adc_counts, s.pressure_adc_counts,
+                   s.encoder_counts_per_rev / (2.0 * math.pi), 2.0 * math.pi / s.encoder_counts_per_rev,
+                   s.encoder_zero_offset_counts)
 
     def measure(self) -> Measurement:
         """Sensor readings now (draws noise: each call advances the seeded generator)."""
-        f, s = self.faults, self.params.sensors
-        r1, p1 = self._adc(self.pa1, f.pressure_bias_1_pa, f.pressure_dropout_1)
-        r2, p2 = self._adc(self.pa2, f.pressure_bias_2_pa, f.pressure_dropout_2)
-        cpr = s.encoder_counts_per_rev
+        f = self.faults
+        sigma, to_raw, from_raw, raw_max, to_counts, from_counts, offset = self._s
+        atm, gauss = self.atm, self._rng.gauss
+        raws = []
+        for p_abs, bias, dropout in ((self.pa1, f.pressure_bias_1_pa, f.pressure_dropout_1),
+                                     (self.pa2, f.pressure_bias_2_pa, f.pressure_dropout_2)):
+            if dropout:
+                raws.append(0)
+                continue
+            g = p_abs - atm + bias
+            if sigma > 0.0:
+                g += gauss(0.0, sigma)
+            raw = round(g * to_raw)
+            raws.append(0 if raw < 0 else (raw_max if raw > raw_max else raw))
+        r1, r2 = raws
         if f.encoder_loss and self._last_enc is not None:
             counts, angle = self._last_enc
         else:
-            c = int(round(self.phi * cpr / (2.0 * math.pi)))
-            counts = (c + s.encoder_zero_offset_counts) & 0xFFFFFFFF
-            angle = c * 2.0 * math.pi / cpr
+            c = round(self.phi * to_counts)
+            counts = (c + offset) & 0xFFFFFFFF
+            angle = c * from_counts
             self._last_enc = (counts, angle)
-        return Measurement(t=self.t, p1_abs=p1, p2_abs=p2, p1_raw=r1, p2_raw=r2, encoder_counts=counts,
-                           angle=angle, encoder_ok=not f.encoder_loss)
+        return Measurement(self.t, r1 * from_raw + atm, r2 * from_raw + atm, r1, r2, counts, angle,
+                           not f.encoder_loss)
 
 
 def simulate(plant: Plant, duration_s: float,
@@ -446,20 +451,22 @@ def simulate(plant: Plant, duration_s: float,
     """
     period = 1.0 / control_rate_hz
     n = int(round(duration_s * control_rate_hz))
-    keys = ("t", "phi", "omega", "p1", "p2", "torque", "valves", "command", "meas_angle",
-            "meas_p1_abs", "meas_p2_abs")
-    out = {k: np.empty(n) for k in keys}
-    for i in range(n):
+    rows = []
+    append = rows.append
+    atm = plant.atm
+    for _ in range(n):
         m = plant.measure()
         if controller is not None:
-            bits = controller(plant.t, m)
+            bits = controller(m.t, m)
             if bits is not None:
                 plant.set_valves(bits)
-        s = plant.state
-        row = (s.t, s.phi, s.omega, s.p1, s.p2, s.torque, s.valves, plant.command, m.angle, m.p1_abs, m.p2_abs)
-        for k, v in zip(keys, row):
-            out[k][i] = v
+        append((m.t, plant.phi, plant.omega, plant.pa1 - atm, plant.pa2 - atm, plant.effective_valves(),
+                plant.command, m.angle, m.p1_abs, m.p2_abs))
         plant.advance(period)
+    keys = ("t", "phi", "omega", "p1", "p2", "valves", "command", "meas_angle", "meas_p1_abs", "meas_p2_abs")
+    arr = np.array(rows, dtype=float).reshape(n, len(keys))
+    out = {k: arr[:, i].copy() for i, k in enumerate(keys)}
+    out["torque"] = np.asarray(plant.actuator.torque(out["p1"], out["p2"], out["phi"]), dtype=float)
     out["valves"] = out["valves"].astype(np.int64)
     out["command"] = out["command"].astype(np.int64)
     return out
