@@ -54,8 +54,12 @@ class Muscle:
         return np.clip(self.force_unclamped(p, kappa), 0.0, self.max_force)
 
     def _active(self, p, kappa):
+        """Where the force is not clamped. A muscle exactly at a limit (e.g. at its slack
+        pressure, where the inverse map puts it) counts as active: derivatives there are the
+        taut branch's, the limit from inside the feasible set, not a rounding-dependent 0."""
         f = self.force_unclamped(p, kappa)
-        return (f > 0.0) & (f < self.max_force)
+        tol = 1e-9 * self.max_force
+        return (f > -tol) & (f < self.max_force + tol)
 
     def dforce_dp(self, p, kappa):
         """∂F/∂p [N/Pa] of the clamped force (0 where F is clamped)."""
