@@ -20,9 +20,9 @@ def _pressure_chaser(atm: float, p_mean: float = 350e3, p_amp: float = 200e3, ba
 
     def law(t, m):
         bits = 0
+        swing = p_amp * math.sin(math.pi * t)  # 0.5 Hz
         for i, (p_meas, sign) in enumerate(((m.p1_abs, 1.0), (m.p2_abs, -1.0))):
-            target = atm + p_mean + sign * p_amp * math.sin(2 * math.pi * 0.5 * t)
-            err = target - p_meas
+            err = atm + p_mean + sign * swing - p_meas
             prev = (state["bits"] >> (2 * i)) & 3
             if err > band or (prev == 1 and err > 0.5e3):
                 bits |= 1 << (2 * i)  # fill

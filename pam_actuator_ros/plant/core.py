@@ -416,18 +416,16 @@ class Plant:
         f = self.faults
         sigma, to_raw, from_raw, raw_max, to_counts, from_counts, offset = self._s
         atm, gauss = self.atm, self._rng.gauss
-        raws = []
-        for p_abs, bias, dropout in ((self.pa1, f.pressure_bias_1_pa, f.pressure_dropout_1),
-                                     (self.pa2, f.pressure_bias_2_pa, f.pressure_dropout_2)):
-            if dropout:
-                raws.append(0)
-                continue
-            g = p_abs - atm + bias
-            if sigma > 0.0:
-                g += gauss(0.0, sigma)
-            raw = round(g * to_raw)
-            raws.append(0 if raw < 0 else (raw_max if raw > raw_max else raw))
-        r1, r2 = raws
+        if f.pressure_dropout_1:
+            r1 = 0
+        else:
+            r1 = round((self.pa1 - atm + f.pressure_bias_1_pa + (gauss(0.0, sigma) if sigma > 0.0 else 0.0)) * to_raw)
+            r1 = 0 if r1 < 0 else (raw_max if r1 > raw_max else r1)
+        if f.pressure_dropout_2:
+            r2 = 0
+        else:
+            r2 = round((self.pa2 - atm + f.pressure_bias_2_pa + (gauss(0.0, sigma) if sigma > 0.0 else 0.0)) * to_raw)
+            r2 = 0 if r2 < 0 else (raw_max if r2 > raw_max else r2)
         if f.encoder_loss and self._last_enc is not None:
             counts, angle = self._last_enc
         else:
