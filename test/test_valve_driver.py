@@ -1,0 +1,202 @@
+"""valve_driver as a separate process, the emulated I/O module in this one, the python-can-remote
+bridge in a third: command round trip, safety patterns, timeouts, signals, kill -9, bus absent."""
+import os
+import signal
+import subprocess
+import threading
+import time
+
+import pytest
+
+from pam_actuator_ros.bus.bridge import free_port, start_bridge, stop_bridge
+from pam_actuator_ros.bus.emulated import EmulatedRig
+from test_bus_emulated import wait_for
+
+
+class RosProbe:
+    """An rclpy node in the test process, spun in a thread with a timed spin_once."""
+
+    def __init__(self, ns="/pam"):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from std_msgs.msg import UInt8
+        self.ctx = Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node("probe", namespace=ns, context=self.ctx)
+        self.exe = SingleThreadedExecutor(context=self.ctx)
+        self.exe.add_node(self.node)
+        self.msgs = {}
+        self.diag = {}
+        self.cmd = self.node.create_publisher(UInt8, "valves/command", 10)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+        self.command = None  # when set, published at 100 Hz by the spin thread
+        self.node.create_timer(0.01, self._send)
+
+    def subscribe(self, msg_type, topic):
+        self.msgs[topic] = []
+        self.node.create_subscription(msg_type, topic, self.msgs[topic].append, 50)
+        return self.msgs[topic]
+
+    def _send(self):
+        from std_msgs.msg import UInt8
+        if self.command is not None:
+            self.cmd.publish(UInt8(data=self.command))
+
+    def _on_diag(self, arr):
+        for st in arr.status:
+            level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
+            self.diag[st.name] = (level, st.message, {kv.key: kv.value for kv in st.values})
+
+    def _spin(self):
+        while not self._stop.is_set():
+            self.exe.spin_once(timeout_sec=0.02)
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(2)
+        self.node.destroy_node()
+        self.ctx.try_shutdown()
+
+
+def start_node(bin_dir, name, url, log_path, *params):
+    args = [str(bin_dir / name), "--ros-args", "-p", "can.interface:=remote", "-p", f"can.channel:={url}"]
+    for p in params:
+        args += ["-p", p]
+    return subprocess.Popen(args, stdout=open(log_path, "w"), stderr=subprocess.STDOUT, env=os.environ.copy())
+
+
+def stop_node(proc):
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.fixture
+def bridge():
+    proc, url = start_bridge()
+    yield url
+    stop_bridge(proc)
+
+
+@pytest.fixture
+def rig(bridge):
+    r = EmulatedRig(bridge)
+    yield r
+    r.close()
+
+
+@pytest.fixture
+def probe():
+    p = RosProbe()
+    yield p
+    p.close()
+
+
+@pytest.fixture
+def driver(bin_dir, bridge, tmp_path):
+    proc = start_node(bin_dir, "valve_driver", bridge, tmp_path / "vd.log")
+    yield proc
+    stop_node(proc)
+
+
+DIAG = "/pam/valve_driver"
+
+
+def test_round_trip_safety_and_command_timeout(rig, probe, driver):
+    from std_msgs.msg import UInt8
+    states = probe.subscribe(UInt8, "valves/state")
+    assert wait_for(lambda: rig.states == {"io": "OPERATIONAL", "encoder": "OPERATIONAL"}, 15)
+    probe.command = 0x05
+    assert wait_for(lambda: rig.outputs == 0x05, 10)
+    assert wait_for(lambda: any(m.data == 0x05 for m in states))
+    probe.command = 0x07  # muscle 1 inlet+outlet: that muscle closed, muscle 2 inlet stays
+    assert wait_for(lambda: rig.outputs == 0x04)
+    assert wait_for(lambda: int(probe.diag.get(DIAG, (0, "", {}))[2].get("rejected.unsafe_command", 0)) > 0, 3)
+    probe.command = 0x0F
+    assert wait_for(lambda: rig.outputs == 0x00)
+    probe.command = 0x09
+    assert wait_for(lambda: rig.outputs == 0x09)
+    probe.command = None  # commands stop -> command timeout closes all valves
+    stopped = time.monotonic()
+    assert wait_for(lambda: rig.outputs == 0, 3)
+    print(f"command timeout closed the valves after {1000 * (time.monotonic() - stopped):.0f} ms")
+    assert rig.heartbeat_lost_count == 0  # it was the driver, not the module's heartbeat consumer
+    assert all(not (m.data & 0x01 and m.data & 0x02) and not (m.data & 0x04 and m.data & 0x08) for m in states)
+
+
+def test_sigterm_writes_all_closed(rig, probe, driver):
+    assert wait_for(lambda: rig.states["io"] == "OPERATIONAL", 15)
+    probe.command = 0x06
+    assert wait_for(lambda: rig.outputs == 0x06, 10)
+    zero = {}
+    rig.add_output_callback(lambda b: zero.setdefault("lost_count", rig.heartbeat_lost_count) if b == 0 else None)
+    driver.send_signal(signal.SIGTERM)
+    assert driver.wait(10) == 0
+    assert wait_for(lambda: rig.outputs == 0)
+    assert zero["lost_count"] == 0  # closed by the driver's own write, before the heartbeat consumer fired
+
+
+def test_kill_9_module_closes_valves_via_heartbeat_consumer(rig, probe, driver):
+    assert wait_for(lambda: rig.states["io"] == "OPERATIONAL", 15)
+    probe.command = 0x05
+    assert wait_for(lambda: rig.outputs == 0x05, 10)
+    time.sleep(0.2)
+    killed = time.monotonic()
+    driver.kill()
+    driver.wait()
+    assert wait_for(lambda: rig.outputs == 0, 3)
+    elapsed = time.monotonic() - killed
+    print(f"kill -9 -> outputs 0 after {1000 * elapsed:.1f} ms (consumer time {1000 * rig.consumer_timeout_s:.0f} ms)")
+    assert rig.heartbeat_lost_count == 1
+    # the bound is configuration: consumer time + the module's 2 ms check tick, well inside 150 ms
+    assert rig.consumer_timeout_s + 0.002 < 0.150
+
+
+def test_silent_device_closes_valves_and_reports_error(rig, probe, driver):
+    assert wait_for(lambda: rig.states["io"] == "OPERATIONAL", 15)
+    probe.command = 0x01
+    assert wait_for(lambda: rig.outputs == 0x01, 10)
+    rig.silence_heartbeat(True, node="encoder")
+    assert wait_for(lambda: rig.outputs == 0, 3)
+    assert wait_for(lambda: probe.diag.get(DIAG, (0, "", {}))[0] == 2 and "no heartbeat" in probe.diag[DIAG][1], 3)
+    rig.silence_heartbeat(False, node="encoder")
+    assert wait_for(lambda: rig.outputs == 0x01, 3)
+
+
+def test_bus_unavailable_at_start_then_recovery(bin_dir, probe, tmp_path):
+    port = free_port()
+    url = f"ws://127.0.0.1:{port}/"
+    log = tmp_path / "vd.log"
+    proc = start_node(bin_dir, "valve_driver", url, log, "can.retry_initial:=0.1", "can.retry_max:=0.4")
+    try:
+        assert wait_for(lambda: "cannot open CAN bus" in log.read_text(), 15)
+        time.sleep(1.5)  # several retries happen meanwhile
+        assert proc.poll() is None  # no crash
+        text = log.read_text()
+        assert text.count("cannot open CAN bus") == 1, text  # one line, no spam
+        assert "interface=remote" in text and "python-can-remote server" in text
+        assert wait_for(lambda: probe.diag.get(DIAG, (0, "", {}))[0] == 2, 3)
+        bproc, url2 = start_bridge(port)
+        try:
+            rig = EmulatedRig(url2)
+            try:
+                probe.command = 0x08
+                assert wait_for(lambda: rig.outputs == 0x08, 10)
+                assert "open after" in log.read_text()
+            finally:
+                probe.command = None
+                rig.close()
+        finally:
+            stop_node(proc)
+            stop_bridge(bproc)
+    finally:
+        stop_node(proc)
