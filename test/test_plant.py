@@ -235,7 +235,8 @@ def test_sensor_noise_quantisation_and_encoder(actuator, params):
     assert m.encoder_counts == round(0.3 * s.encoder_counts_per_rev / (2 * math.pi)) + s.encoder_zero_offset_counts
     assert abs(m.angle - 0.3) <= math.pi / s.encoder_counts_per_rev
     plant.reset(phi=-0.3)
-    assert plant.measure().encoder_counts > 2 ** 31  # UINT32 wraps below zero
+    c = plant.measure().encoder_counts  # single-turn: wraps below zero to just under counts_per_rev
+    assert c == s.encoder_counts_per_rev - round(0.3 * s.encoder_counts_per_rev / (2 * math.pi))
 
 
 def test_faults(actuator, params):

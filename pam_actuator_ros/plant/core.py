@@ -76,8 +76,9 @@ class Measurement(NamedTuple):
 
     ``p1_abs``/``p2_abs`` [Pa absolute] are the ADC readings converted back (noise + quantisation);
     ``p1_raw``/``p2_raw`` the ADC counts. A dropped-out transducer reads raw 0 (0 V: atmospheric),
-    indistinguishable from a vented muscle except by plausibility. ``encoder_counts`` is UINT32
-    (zero offset, wraps); ``angle`` [rad] the quantised angle; on encoder loss both freeze at the
+    indistinguishable from a vented muscle except by plausibility. ``encoder_counts`` is the
+    single-turn absolute position 0 … counts_per_rev − 1 (zero offset added, wraps, as
+    bus.codec.EncoderScale); ``angle`` [rad] the quantised angle; on encoder loss both freeze at the
     last value and ``encoder_ok`` is False.
     """
     t: float
@@ -409,12 +410,12 @@ class Plant:
         self._s = (s.pressure_noise_pa, s.pressure_adc_counts / s.pressure_full_scale_pa,
                    s.pressure_full_scale_pa / s.pressure_adc_counts, s.pressure_adc_counts,
                    s.encoder_counts_per_rev / (2.0 * math.pi), 2.0 * math.pi / s.encoder_counts_per_rev,
-                   s.encoder_zero_offset_counts)
+                   s.encoder_zero_offset_counts, s.encoder_counts_per_rev)
 
     def measure(self) -> Measurement:
         """Sensor readings now (draws noise: each call advances the seeded generator)."""
         f = self.faults
-        sigma, to_raw, from_raw, raw_max, to_counts, from_counts, offset = self._s
+        sigma, to_raw, from_raw, raw_max, to_counts, from_counts, offset, cpr = self._s
         atm, gauss = self.atm, self._rng.gauss
         if f.pressure_dropout_1:
             r1 = 0
@@ -430,7 +431,7 @@ class Plant:
             counts, angle = self._last_enc
         else:
             c = round(self.phi * to_counts)
-            counts = (c + offset) & 0xFFFFFFFF
+            counts = (c + offset) % cpr
             angle = c * from_counts
             self._last_enc = (counts, angle)
         return Measurement(self.t, r1 * from_raw + atm, r2 * from_raw + atm, r1, r2, counts, angle,
