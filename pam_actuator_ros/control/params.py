@@ -84,7 +84,7 @@ CONTROLLER_PARAMS = (
     Param("valve.min_pulse", float, 0.003, "s", (0.0, 0.1),
           "shortest opening and shortest hold between opposite openings (>= the valve switching time)"),
     Param("valve.rate_filter", float, 0.004, "s", (0.0, 0.1), "time constant of the pressure-rate estimate"),
-    Param("pwm.frequency", float, 50.0, "Hz", (1.0, 500.0), "pwm: carrier frequency"),
-    Param("pwm.full_duty_error", float, 40e3, "Pa", (1.0, 1e6), "pwm: |error| giving 100 % duty"),
+    Param("pwm.frequency", float, 100.0, "Hz", (1.0, 500.0), "pwm: carrier frequency"),
+    Param("pwm.full_duty_error", float, 20e3, "Pa", (1.0, 1e6), "pwm: |error| giving 100 % duty"),
     Param("pwm.deadband", float, 1.5e3, "Pa", (0.0, 1e5), "pwm: no pulse below this |error|"),
 )

@@ -182,16 +182,16 @@ class PwmRegulator(_Regulator):
         super().__init__(p_max, pressure_limit, min_pulse, rate_filter)
 
     def _law(self, t, sp, p):
-        if self._t_start is None or t - self._t_start >= self.period:
+        if self._t_start is None or t - self._t_start >= self.period - 1e-9:
             self._t_start = t if self._t_start is None else self._t_start + self.period * (
-                (t - self._t_start) // self.period)
+                ((t - self._t_start + 1e-9) // self.period))
             e = sp - p
             duty = 0.0 if abs(e) < self.deadband else min(abs(e) / self.full, 1.0)
             self._width = duty * self.period
             if self._width < self.min_pulse:
                 self._width = 0.0
             self._dir = 1 if e > 0 else -1
-        return self._dir if t - self._t_start < self._width else 0
+        return self._dir if t - self._t_start < self._width - 1e-9 else 0
 
 
 def make_regulator(p: dict, p_max: float):

@@ -1,7 +1,121 @@
-"""stiffness_manager node (placeholder until its issue lands)."""
-from ._placeholder import make_main
+"""stiffness_manager node: target_stiffness + method (+ target angle) → stiffness/command.
 
-main = make_main("stiffness_manager")
+Subscribes target_stiffness (std_msgs/Float64, N·m/rad), target_angle (std_msgs/Float64, rad)
+and joint_command (sensor_msgs/JointState, position = target angle). Publishes
+stiffness/command (std_msgs/Float64MultiArray, internal; layout in control/stiffness.py
+ARRAY_LABELS, also written into layout.dim[0].label) on every change and at publish_rate.
+The feasible stiffness range at the current target is in /diagnostics; a request outside it
+is clamped (the inverse map keeps the torque) and reported with a throttled warning.
+"""
+from __future__ import annotations
+
+import math
+
+from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
+from sensor_msgs.msg import JointState
+
+from ..control.inputs import InputError, finite, joint_position
+from ..control.params import STIFFNESS_PARAMS
+from ..control.stiffness import ARRAY_LABELS, StiffnessManager
+from ._runtime import MODEL_PARAMS, OK, WARN, PamNode, load_actuator, run
+
+COMMAND_LABEL = "stiffness_command:" + ",".join(ARRAY_LABELS)
+
+
+def command_message(cmd) -> Float64MultiArray:
+    msg = Float64MultiArray()
+    data = cmd.to_array()
+    msg.layout.dim = [MultiArrayDimension(label=COMMAND_LABEL, size=len(data), stride=len(data))]
+    msg.data = data
+    return msg
+
+
+class StiffnessManagerNode(PamNode):
+    PARAMS = MODEL_PARAMS + STIFFNESS_PARAMS
+    RUNTIME_PARAMS = frozenset({"method", "payload_kg", "load_torque"})
+
+    def __init__(self):
+        super().__init__("stiffness_manager")
+        self.act = load_actuator(self)
+        self.core = StiffnessManager(self.act, {k: self.p[k] for k in (q.name for q in STIFFNESS_PARAMS)})
+        self.max_angle = self.p["max_angle"] if self.p["max_angle"] >= 0 else self.act.rig.max_angle_rad
+        self.pub = self.create_publisher(Float64MultiArray, "stiffness/command", 10)
+        self.create_subscription(Float64, "target_stiffness", self._on_stiffness, 10)
+        self.create_subscription(Float64, "target_angle", self._on_angle, 10)
+        self.create_subscription(JointState, "joint_command", self._on_joint_command, 10)
+        self.create_timer(1.0 / self.p["publish_rate"], self._publish)
+        self.last = None
+        self._publish()
+
+    def on_param_change(self, name, value):
+        if name == "method":
+            self.core.set_method(value)
+        else:
+            self.core.p[name] = value
+        self._publish()
+
+    def _on_stiffness(self, msg):
+        try:
+            k = finite(msg.data, "target_stiffness", 0.0, self.p["max_stiffness"])
+        except InputError as e:
+            return self.reject(e.key, f"{e}; keeping {self.core.stiffness:.4g} N·m/rad")
+        self.core.stiffness = k
+        self._publish()
+
+    def _set_angle(self, value, key):
+        try:
+            phi = finite(value, key, -self.max_angle, self.max_angle)
+        except InputError as e:
+            return self.reject(e.key, f"{e}; keeping {self.core.angle:.4g} rad")
+        self.core.angle = phi
+        self._publish()
+
+    def _on_angle(self, msg):
+        self._set_angle(msg.data, "target_angle")
+
+    def _on_joint_command(self, msg):
+        try:
+            phi = joint_position(msg.name, msg.position, self.p["joint_name"], "joint_command", self.max_angle)
+        except InputError as e:
+            return self.reject(e.key, f"{e}; keeping {self.core.angle:.4g} rad")
+        self.core.angle = phi
+        self._publish()
+
+    def _publish(self):
+        cmd = self.core.command()
+        if cmd.clamped and not (self.last is not None and self.last.clamped
+                                and self.last.k_requested == cmd.k_requested):
+            self.count("clamped")
+        if cmd.clamped:
+            self.warn_throttled(cmd)
+        self.last = cmd
+        self.pub.publish(command_message(cmd))
+
+    def warn_throttled(self, cmd):
+        import time
+        now = time.monotonic()
+        if now - getattr(self, "_clamp_warned", -1e9) >= 2.0:
+            self._clamp_warned = now
+            self.get_logger().warning(
+                f"stiffness {cmd.k_requested:.4g} N·m/rad ({cmd.method}) not reachable at "
+                f"{math.degrees(self.core.angle):.1f}°: feasible {cmd.k_min:.4g}…{cmd.k_max:.4g}, "
+                f"using {cmd.k_expected:.4g}")
+
+    def diagnostics(self):
+        c = self.last
+        if c is None:
+            return WARN, "no command yet", {}
+        vals = {"method": c.method, "target_angle": self.core.angle, "stiffness_requested": c.k_requested,
+                "stiffness_expected": c.k_expected, "feasible_min": c.k_min, "feasible_max": c.k_max,
+                "clamped": c.clamped}
+        if c.clamped:
+            return WARN, f"stiffness clamped to the feasible range {c.k_min:.3g}…{c.k_max:.3g} N·m/rad", vals
+        return OK, "running", vals
+
+
+def main(args=None):
+    raise SystemExit(run(StiffnessManagerNode, args))
+
 
 if __name__ == "__main__":
     main()

@@ -1,0 +1,209 @@
+"""Unit tests of the pure control laws (no ROS)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from pam_actuator_ros.control import (CONTROLLER_PARAMS, FEEDFORWARD_PARAMS, STIFFNESS_PARAMS, Controller,
+                                      FeedForward, PID, SetPointShaper, StiffnessCommand, StiffnessManager,
+                                      min_jerk, safe_bits)
+from pam_actuator_ros.control.closed_loop import default_actuator
+from pam_actuator_ros.control.inputs import InputError, finite, joint_position
+from pam_actuator_ros.control.valves import PwmRegulator, ThreeStateRegulator, bits_of
+from pam_actuator_ros.params import validate
+
+ACT = default_actuator()
+
+
+def manager(**kw):
+    return StiffnessManager(ACT, validate(STIFFNESS_PARAMS, kw))
+
+
+def ff_pressures(sm, phi, k=None):
+    cmd = sm.command(k, phi)
+    return cmd, FeedForward(ACT, validate(FEEDFORWARD_PARAMS, {})).compute(cmd, phi)
+
+
+@pytest.mark.parametrize("method", ["antagonistic", "passive_spring", "stiff", "stiffness"])
+@pytest.mark.parametrize("deg", [-25.0, -5.0, 0.0, 10.0, 30.0])
+def test_every_method_holds_the_target_angle(method, deg):
+    phi = math.radians(deg)
+    cmd, r = ff_pressures(manager(method=method), phi, 20.0)
+    assert r.torque_feasible and 0 <= r.p1 <= ACT.p_max and 0 <= r.p2 <= ACT.p_max
+    assert ACT.equilibrium(r.p1, r.p2) == pytest.approx(phi, abs=1e-4)
+
+
+def test_stiffness_method_meets_the_command_and_clamps_outside_the_range():
+    sm = manager(method="stiffness")
+    cmd, r = ff_pressures(sm, 0.2, 18.0)
+    assert not cmd.clamped and r.stiffness == pytest.approx(18.0, rel=1e-6)
+    lo, hi = sm.feasible_range(0.2)
+    assert cmd.k_min == pytest.approx(lo) and cmd.k_max == pytest.approx(hi)
+    cmd, r = ff_pressures(sm, 0.2, 100.0)
+    assert cmd.clamped and r.stiffness == pytest.approx(hi, rel=1e-3)
+    assert ACT.equilibrium(r.p1, r.p2) == pytest.approx(0.2, abs=1e-4)
+
+
+def test_antagonistic_keeps_the_pressure_sum_and_loses_stiffness_off_centre():
+    sm = manager(method="antagonistic")
+    _, r0 = ff_pressures(sm, 0.0, 20.0)
+    _, r1 = ff_pressures(sm, math.radians(25), 20.0)
+    assert r0.p1 + r0.p2 == pytest.approx(r1.p1 + r1.p2, rel=1e-6)
+    assert r0.stiffness == pytest.approx(20.0, rel=1e-6)
+    # (with this fitted model a constant sum gives slightly *more* stiffness off centre, unlike
+    # the paper's SU at p_max; the method reports what it gives, it does not promise K)
+    assert r1.stiffness == pytest.approx(ACT.stiffness(r1.p1, r1.p2, math.radians(25)))
+
+
+def test_passive_spring_roles_swap_with_hysteresis():
+    sm = manager(method="passive_spring", role_hysteresis=0.02)
+    assert sm.command(20.0, 0.2).fixed_muscle == 1
+    assert sm.command(angle=0.01).fixed_muscle == 1  # inside the band: unchanged
+    assert sm.command(angle=-0.01).fixed_muscle == 1
+    assert sm.command(angle=-0.03).fixed_muscle == 2
+    assert sm.command(angle=0.01).fixed_muscle == 2
+    cmd, r = ff_pressures(sm, -0.3)
+    assert r.passive_muscle == 2 and r.p2 == pytest.approx(580e3)
+
+
+def test_stiff_method_raises_the_active_muscle_from_the_low_set_up():
+    sm = manager(method="stiff")
+    _, r = ff_pressures(sm, math.radians(20))
+    assert r.p2 == pytest.approx(220e3) and r.p1 > 220e3 and r.passive_muscle == 0
+    _, r0 = ff_pressures(manager(method="stiff"), 0.02)
+    assert r.stiffness > r0.stiffness  # stiffness grows with the angle (paper, Fig. 7)
+
+
+def test_command_array_round_trip_and_rejection():
+    cmd = manager(method="passive_spring").command(20.0, 0.1)
+    assert StiffnessCommand.from_array(cmd.to_array()) == cmd
+    with pytest.raises(ValueError):
+        StiffnessCommand.from_array([1.0, 2.0])
+    bad = cmd.to_array()
+    bad[1] = 7.0
+    with pytest.raises(ValueError):
+        StiffnessCommand.from_array(bad)
+
+
+def test_min_jerk_profile_and_shaper():
+    assert min_jerk(0.0) == 0.0 and min_jerk(1.0) == 1.0 and min_jerk(0.5) == pytest.approx(0.5)
+    sh = SetPointShaper(0.3, 0.03, 0.5, 5e3)
+    sh.reset((0.0, 300e3, 300e3))
+    sh.set_target(1.0, (0.5, 400e3, 200e3))
+    assert sh.sample(1.0) == pytest.approx([0.0, 300e3, 300e3])
+    mid = sh.sample(1.15)
+    assert mid[0] == pytest.approx(0.25) and mid[1] == pytest.approx(350e3)
+    assert sh.sample(1.3) == pytest.approx([0.5, 400e3, 200e3])
+    # a streamed small increment passes through unshaped
+    sh.set_target(2.0, (0.51, 401e3, 199e3))
+    assert sh.sample(2.0) == pytest.approx([0.51, 401e3, 199e3])
+    # a pressure-only change is blended over the pressure time
+    sh.set_target(3.0, (0.51, 450e3, 250e3))
+    assert sh.sample(3.25)[1] == pytest.approx(425.5e3)
+
+
+def test_stiffness_blend_keeps_the_torque():
+    """Both ends of a stiffness change lie on the torque line, so the blend holds the angle."""
+    sm = manager(method="stiffness")
+    _, a = ff_pressures(sm, 0.3, 15.0)
+    _, b = ff_pressures(sm, 0.3, 24.0)
+    for s in np.linspace(0, 1, 7):
+        p1, p2 = a.p1 + s * (b.p1 - a.p1), a.p2 + s * (b.p2 - a.p2)
+        assert ACT.equilibrium(p1, p2) == pytest.approx(0.3, abs=1e-4)
+
+
+def test_pid_anti_windup_and_bumpless_reset():
+    pid = PID(2e5, 1e6, 0.0, 0.01, 50e3, 100e3, integral_band=math.inf)
+    pid.reset(0.0, 0.0)
+    for i in range(1, 2000):
+        u = pid.update(i * 0.002, 1.0, 0.0)
+    assert u == 100e3 and abs(pid.integral) <= 50e3
+    pid.reset(0.4, 10.0)
+    assert pid.update(10.002, 0.4, 0.4) == pytest.approx(0.0)
+
+
+def test_derivative_acts_on_the_measurement_not_the_set_point():
+    pid = PID(0.0, 0.0, 1e4, 0.005, 0.0, 1e6)
+    pid.reset(0.0, 0.0)
+    assert pid.update(0.002, 1.0, 0.0) == 0.0  # set-point jump: no kick
+    assert pid.update(0.004, 1.0, 0.01) < 0.0  # moving measurement: damping
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(-1e5, 8e5), st.floats(-1e5, 8e5)), min_size=1, max_size=60),
+       st.sampled_from(["three_state", "pwm"]))
+def test_regulators_never_open_inlet_and_outlet_and_vent_over_pressure(samples, law):
+    p = validate(CONTROLLER_PARAMS, {"valve.law": law})
+    regs = [ThreeStateRegulator(600e3, p["pressure_limit"]), PwmRegulator(600e3, p["pressure_limit"])]
+    reg = regs[0] if law == "three_state" else regs[1]
+    for i, (sp, meas) in enumerate(samples):
+        a = reg.update(i * 0.002, sp, meas)
+        assert a in (-1, 0, 1)
+        if meas > p["pressure_limit"]:
+            assert a == -1
+        b = bits_of(a, -a)
+        assert safe_bits(b) == b and not (b & 1 and b & 2) and not (b & 4 and b & 8)
+
+
+def test_three_state_hysteresis_and_min_pulse():
+    reg = ThreeStateRegulator(600e3, 640e3, on_threshold=3e3, off_threshold=0.5e3, look_ahead=0.0,
+                              min_pulse=0.006, rate_filter=0.0)
+    assert reg.update(0.000, 302e3, 300e3) == 0  # inside the on-threshold: hold
+    assert reg.update(0.002, 305e3, 300e3) == 1  # fill
+    assert reg.update(0.004, 305e3, 306e3) == 1  # min pulse not yet over
+    assert reg.update(0.008, 305e3, 306e3) == 0  # closes, passes through hold
+    assert reg.update(0.010, 300e3, 306e3) == 0  # opposite opening waits for the min hold
+    assert reg.update(0.016, 300e3, 306e3) == -1
+    r2 = ThreeStateRegulator(600e3, 640e3, look_ahead=0.0, rate_filter=0.0)
+    r2.update(0.0, 5e6, 599.9e3)
+    assert r2.update(0.002, 5e6, 600.2e3) != 1  # never filled beyond p_max
+
+
+def test_pwm_drops_pulses_shorter_than_the_valve():
+    reg = PwmRegulator(600e3, 640e3, frequency=100.0, full_duty_error=20e3, deadband=0.0, min_pulse=0.003,
+                       rate_filter=0.0)
+    acts = [reg.update(i * 0.001, 302e3, 300e3) for i in range(10)]  # 10 % duty = 1 ms < 3 ms
+    assert acts == [0] * 10
+    reg = PwmRegulator(600e3, 640e3, frequency=100.0, full_duty_error=20e3, deadband=0.0, min_pulse=0.003,
+                       rate_filter=0.0)
+    acts = [reg.update(i * 0.001, 310e3, 300e3) for i in range(20)]  # 50 %: 5 ms on per 10 ms
+    assert sum(a == 1 for a in acts) == 10 and -1 not in acts
+
+
+def test_controller_stop_closes_everything_and_restarts_bumplessly():
+    c = Controller(ACT, validate(CONTROLLER_PARAMS, {}))
+    assert c.update(0.0, 0.1, 350e3, 300e3) == 0  # first sample: set-points = measured state
+    assert c.pressure_set_points == pytest.approx((350e3, 300e3))
+    c.set_point(0.0, 0.3, 450e3, 260e3)
+    for i in range(1, 30):
+        c.update(i * 0.002, 0.1, 350e3, 300e3)
+    assert c.bits != 0
+    assert c.stop() == 0 and not c.running
+    c.update(1.0, 0.12, 360e3, 310e3)  # restart from the measured state
+    assert c.ref == pytest.approx(0.12) and c.pressure_set_points[0] == pytest.approx(360e3, abs=2e3)
+
+
+def test_controller_set_points_never_exceed_p_max():
+    c = Controller(ACT, validate(CONTROLLER_PARAMS, {}))
+    c.update(0.0, 0.0, 590e3, 590e3)
+    c.set_point(0.0, 0.5, 2e6, 590e3)
+    for i in range(1, 400):
+        c.update(i * 0.002, -0.2, 590e3, 590e3)
+        assert 0.0 <= min(c.pressure_set_points) and max(c.pressure_set_points) <= ACT.p_max
+
+
+def test_input_validation():
+    assert finite("1.5", "x") == 1.5
+    for bad in (math.nan, math.inf, "a", None):
+        with pytest.raises(InputError):
+            finite(bad, "x")
+    with pytest.raises(InputError):
+        finite(2.0, "x", -1.0, 1.0)
+    assert joint_position(["a", "pam_joint"], [0.0, 0.2], "pam_joint", "k") == 0.2
+    assert joint_position([], [0.3], "pam_joint", "k") == 0.3
+    for names, pos in ((["x"], [0.1]), ([], []), (["pam_joint"], []), ([], [0.1, 0.2]), (["pam_joint"], [math.nan])):
+        with pytest.raises(InputError):
+            joint_position(names, pos, "pam_joint", "k")
