@@ -16,14 +16,14 @@ from test_bus_emulated import wait_for
 class RosProbe:
     """An rclpy node in the test process, spun in a thread with a timed spin_once."""
 
-    def __init__(self, ns="/pam"):
+    def __init__(self, ns="/pam", domain_id=None):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from std_msgs.msg import UInt8
         self.ctx = Context()
-        rclpy.init(context=self.ctx)
+        rclpy.init(context=self.ctx, domain_id=domain_id)
         self.node = rclpy.create_node("probe", namespace=ns, context=self.ctx)
         self.exe = SingleThreadedExecutor(context=self.ctx)
         self.exe.add_node(self.node)
@@ -63,11 +63,18 @@ class RosProbe:
         self.ctx.try_shutdown()
 
 
-def start_node(bin_dir, name, url, log_path, *params):
+def _die_with_parent():
+    """Linux: the child gets SIGTERM if the test process dies (no orphans after a killed run)."""
+    import ctypes
+    ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def start_node(bin_dir, name, url, log_path, *params, env=None):
     args = [str(bin_dir / name), "--ros-args", "-p", "can.interface:=remote", "-p", f"can.channel:={url}"]
     for p in params:
         args += ["-p", p]
-    return subprocess.Popen(args, stdout=open(log_path, "w"), stderr=subprocess.STDOUT, env=os.environ.copy())
+    return subprocess.Popen(args, stdout=open(log_path, "w"), stderr=subprocess.STDOUT,
+                            env=env or os.environ.copy(), preexec_fn=_die_with_parent)
 
 
 def stop_node(proc):

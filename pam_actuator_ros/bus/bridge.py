@@ -2,6 +2,7 @@
 emulated bus when the kernel has no vcan. Used by tests, ``pam-actuator bringup --sim`` and demo."""
 from __future__ import annotations
 
+import signal
 import socket
 import subprocess
 import sys
@@ -18,13 +19,23 @@ def channel_url(port: int) -> str:
     return f"ws://127.0.0.1:{port}/"
 
 
+def _die_with_parent():
+    """Linux: the server gets SIGTERM when its parent dies, so a killed test/bringup leaves no orphan."""
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def start_bridge(port: int | None = None, channel: str = "pam", timeout: float = 10.0):
     """Start ``python -m can_remote`` on a virtual bus; returns (Popen, channel_url) once it accepts
     connections. Raises RuntimeError if it does not come up within ``timeout`` seconds."""
     port = port or free_port()
     proc = subprocess.Popen([sys.executable, "-m", "can_remote", "--interface=virtual", f"--channel={channel}",
                              "-H", "127.0.0.1", "-p", str(port)],
-                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc.poll() is not None:

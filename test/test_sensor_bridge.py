@@ -1,0 +1,144 @@
+"""sensor_bridge as a separate process: emulated sensor PDOs -> pressure and joint_states topics,
+stale detection, malformed frames counted and dropped."""
+import math
+import threading
+import time
+
+import pytest
+
+from pam_actuator_ros.bus.bridge import start_bridge, stop_bridge
+from pam_actuator_ros.bus.emulated import EmulatedRig
+from pam_actuator_ros.bus.interfaces import open_bus
+from pam_actuator_ros.bus.master import NmtMaster
+from test_bus_emulated import wait_for
+from test_valve_driver import RosProbe, start_node, stop_node
+
+ATM = 101325.0
+DIAG = "/pam/sensor_bridge"
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    """One bridge, rig and sensor_bridge for the module (startup dominates the cost); its own
+    ROS domain, since the per-test domain of conftest is function-scoped."""
+    import os
+    import sys
+    import zlib
+    from pathlib import Path
+    domain = 101 + (zlib.crc32(__name__.encode()) + os.getpid()) % 100
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    bproc, url = start_bridge()
+    rig = EmulatedRig(url)
+    master = NmtMaster(open_bus("remote", url))  # stands in for the valve_driver: starts the devices
+    master.start_heartbeat()
+    master.ensure_operational(time.monotonic(), 0.0)
+    node = start_node(Path(sys.executable).parent, "sensor_bridge", url, tmp_path_factory.mktemp("sb") / "sb.log",
+                      env=env)
+    probe = RosProbe(domain_id=domain)
+    from sensor_msgs.msg import FluidPressure, JointState
+    topics = {t: probe.subscribe(FluidPressure, t) for t in ("muscle_1/pressure", "muscle_2/pressure")}
+    topics["joint_states"] = probe.subscribe(JointState, "joint_states")
+    assert wait_for(lambda: rig.states == {"io": "OPERATIONAL", "encoder": "OPERATIONAL"}, 5)
+    yield rig, probe, topics
+    rig.sensor_dropout(False)
+    probe.close()
+    stop_node(node)
+    master.close()
+    rig.close()
+    stop_bridge(bproc)
+
+
+def diag(probe):
+    return probe.diag.get(DIAG, (None, "", {}))
+
+
+@pytest.fixture(autouse=True)
+def healthy(setup):
+    """Every test starts from fresh, plausible sensor data."""
+    rig, probe, topics = setup
+    rig.sensor_dropout(False)
+    rig.set_pressures(ATM + 1.0e5, ATM + 1.0e5)
+    rig.set_angle(0.0)
+    time.sleep(0.05)
+    for v in topics.values():
+        v.clear()
+
+
+def test_pressures_and_joint_state_reach_topics(setup):
+    from pam_actuator_ros.model import Muscle, RotaryActuator, load_load, load_muscle, load_rig
+    from pam_actuator_ros.paths import config_file
+    rig, probe, topics = setup
+    rig.set_pressures(ATM + 4.0e5, ATM + 2.0e5)
+    rig.set_angle(0.2)
+    assert wait_for(lambda: len(topics["joint_states"]) > 20 and len(topics["muscle_2/pressure"]) > 20, 15)
+    p1, p2, js = topics["muscle_1/pressure"][-1], topics["muscle_2/pressure"][-1], topics["joint_states"][-1]
+    lsb = 1.0e6 / 32767
+    assert p1.fluid_pressure == pytest.approx(ATM + 4.0e5, abs=lsb) and p2.fluid_pressure == pytest.approx(ATM + 2.0e5, abs=lsb)
+    assert js.name == ["pam_joint"] and js.position[0] == pytest.approx(0.2, abs=2 * math.pi / 4096)
+    assert js.velocity[0] == pytest.approx(0.0, abs=1e-6)
+    rp = config_file("rig.yaml")
+    act = RotaryActuator(Muscle(load_muscle(config_file("muscle_mas20.yaml"))), load_rig(rp), load_load(rp))
+    expected = float(act.torque(p1.fluid_pressure - ATM, p2.fluid_pressure - ATM, js.position[0]))
+    assert js.effort[0] == pytest.approx(expected, rel=1e-6, abs=1e-9)
+    now = probe.node.get_clock().now().nanoseconds
+    stamp = js.header.stamp.sec * 1_000_000_000 + js.header.stamp.nanosec
+    assert 0 < now - stamp < 5e9  # stamped with the (recent) receive time
+    assert wait_for(lambda: diag(probe)[0] == 0, 3)
+
+
+def test_velocity_is_the_filtered_derivative(setup):
+    rig, probe, topics = setup
+    w = 1.5  # rad/s
+    stop = threading.Event()
+
+    def ramp():
+        t0 = time.monotonic()
+        while not stop.is_set():
+            rig.set_angle(-0.5 + w * (time.monotonic() - t0))
+            time.sleep(0.001)
+    th = threading.Thread(target=ramp, daemon=True)
+    th.start()
+    try:
+        time.sleep(0.3)
+        topics["joint_states"].clear()
+        assert wait_for(lambda: len(topics["joint_states"]) > 100, 10)
+    finally:
+        stop.set()
+        th.join()
+    v = [m.velocity[0] for m in topics["joint_states"][-100:]]
+    assert sum(v) / len(v) == pytest.approx(w, rel=0.25)
+
+
+def test_stale_data_stops_publishing_and_reports_error(setup):
+    rig, probe, topics = setup
+    assert wait_for(lambda: len(topics["joint_states"]) > 10, 15)
+    rig.sensor_dropout(True)  # pressures stop; the encoder keeps sending
+    assert wait_for(lambda: diag(probe)[0] == 2 and "stale" in diag(probe)[1], 3)
+    n = len(topics["joint_states"])
+    time.sleep(0.3)
+    assert len(topics["joint_states"]) == n  # nothing published while stale
+    rig.sensor_dropout(False)
+    assert wait_for(lambda: len(topics["joint_states"]) > n + 10, 3)
+    assert wait_for(lambda: diag(probe)[0] == 0, 3)
+
+
+def test_malformed_frames_are_counted_and_dropped(setup):
+    rig, probe, topics = setup
+    rig.set_pressures(ATM + 1.0e5, ATM + 1.0e5)
+    assert wait_for(lambda: len(topics["muscle_1/pressure"]) > 10, 15)
+    for _ in range(5):
+        rig.send_malformed("pressure", 3)
+        rig.send_malformed("encoder", 7)
+    rig.set_raw_counts(5000)  # beyond the 4096 counts/rev of a single-turn encoder
+    rig.set_raw_pressures(-20000, 100)  # below the transducer's valid range
+    time.sleep(0.1)
+    rig.set_pressures(ATM + 1.0e5, ATM + 1.0e5)
+    rig.set_angle(0.1)
+
+    def counted():
+        vals = diag(probe)[2]
+        return int(vals.get("bad_length", 0)) >= 10 and int(vals.get("out_of_range", 0)) >= 2
+    assert wait_for(counted, 4)
+    assert all(m.fluid_pressure > ATM for m in topics["muscle_1/pressure"])
+    assert all(abs(m.position[0]) < 0.5 for m in topics["joint_states"])
+    assert wait_for(lambda: len(topics["joint_states"]) > 0 and topics["joint_states"][-1].position[0] == pytest.approx(0.1, abs=2e-3), 3)
