@@ -1,7 +1,269 @@
-"""simulated_plant node (placeholder until its issue lands)."""
-from ._placeholder import make_main
+"""simulated_plant: the plant core in real time behind the emulated CANopen I/O module and encoder.
 
-main = make_main("simulated_plant")
+valve_driver and sensor_bridge talk to it over the bus exactly as to the rig: the valve bits the
+emulated I/O module really drives (0 after the master's heartbeat is lost) go into the plant,
+the plant's sensor readings (noise, ADC, encoder resolution) go out in the devices' TPDOs.
+Ground truth for evaluation is published on the sim/ topics (design.md).
+
+Real time without drift: every timer tick advances the plant by the *measured* elapsed time
+(not the nominal period), piecewise at the instants the I/O module switched its outputs (captured
+by the rig's output callback), so valve timing is resolved below the tick. A stall longer than
+``max_catch_up`` is not replayed: the plant skips it (counted in diagnostics as ``stalls``).
+
+Faults and payload change at run time through parameters (``ros2 param set`` or a
+SetParameters call); see RUNTIME_PARAMS. The transducer/encoder scaling parameters have the
+sensor_bridge's names so one ``/**`` block in the params file keeps both sides consistent; they
+override the plant file's sensors section.
+"""
+from __future__ import annotations
+
+import collections
+import math
+import time
+from dataclasses import replace
+
+from sensor_msgs.msg import FluidPressure, JointState
+from std_msgs.msg import UInt8
+
+from ..params import Param
+from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, load_actuator, run
+from .valve_driver import CAN_PARAMS, eds
+
+JOINT = "pam_joint"
+
+FAULT_PARAMS = (
+    Param("fault.pressure_dropout_1", bool, False, "", None, "muscle 1 transducer signal lost: reads raw 0"),
+    Param("fault.pressure_dropout_2", bool, False, "", None, "muscle 2 transducer signal lost: reads raw 0"),
+    Param("fault.pressure_tpdo_silent", bool, False, "", None,
+          "the I/O module stops sending its analog TPDO (heartbeat continues)"),
+    Param("fault.pressure_bias_1", float, 0.0, "Pa", (-1e6, 1e6), "offset added to the muscle 1 reading"),
+    Param("fault.pressure_bias_2", float, 0.0, "Pa", (-1e6, 1e6), "offset added to the muscle 2 reading"),
+    Param("fault.encoder_loss", bool, False, "", None, "encoder unplugged: no heartbeat, no PDOs, reading frozen"),
+    Param("fault.valve_stuck_open", int, 0, "bits", (0, 15), "valves (valve bits) stuck open"),
+    Param("fault.valve_stuck_closed", int, 0, "bits", (0, 15), "valves (valve bits) stuck closed (wins over open)"),
+    Param("fault.leak_1", float, 0.0, "m³/(s·Pa)", (0.0, 1e-7), "ISO 6358 conductance of a leak, muscle 1 to atmosphere"),
+    Param("fault.leak_2", float, 0.0, "m³/(s·Pa)", (0.0, 1e-7), "ISO 6358 conductance of a leak, muscle 2 to atmosphere"),
+    Param("fault.supply_loss", bool, False, "", None, "supply at atmospheric pressure (an open inlet drains)"),
+    Param("fault.heartbeat_silence", str, "none", "", None, "devices whose heartbeat stops",
+          choices=("none", "io", "encoder", "both")),
+)
+
+
+class SimulatedPlant(PamNode):
+    PARAMS = CAN_PARAMS + MODEL_PARAMS + (
+        Param("plant_file", str, "plant.yaml", "", None, "plant parameter file (valves, volumes, friction, sensors)"),
+        Param("can.master_node_id", int, 0x01, "", (1, 127), "node-ID whose heartbeat the I/O module's 0x1016 watches"),
+        Param("pressure.full_scale", float, 1.0e6, "Pa", (1.0e3, 1.0e8), "transducer full scale (gauge) at raw_full_scale"),
+        Param("pressure.raw_full_scale", int, 32767, "", (1, 32767), "raw INT16 value at full scale"),
+        Param("pressure.raw_min_valid", int, -328, "", (-32768, 0), "raw values below this are out of range"),
+        Param("encoder.counts_per_rev", int, 4096, "counts", (2, 1 << 30), "encoder resolution"),
+        Param("encoder.zero_offset", int, 0, "counts", (0, 1 << 30), "counts at joint angle 0"),
+        Param("encoder.direction", int, 1, "", (-1, 1), "+1 if counts increase with positive joint angle"),
+        Param("seed", int, -1, "", (-1, 2 ** 31 - 1), "sensor noise seed; -1: the plant file's seed"),
+        Param("update_rate", float, 1000.0, "Hz", (50.0, 5000.0), "plant advance and sensor update rate"),
+        Param("publish_rate", float, 500.0, "Hz", (1.0, 5000.0), "rate of the sim/ ground-truth topics"),
+        Param("max_catch_up", float, 0.05, "s", (0.001, 1.0), "longest stall that is replayed; longer ones are skipped"),
+        Param("initial_angle", float, 0.0, "rad", (-1.5, 1.5), "arm angle at start"),
+        Param("initial_pressure_1", float, 0.0, "Pa", (0.0, 1.0e6), "muscle 1 gauge pressure at start"),
+        Param("initial_pressure_2", float, 0.0, "Pa", (0.0, 1.0e6), "muscle 2 gauge pressure at start"),
+        Param("payload_kg", float, -1.0, "kg", (-1.0, 50.0), "payload at the arm end; -1: the rig file's payload"),
+        Param("external_torque", float, 0.0, "N·m", (-50.0, 50.0), "constant disturbance torque on the shaft"),
+    ) + FAULT_PARAMS
+    RUNTIME_PARAMS = frozenset({"payload_kg", "external_torque"} | {p.name for p in FAULT_PARAMS})
+
+    def __init__(self, **kwargs):
+        super().__init__("simulated_plant", **kwargs)
+        from ..bus.codec import EncoderScale, PressureScale
+        from ..paths import config_file
+        from ..plant import Plant, load_plant_params
+        p = self.p
+        if p["encoder.direction"] == 0:
+            from ..params import ParamError
+            raise ParamError("encoder.direction", "must be +1 or -1")
+        self.actuator = load_actuator(self)
+        self.atm = self.actuator.rig.atmospheric_pressure_pa
+        params = load_plant_params(config_file(p["plant_file"]))
+        # one truth for the scaling: the ROS parameters shared with sensor_bridge
+        params = replace(params, sensors=replace(params.sensors, pressure_full_scale_pa=p["pressure.full_scale"],
+                                                 pressure_adc_counts=p["pressure.raw_full_scale"],
+                                                 encoder_counts_per_rev=p["encoder.counts_per_rev"],
+                                                 encoder_zero_offset_counts=p["encoder.zero_offset"]))
+        self.plant = Plant(self.actuator, params, seed=None if p["seed"] < 0 else p["seed"])
+        self.plant.reset(phi=p["initial_angle"], p1=p["initial_pressure_1"], p2=p["initial_pressure_2"])
+        self.pscale = PressureScale(p["pressure.full_scale"], p["pressure.raw_full_scale"], p["pressure.raw_min_valid"],
+                                    self.atm)
+        self.escale = EncoderScale(p["encoder.counts_per_rev"], p["encoder.zero_offset"], p["encoder.direction"])
+        for name in ("payload_kg", "external_torque"):
+            self.on_param_change(name, p[name])
+        self._apply_plant_faults()
+
+        self.pub_js = self.create_publisher(JointState, "sim/joint_states", 10)
+        self.pub_p1 = self.create_publisher(FluidPressure, "sim/muscle_1/pressure", 10)
+        self.pub_p2 = self.create_publisher(FluidPressure, "sim/muscle_2/pressure", 10)
+        self.pub_valves = self.create_publisher(UInt8, "sim/valve_outputs", 10)
+
+        self.rig = None
+        self.bus_error = ""
+        self._bus_retry_at = 0.0
+        self._events: collections.deque = collections.deque()  # (monotonic time, bits) from the CAN thread
+        self._last_outputs = 0
+        self.stalls = 0
+        self.skipped_s = 0.0
+        self._pub_period = 1.0 / p["publish_rate"]
+        self._open_rig()
+        self._t0 = self._last = time.monotonic()  # real time starts once the devices are up
+        self._next_pub = self._last
+        self.timer = self.create_timer(1.0 / p["update_rate"], self._tick)
+
+    # --- bus ---------------------------------------------------------------------------------
+    def _open_rig(self):
+        from ..bus.emulated import EmulatedRig
+        p = self.p
+        try:
+            self.rig = EmulatedRig(p["can.channel"], io_node_id=p["can.io_node_id"],
+                                   encoder_node_id=p["can.encoder_node_id"], master_node_id=p["can.master_node_id"],
+                                   pressure_scale=self.pscale, encoder_scale=self.escale,
+                                   interface=p["can.interface"], io_eds=eds(self, "can.io_eds"),
+                                   encoder_eds=eds(self, "can.encoder_eds"))
+        except Exception as e:  # bus not there (yet): retry, never crash
+            self.rig = None
+            msg = f"cannot open {p['can.interface']} bus '{p['can.channel']}': {e}"
+            if msg != self.bus_error:
+                self.get_logger().error(msg + " (retrying every 1 s)")
+            self.bus_error = msg
+            self._bus_retry_at = time.monotonic() + 1.0
+            return
+        if self.bus_error:
+            self.get_logger().info("bus open")
+        self.bus_error = ""
+        self.rig.add_output_callback(lambda bits: self._events.append((time.monotonic(), bits)))
+        self._apply_rig_faults()
+        self._push_sensors()
+
+    def _push_sensors(self):
+        m = self.plant.measure()
+        if self.rig is not None:
+            self.rig.set_raw_pressures(m.p1_raw, m.p2_raw)
+            self.rig.set_angle(m.angle)
+
+    # --- real-time loop ----------------------------------------------------------------------
+    def _tick(self):
+        now = time.monotonic()
+        if self.rig is None and now >= self._bus_retry_at:
+            self._open_rig()
+        gap = now - self._last
+        if gap > self.p["max_catch_up"]:  # a stall: do not replay it all at once
+            self.stalls += 1
+            self.skipped_s += gap - self.p["max_catch_up"]
+            shift = gap - self.p["max_catch_up"]
+            self._last += shift
+            self._events = collections.deque((max(t, self._last), b) for t, b in self._events)
+        plant = self.plant
+        changed = False
+        while self._events:
+            t_ev, bits = self._events[0]
+            if t_ev > now:
+                break
+            self._events.popleft()
+            if t_ev > self._last:
+                plant.advance(t_ev - self._last)
+                self._last = t_ev
+            plant.set_valves(bits)
+            changed = True
+        if now > self._last:
+            plant.advance(now - self._last)
+            self._last = now
+        self._push_sensors()
+        if changed or plant.effective_valves() != self._last_outputs or now >= self._next_pub:
+            self._publish(now >= self._next_pub)
+            if now >= self._next_pub:
+                self._next_pub = max(self._next_pub + self._pub_period, now)
+
+    def _publish(self, all_topics: bool):
+        s = self.plant.state
+        stamp = self.get_clock().now().to_msg()
+        self._last_outputs = s.valves
+        self.pub_valves.publish(UInt8(data=int(s.valves)))
+        if not all_topics:
+            return
+        js = JointState(name=[JOINT], position=[s.phi], velocity=[s.omega], effort=[s.torque])
+        js.header.stamp = stamp
+        self.pub_js.publish(js)
+        for pub, p in ((self.pub_p1, s.p1), (self.pub_p2, s.p2)):
+            msg = FluidPressure(fluid_pressure=p + self.atm, variance=0.0)
+            msg.header.stamp = stamp
+            pub.publish(msg)
+
+    # --- run-time parameters -----------------------------------------------------------------
+    def on_param_change(self, name, value):
+        if name == "payload_kg":
+            self.plant.payload_kg = self.actuator.load.payload_kg if value < 0 else value
+        elif name == "external_torque":
+            self.plant.external_torque_nm = value
+        elif name.startswith("fault."):
+            self._apply_plant_faults()
+            self._apply_rig_faults()
+
+    def _apply_plant_faults(self):
+        from ..plant import PlantFaults
+        p = self.p
+        self.plant.faults = PlantFaults(
+            pressure_dropout_1=p["fault.pressure_dropout_1"], pressure_dropout_2=p["fault.pressure_dropout_2"],
+            pressure_bias_1_pa=p["fault.pressure_bias_1"], pressure_bias_2_pa=p["fault.pressure_bias_2"],
+            encoder_loss=p["fault.encoder_loss"], valve_stuck_open=p["fault.valve_stuck_open"],
+            valve_stuck_closed=p["fault.valve_stuck_closed"], leak_1_m3_s_pa=p["fault.leak_1"],
+            leak_2_m3_s_pa=p["fault.leak_2"], supply_loss=p["fault.supply_loss"])
+
+    def _apply_rig_faults(self):
+        rig, p = self.rig, self.p
+        if rig is None:
+            return
+        silent = p["fault.heartbeat_silence"]
+        rig.silence_heartbeat(silent in ("io", "both"), node="io")
+        if not p["fault.encoder_loss"]:
+            rig.silence_heartbeat(silent in ("encoder", "both"), node="encoder")
+        if p["fault.encoder_loss"] != getattr(self, "_encoder_lost", False):
+            rig.encoder_loss(p["fault.encoder_loss"])
+            self._encoder_lost = p["fault.encoder_loss"]
+        rig.sensor_dropout(p["fault.pressure_tpdo_silent"])
+
+    def active_faults(self) -> list[str]:
+        out = []
+        for prm in FAULT_PARAMS:
+            if self.p[prm.name] != prm.default:
+                out.append(prm.name[len("fault."):])
+        return out
+
+    # --- diagnostics / shutdown --------------------------------------------------------------
+    def diagnostics(self):
+        s = self.plant.state
+        wall = time.monotonic() - self._t0
+        faults = self.active_faults()
+        values = {"sim_time": s.t, "wall_time": wall, "skipped_s": self.skipped_s, "stalls": self.stalls,
+                  "angle_rad": s.phi, "p1_pa": s.p1 + self.atm, "p2_pa": s.p2 + self.atm,
+                  "valve_outputs": s.valves, "payload_kg": self.plant.payload_kg,
+                  "faults": ",".join(faults) or "none"}
+        if self.rig is not None:
+            st = self.rig.states
+            values.update({"io_state": st["io"], "encoder_state": st["encoder"],
+                           "master_heartbeat_lost": self.rig.heartbeat_lost_count})
+        if self.rig is None:
+            return ERROR, self.bus_error or "bus not open", values
+        if faults:
+            return WARN, f"faults injected: {', '.join(faults)}", values
+        return OK, "running", values
+
+    def on_shutdown(self):
+        if self.rig is not None:
+            try:
+                self.rig.close()
+            finally:
+                self.rig = None
+
+
+def main(args=None):
+    raise SystemExit(run(SimulatedPlant, args))
+
 
 if __name__ == "__main__":
     main()
