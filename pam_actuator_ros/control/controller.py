@@ -57,7 +57,8 @@ class Controller:
         self.shaper = SetPointShaper(p["shaping.time"], p["shaping.jump_angle"], p["shaping.pressure_time"],
                                      p["shaping.jump_pressure"])
         self.pid = PID(p["pid.kp"], p["pid.ki"], p["pid.kd"], p["pid.derivative_filter"],
-                       p["pid.integral_limit"], p["pid.output_limit"], p["pid.integral_band"])
+                       p["pid.integral_limit"], p["pid.output_limit"], p["pid.integral_band"],
+                       p["pid.deadband"])
         self.regulators = [make_regulator(p, self.p_max), make_regulator(p, self.p_max)]
         ld = actuator.load
         self.observer = DisturbanceObserver(ld.arm_inertia_kgm2 + ld.payload_kg * ld.arm_length_m ** 2,

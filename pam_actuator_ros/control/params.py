@@ -69,6 +69,8 @@ CONTROLLER_PARAMS = (
     Param("pid.output_limit", float, 300e3, "Pa", (0.0, 1e6), "|dp| limit"),
     Param("pid.integral_band", float, 0.05, "rad", (0.0, 1.0),
           "integrate only while |error| < this (conditional integration, anti-windup)"),
+    Param("pid.deadband", float, 0.0, "rad", (0.0, 0.1),
+          "angle errors within ± this count as zero (stops hunting for the last fraction of a pulse)"),
     # optional disturbance-torque observer
     Param("observer.enabled", bool, False, "", None,
           "estimate a lumped disturbance torque from angle and pressures and compensate it"),
@@ -77,12 +79,15 @@ CONTROLLER_PARAMS = (
     # inner pressure regulators
     Param("valve.law", str, "three_state", "", None, "pressure regulator: three_state | pwm",
           ("three_state", "pwm")),
-    Param("valve.on_threshold", float, 3e3, "Pa", (0.0, 1e5), "three_state: open a valve at this |error|"),
+    Param("valve.on_threshold", float, 2e3, "Pa", (0.0, 1e5), "three_state: open a valve at this |error|"),
     Param("valve.off_threshold", float, 0.5e3, "Pa", (0.0, 1e5), "three_state: close it within this |error|"),
     Param("valve.look_ahead", float, 0.003, "s", (0.0, 0.1),
           "predict the pressure this far ahead (the valve delay) before deciding to close"),
-    Param("valve.min_pulse", float, 0.003, "s", (0.0, 0.1),
-          "shortest opening and shortest hold between opposite openings (>= the valve switching time)"),
+    Param("valve.min_pulse", float, 0.002, "s", (0.0, 0.1),
+          "three_state: shortest opening and shortest hold between opposite openings (one 500 Hz "
+          "sample measured best; the simulated valve delays a pulse, it does not swallow it)"),
+    Param("pwm.min_pulse", float, 0.003, "s", (0.0, 0.1),
+          "pwm: shortest pulse (>= the valve switching time); shorter ones are dropped"),
     Param("valve.rate_filter", float, 0.004, "s", (0.0, 0.1), "time constant of the pressure-rate estimate"),
     Param("pwm.frequency", float, 100.0, "Hz", (1.0, 500.0), "pwm: carrier frequency"),
     Param("pwm.full_duty_error", float, 20e3, "Pa", (1.0, 1e6), "pwm: |error| giving 100 % duty"),

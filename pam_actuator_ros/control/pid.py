@@ -11,10 +11,11 @@ import math
 
 class PID:
     def __init__(self, kp: float, ki: float, kd: float, derivative_filter: float, integral_limit: float,
-                 output_limit: float, integral_band: float = math.inf):
+                 output_limit: float, integral_band: float = math.inf, deadband: float = 0.0):
         self.kp, self.ki, self.kd = kp, ki, kd
         self.tau = derivative_filter
         self.i_lim, self.u_lim, self.band = integral_limit, output_limit, integral_band
+        self.deadband = deadband
         self.reset(0.0, None)
 
     def reset(self, phi: float, t: float | None, integral: float = 0.0):
@@ -37,6 +38,9 @@ class PID:
         else:
             self.phi_f = phi
         e = ref - phi
+        # within the dead band the error counts as zero: one valve pulse moves the arm by about
+        # as much as the accuracy asked for, so chasing the last 0.1° only makes a limit cycle
+        e = 0.0 if abs(e) <= self.deadband else e - math.copysign(self.deadband, e)
         if dt > 0.0 and abs(e) < self.band and not (self.saturated * e > 0):
             self.integral = min(max(self.integral + self.ki * e * dt, -self.i_lim), self.i_lim)
         u = self.kp * e + self.integral - self.kd * self.vel + extra

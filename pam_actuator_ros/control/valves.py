@@ -11,6 +11,7 @@ commanded together; a measured pressure above the limit forces exhaust.
 """
 from __future__ import annotations
 
+import math
 from collections import deque
 
 M1_IN, M1_OUT, M2_IN, M2_OUT = 0x1, 0x2, 0x4, 0x8
@@ -90,8 +91,9 @@ class _Regulator:
 
 
 class ThreeStateRegulator(_Regulator):
-    """Decides on p_pred = p_filtered + what the commands of the last ``look_ahead`` seconds
-    (still in flight through the valve delay) will add, at learned fill/exhaust rates."""
+    """Decides on p_pred = p_filtered + what the commands of the last ``look_ahead`` seconds (the
+    valve delay) will still add, at fill/exhaust rates learned from the filtered slope while a
+    valve is open (the filter lag makes them low, which measured better than the raw slope)."""
 
     def __init__(self, p_max, pressure_limit, on_threshold=3e3, off_threshold=0.5e3, look_ahead=0.003,
                  min_pulse=0.003, rate_filter=0.004, fill_rate=1.5e6, exhaust_rate=1.2e6):
@@ -105,22 +107,24 @@ class ThreeStateRegulator(_Regulator):
         self.p_f = None
         self.fill_rate, self.exhaust_rate = self.fill_rate0, self.exhaust_rate0
         self._learn = None  # (t, p_f) at the start of an effective opening
+        self._t_sample_prev = None
 
     def _pending(self, t):
         """Pressure change still to come from commands issued in (t − look_ahead, t]."""
         h = self.history
-        while len(h) > 1 and h[1][0] <= t - self.look_ahead:
+        window = self.look_ahead  # commands still in flight through the valve delay
+        while len(h) > 1 and h[1][0] <= t - window:
             h.popleft()
         total, t_end = 0.0, t
         for i in range(len(h) - 1, -1, -1):
             ti, ai = h[i]
-            t_start = max(ti, t - self.look_ahead)
+            t_start = max(ti, t - window)
             if ai > 0:
                 total += self.fill_rate * (t_end - t_start)
             elif ai < 0:
                 total -= self.exhaust_rate * (t_end - t_start)
             t_end = t_start
-            if ti <= t - self.look_ahead:
+            if ti <= t - window:
                 break
         return total
 
@@ -159,8 +163,17 @@ class ThreeStateRegulator(_Regulator):
         elif self.action < 0:
             want = -1 if e < -self.off else 0
         else:
-            want = 1 if e > self.on else (-1 if e < -self.on else 0)
+            # open only if the smallest pulse the valve can make (min_pulse, rounded up to whole
+            # samples) overshoots by less than the error: otherwise fill and exhaust chase each other
+            dt = max(t - self._t_sample_prev, 1e-4) if self._t_sample_prev is not None else self.min_pulse
+            quantum = math.ceil(self.min_pulse / dt - 1e-6) * dt if self.min_pulse > 0 else dt
+            on_fill = max(self.on, 0.5 * self.fill_rate * quantum)
+            on_exhaust = max(self.on, 0.5 * self.exhaust_rate * quantum)
+            want = 1 if e > on_fill else (-1 if e < -on_exhaust else 0)
+        self._t_sample_prev = t
         return want
+
+    _t_sample_prev = None
 
     _t_prev = None
 
@@ -196,10 +209,9 @@ class PwmRegulator(_Regulator):
 
 def make_regulator(p: dict, p_max: float):
     """A regulator from CONTROLLER_PARAMS values."""
-    common = dict(p_max=p_max, pressure_limit=p["pressure_limit"], min_pulse=p["valve.min_pulse"],
-                  rate_filter=p["valve.rate_filter"])
+    common = dict(p_max=p_max, pressure_limit=p["pressure_limit"], rate_filter=p["valve.rate_filter"])
     if p["valve.law"] == "pwm":
         return PwmRegulator(frequency=p["pwm.frequency"], full_duty_error=p["pwm.full_duty_error"],
-                            deadband=p["pwm.deadband"], **common)
+                            deadband=p["pwm.deadband"], min_pulse=p["pwm.min_pulse"], **common)
     return ThreeStateRegulator(on_threshold=p["valve.on_threshold"], off_threshold=p["valve.off_threshold"],
-                               look_ahead=p["valve.look_ahead"], **common)
+                               look_ahead=p["valve.look_ahead"], min_pulse=p["valve.min_pulse"], **common)
