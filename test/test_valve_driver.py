@@ -152,16 +152,24 @@ def test_sigterm_writes_all_closed(rig, probe, driver):
     assert zero["lost_count"] == 0  # closed by the driver's own write, before the heartbeat consumer fired
 
 
-def test_kill_9_module_closes_valves_via_heartbeat_consumer(rig, probe, driver):
-    assert wait_for(lambda: rig.states["io"] == "OPERATIONAL", 15)
-    probe.command = 0x05
-    assert wait_for(lambda: rig.outputs == 0x05, 10)
-    time.sleep(0.2)
-    killed = time.monotonic()
-    driver.kill()
-    driver.wait()
-    assert wait_for(lambda: rig.outputs == 0, 3)
-    elapsed = time.monotonic() - killed
+def test_kill_9_module_closes_valves_via_heartbeat_consumer(rig, probe, bin_dir, bridge, tmp_path):
+    # also: the driver configures the devices by SDO from its parameters
+    driver = start_node(bin_dir, "valve_driver", bridge, tmp_path / "vd.log", "io_consumer_time:=0.08",
+                        "pdo_period:=0.004")
+    try:
+        assert wait_for(lambda: rig.states["io"] == "OPERATIONAL", 15)
+        assert wait_for(lambda: rig.consumer_timeout_s == pytest.approx(0.08), 3)
+        assert rig.io.tpdo[2].event_timer == 4 and rig.encoder.tpdo[1].event_timer == 4
+        probe.command = 0x05
+        assert wait_for(lambda: rig.outputs == 0x05, 10)
+        time.sleep(0.2)
+        killed = time.monotonic()
+        driver.kill()
+        driver.wait()
+        assert wait_for(lambda: rig.outputs == 0, 3)
+        elapsed = time.monotonic() - killed
+    finally:
+        stop_node(driver)
     print(f"kill -9 -> outputs 0 after {1000 * elapsed:.1f} ms (consumer time {1000 * rig.consumer_timeout_s:.0f} ms)")
     assert rig.heartbeat_lost_count == 1
     # the bound is configuration: consumer time + the module's 2 ms check tick, well inside 150 ms

@@ -104,6 +104,7 @@ class NmtMaster:
         self.heard_at: dict[str, float | None] = {k: None for k in self.nodes}
         self.heard_state: dict[str, int | None] = {k: None for k in self.nodes}
         self._start_sent_at: dict[str, float] = {k: -1e9 for k in self.nodes}
+        self.configured: dict[str, bool] = {k: False for k in self.nodes}
         for name, node in self.nodes.items():
             node.nmt.add_heartbeat_callback(self._heartbeat_cb(name))
         self._hb_task = None
@@ -112,6 +113,8 @@ class NmtMaster:
         def cb(state):
             self.heard_at[name] = time.monotonic()
             self.heard_state[name] = state
+            if state == 0:  # boot-up: the device forgot its SDO configuration
+                self.configured[name] = False
         return cb
 
     def start_heartbeat(self):
@@ -139,6 +142,21 @@ class NmtMaster:
             if self.heard_state[name] != 0x05 and now - self._start_sent_at[name] >= retry_s:
                 self._start_sent_at[name] = now
                 node.nmt.send_command(0x01)
+
+    def configure(self, name: str, pdo_period_s: float | None = None, heartbeat_period_s: float | None = None,
+                  consumer_time_s: float | None = None):
+        """Write the communication parameters by SDO (expedited, ~1 ms each): sensor TPDO event
+        timer (0x1800/0x1801:05), device heartbeat period (0x1017) and, for the I/O module, the
+        heartbeat consumer entry for this master (0x1016:01). None leaves the device default."""
+        node = self.nodes[name]
+        if pdo_period_s:
+            com = 0x1801 if name == "io" else 0x1800
+            node.sdo[com][5].raw = max(1, int(round(pdo_period_s * 1000)))
+        if heartbeat_period_s:
+            node.sdo[0x1017].raw = max(1, int(round(heartbeat_period_s * 1000)))
+        if consumer_time_s and name == "io":
+            node.sdo[0x1016][1].raw = (self.master_node_id << 16) | max(1, int(round(consumer_time_s * 1000)))
+        self.configured[name] = True
 
     def write_outputs(self, bits: int):
         self._rpdo[0].raw = bits & 0xFF

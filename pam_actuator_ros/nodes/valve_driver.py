@@ -46,6 +46,13 @@ class ValveDriver(PamNode):
         Param("command_timeout", float, 0.1, "s", (0.005, 10.0), "no fresh valves/command for this long: all valves closed"),
         Param("refresh_period", float, 0.05, "s", (0.005, 1.0), "RPDO1 is re-sent at least this often"),
         Param("watchdog_period", float, 0.01, "s", (0.001, 0.1), "period of the timeout / device watch"),
+        Param("configure_devices", bool, True, "",  None,
+              "write the PDO period, device heartbeat period and the I/O module's heartbeat consumer time by SDO "
+              "when a device is first heard (and after each boot-up)"),
+        Param("pdo_period", float, 0.002, "s", (0.0, 1.0), "sensor TPDO event timer written to the devices (0: keep theirs)"),
+        Param("device_heartbeat_period", float, 0.05, "s", (0.0, 10.0), "heartbeat period written to the devices (0: keep theirs)"),
+        Param("io_consumer_time", float, 0.1, "s", (0.0, 10.0),
+              "I/O module heartbeat consumer time for this master: outputs 0 after this much silence (0: keep theirs)"),
         Param("nmt_start_retry", float, 0.5, "s", (0.05, 10.0), "NMT start re-sent to a non-OPERATIONAL device at most this often"),
     )
 
@@ -143,12 +150,26 @@ class ValveDriver(PamNode):
         silent = [f"{n} (0x{self.master.nodes[n].id:02X})" for n in self.master.nodes
                   if self.master.heartbeat_age(n, now) > self.p["device_heartbeat_timeout"]]
         self.fault = f"no heartbeat from {', '.join(silent)}" if silent else None
+        if self.p["configure_devices"]:
+            self._configure()
         try:
             self.master.ensure_operational(now, self.p["nmt_start_retry"])
         except Exception as e:
             self._drop(now, f"NMT failed: {type(e).__name__}: {e}")
             return
         self._apply(now)
+
+    def _configure(self):
+        for name in self.master.nodes:
+            if self.master.configured[name] or self.master.heard_state[name] is None:
+                continue
+            try:
+                self.master.configure(name, self.p["pdo_period"], self.p["device_heartbeat_period"],
+                                      self.p["io_consumer_time"])
+                self.count(f"configured.{name}")
+            except Exception as e:  # a device without these objects still works with its defaults
+                self.master.configured[name] = True
+                self.reject("sdo_config_failed", f"SDO configuration of {name} failed: {type(e).__name__}: {e}")
 
     # --- diagnostics / shutdown ---------------------------------------------------------------
     def diagnostics(self):
