@@ -1,0 +1,63 @@
+"""Shared helpers of the control node tests: start a node as a subprocess, and a test node of
+our own (own rclpy context, EventsExecutor spun with timeouts)."""
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+
+import rclpy
+from rclpy.context import Context
+from rclpy.experimental import EventsExecutor
+
+
+def start(bin_dir, name, *params):
+    args = [str(bin_dir / name), "--ros-args"]
+    for p in params:
+        args += ["-p", p]
+    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def stop(proc):
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=8)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.stdout.read() if proc.stdout else ""
+
+
+class Harness:
+    def __init__(self):
+        self.ctx = Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node("control_test_harness", namespace="/pam", context=self.ctx)
+        self.ex = EventsExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+
+    def spin_until(self, cond, timeout=15.0) -> bool:
+        """Spin until cond() is true or the (generous) timeout passes; returns cond()."""
+        deadline = time.monotonic() + timeout
+        while not cond() and time.monotonic() < deadline:
+            self.ex.spin_once(timeout_sec=0.01)
+        return bool(cond())
+
+    def spin_for(self, seconds):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.ex.spin_once(timeout_sec=0.01)
+
+    def close(self):
+        self.ex.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.ctx)
+
+
+def diag_values(msg, name):
+    """{key: value} and level of the status called ``name`` in a DiagnosticArray, or None."""
+    for st in msg.status:
+        if st.name == name:
+            return st.level, st.message, {kv.key: kv.value for kv in st.values}
+    return None

@@ -1,0 +1,89 @@
+"""stiffness_manager + feedforward as processes: the set-point chain, method switch at run time,
+clamping report, rejection of invalid targets, joint_command input."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+pytest.importorskip("rclpy")
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa: E402
+from rcl_interfaces.srv import SetParameters  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
+
+from pam_actuator_ros.control.closed_loop import default_actuator  # noqa: E402
+from pam_actuator_ros.control.stiffness import StiffnessCommand  # noqa: E402
+from test_control_harness import Harness, diag_values, start, stop  # noqa: E402
+
+ATM = 101325.0
+
+
+def test_set_point_chain(bin_dir):
+    procs = [start(bin_dir, "stiffness_manager", "publish_rate:=10.0"), start(bin_dir, "feedforward")]
+    h = Harness()
+    act = default_actuator()
+    try:
+        n = h.node
+        sps, cmds, diags = [], [], {}
+        n.create_subscription(Float64MultiArray, "feedforward/set_point", lambda m: sps.append(list(m.data)), 50)
+        n.create_subscription(Float64MultiArray, "stiffness/command",
+                              lambda m: cmds.append(StiffnessCommand.from_array(m.data)), 50)
+
+        def on_diag(m):
+            for name in ("/pam/stiffness_manager", "/pam/feedforward"):
+                d = diag_values(m, name)
+                if d:
+                    diags[name] = d
+        n.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+        k_pub = n.create_publisher(Float64, "target_stiffness", 10)
+        a_pub = n.create_publisher(Float64, "target_angle", 10)
+        j_pub = n.create_publisher(JointState, "joint_command", 10)
+
+        def until_angle(phi, publish):
+            return h.spin_until(lambda: (publish() or True) and sps and abs(sps[-1][0] - phi) < 1e-9
+                                and cmds and abs(cmds[-1].k_requested - 18.0) < 1e-9)
+
+        assert until_angle(0.3, lambda: (k_pub.publish(Float64(data=18.0)), a_pub.publish(Float64(data=0.3))))
+        h.spin_for(0.3)
+        ref = act.inverse(0.3, stiffness=18.0)
+        assert sps[-1][1] == pytest.approx(float(ref.p1) + ATM, rel=1e-6)
+        assert sps[-1][2] == pytest.approx(float(ref.p2) + ATM, rel=1e-6)
+        # invalid targets are rejected; the last valid set-point stays
+        for bad in (math.nan, math.inf, 5.0):
+            a_pub.publish(Float64(data=bad))
+        j_pub.publish(JointState(name=["wrong"], position=[0.1]))
+        j_pub.publish(JointState(name=["pam_joint"], position=[]))
+        assert h.spin_until(lambda: "/pam/feedforward" in diags
+                            and int(diags["/pam/feedforward"][2].get("rejected.target_angle", 0)) >= 3
+                            and int(diags["/pam/feedforward"][2].get("rejected.joint_command", 0)) >= 2)
+        assert sps[-1][0] == pytest.approx(0.3)
+        # joint_command works as an angle target
+        assert until_angle(-0.2, lambda: j_pub.publish(JointState(name=["pam_joint"], position=[-0.2])))
+        # method switch at run time: passive_spring with muscle 2 passive below the set-up point
+        cli = n.create_client(SetParameters, "/pam/stiffness_manager/set_parameters")
+        assert h.spin_until(lambda: cli.service_is_ready())
+        req = SetParameters.Request(parameters=[Parameter(name="method", value=ParameterValue(
+            type=ParameterType.PARAMETER_STRING, string_value="passive_spring"))])
+        fut = cli.call_async(req)
+        assert h.spin_until(lambda: fut.done()) and fut.result().results[0].successful
+        assert h.spin_until(lambda: sps and sps[-1][3] == 2.0)
+        assert sps[-1][2] - ATM == pytest.approx(580e3)
+        # an infeasible stiffness is clamped and reported with the feasible range
+        req.parameters[0].value.string_value = "stiffness"
+        fut = cli.call_async(req)
+        assert h.spin_until(lambda: fut.done())
+        assert h.spin_until(lambda: (k_pub.publish(Float64(data=80.0)) or True) and cmds and cmds[-1].clamped
+                            and cmds[-1].method == "stiffness")
+        lo, hi = act.stiffness_range(-0.2)
+        assert cmds[-1].k_max == pytest.approx(float(hi))
+        assert h.spin_until(lambda: diags.get("/pam/stiffness_manager", (0,))[0] == DiagnosticStatus.WARN
+                            and diags["/pam/stiffness_manager"][2].get("clamped") == "True")
+        assert float(diags["/pam/stiffness_manager"][2]["feasible_max"]) == pytest.approx(float(hi), rel=1e-4)
+        assert sps[-1][1] - ATM <= act.p_max and sps[-1][2] - ATM <= act.p_max
+    finally:
+        h.close()
+        outs = [stop(p) for p in procs]
+    for out in outs:
+        assert "Traceback" not in out, out
