@@ -12,6 +12,7 @@ the stiffness manager's default stiffness.
 from __future__ import annotations
 
 import math
+import time
 
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
@@ -41,6 +42,8 @@ class FeedForwardNode(PamNode):
         self.cmd = StiffnessCommand(method="stiffness", mode="stiffness", value=k0, k_requested=k0)
         self.angle = 0.0
         self.last = None
+        self.n_published = 0
+        self._rate_mark = (time.monotonic(), 0)
         self.have_command = False
         self.pub = self.create_publisher(Float64MultiArray, "feedforward/set_point", 10)
         self.create_subscription(Float64, "target_angle", self._on_angle, 10)
@@ -85,12 +88,20 @@ class FeedForwardNode(PamNode):
         msg.data = [self.angle, r.p1 + self.atm, r.p2 + self.atm, float(r.passive_muscle), r.stiffness,
                     1.0 if r.clamped else 0.0]
         self.pub.publish(msg)
+        self.n_published += 1
+
+    def _rate(self) -> float:
+        now = time.monotonic()
+        t0, n0 = self._rate_mark
+        self._rate_mark = (now, self.n_published)
+        return (self.n_published - n0) / (now - t0) if now > t0 else 0.0
 
     def diagnostics(self):
+        rate = self._rate()
         r = self.last
         if r is None:
             return WARN, "no set-point yet", {}
-        vals = {"target_angle": self.angle, "p1_set_point_kpa_gauge": r.p1 / 1e3, "p2_set_point_kpa_gauge": r.p2 / 1e3,
+        vals = {"publish_rate_hz": rate, "target_angle": self.angle, "p1_set_point_kpa_gauge": r.p1 / 1e3, "p2_set_point_kpa_gauge": r.p2 / 1e3,
                 "stiffness_expected": r.stiffness, "method": self.cmd.method, "torque_feasible": r.torque_feasible,
                 "stiffness_command_received": self.have_command}
         if not r.torque_feasible:

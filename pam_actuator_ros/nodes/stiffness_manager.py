@@ -10,6 +10,7 @@ is clamped (the inverse map keeps the torque) and reported with a throttled warn
 from __future__ import annotations
 
 import math
+import time
 
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from sensor_msgs.msg import JointState
@@ -45,6 +46,8 @@ class StiffnessManagerNode(PamNode):
         self.create_subscription(JointState, "joint_command", self._on_joint_command, 10)
         self.create_timer(1.0 / self.p["publish_rate"], self._publish)
         self.last = None
+        self.n_published = 0
+        self._rate_mark = (time.monotonic(), 0)
         self._publish()
 
     def on_param_change(self, name, value):
@@ -90,9 +93,9 @@ class StiffnessManagerNode(PamNode):
             self.warn_throttled(cmd)
         self.last = cmd
         self.pub.publish(command_message(cmd))
+        self.n_published += 1
 
     def warn_throttled(self, cmd):
-        import time
         now = time.monotonic()
         if now - getattr(self, "_clamp_warned", -1e9) >= 2.0:
             self._clamp_warned = now
@@ -101,11 +104,18 @@ class StiffnessManagerNode(PamNode):
                 f"{math.degrees(self.core.angle):.1f}°: feasible {cmd.k_min:.4g}…{cmd.k_max:.4g}, "
                 f"using {cmd.k_expected:.4g}")
 
+    def _rate(self) -> float:
+        now = time.monotonic()
+        t0, n0 = self._rate_mark
+        self._rate_mark = (now, self.n_published)
+        return (self.n_published - n0) / (now - t0) if now > t0 else 0.0
+
     def diagnostics(self):
+        rate = self._rate()
         c = self.last
         if c is None:
             return WARN, "no command yet", {}
-        vals = {"method": c.method, "target_angle": self.core.angle, "stiffness_requested": c.k_requested,
+        vals = {"publish_rate_hz": rate, "method": c.method, "target_angle": self.core.angle, "stiffness_requested": c.k_requested,
                 "stiffness_expected": c.k_expected, "feasible_min": c.k_min, "feasible_max": c.k_max,
                 "clamped": c.clamped}
         if c.clamped:
