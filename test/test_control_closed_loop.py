@@ -1,7 +1,6 @@
 """Closed loop against the simulated plant core (deterministic seeds, simulated time: not timed)."""
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
