@@ -215,3 +215,27 @@ def test_bus_unavailable_at_start_then_recovery(bin_dir, probe, tmp_path):
             stop_bridge(bproc)
     finally:
         stop_node(proc)
+
+
+def test_bridge_restart_mid_run_reconnects(bin_dir, probe, tmp_path):
+    port = free_port()
+    bproc, url = start_bridge(port)
+    log = tmp_path / "vd.log"
+    proc = start_node(bin_dir, "valve_driver", url, log, "can.retry_initial:=0.1", "can.retry_max:=0.4")
+    rig = EmulatedRig(url)
+    try:
+        probe.command = 0x05
+        assert wait_for(lambda: rig.outputs == 0x05, 15)
+        rig.close()
+        stop_bridge(bproc)
+        assert wait_for(lambda: "lost" in log.read_text(), 5)
+        bproc, url = start_bridge(port)
+        rig = EmulatedRig(url)
+        assert wait_for(lambda: rig.outputs == 0x05, 10)
+        text = log.read_text()
+        assert proc.poll() is None and "Traceback" not in text and text.count("lost (") == 1, text
+    finally:
+        probe.command = None
+        stop_node(proc)
+        rig.close()
+        stop_bridge(bproc)

@@ -49,6 +49,7 @@ import canopen
 from ..paths import config_file
 from .codec import EncoderScale, PressureScale
 from .interfaces import open_bus
+from .master import _ErrorSink
 
 OPERATIONAL = "OPERATIONAL"
 
@@ -111,6 +112,7 @@ class EmulatedRig:
         self.encoder.add_write_callback(self._sdo_writer(self._encoder_pdo))
         self.io.rpdo[1].add_callback(self._on_rpdo)
         self.network.subscribe(0x700 + master_node_id, self._on_master_heartbeat)
+        self.network.listeners.append(_ErrorSink())  # a dead bridge: no thread traceback
         self.network.notifier = can.Notifier(self._bus, self.network.listeners, 0.5)
         self._write_sensors()
         for node in (self.io, self.encoder):
@@ -285,14 +287,17 @@ class EmulatedRig:
         self._stop.set()
         self._thread.join(1.0)
         for node in (self.io, self.encoder):
-            node.nmt.stop_heartbeat()
+            try:
+                node.nmt.stop_heartbeat()
+            except Exception:
+                pass
         if self.network.notifier is not None:
             self.network.notifier.stop(1.0)
         if self._own_bus:
             try:
                 self._bus.shutdown()
             except Exception:
-                pass
+                self._bus._is_shutdown = True
 
     def __enter__(self):
         return self

@@ -69,8 +69,20 @@ class Connector:
         self._next_try = now + self.retry_initial_s
 
 
+class _ErrorSink(can.Listener):
+    """Marks a receive-thread error as handled: the notifier keeps it in ``.exception`` (which
+    ``healthy()`` reports once) instead of printing a thread traceback."""
+
+    def on_message_received(self, msg):
+        pass
+
+    def on_error(self, exc):
+        pass
+
+
 def _network(bus: can.BusABC) -> canopen.Network:
     net = canopen.Network(bus)
+    net.listeners.append(_ErrorSink())
     net.notifier = can.Notifier(bus, net.listeners, 0.5)
     return net
 
@@ -83,7 +95,9 @@ def close_network(net: canopen.Network, bus: can.BusABC):
         try:
             bus.shutdown()
         except Exception:
-            pass
+            # a dead remote connection cannot be closed cleanly; mark it closed so that
+            # BusABC.__del__ does not try (and print) again
+            bus._is_shutdown = True
 
 
 class NmtMaster:
