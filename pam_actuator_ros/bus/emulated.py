@@ -26,7 +26,9 @@ API for the simulated plant (thread-safe; the rig runs its own threads):
     rig.set_angle(angle_rad)            joint angle -> encoder counts (wraps)
     rig.transmit()                      send the sensor TPDOs now (use with auto_transmit=False)
     rig.states -> {"io": str, "encoder": str}   NMT states
-    rig.heartbeat_lost_count, rig.heartbeat_lost_at (time.monotonic() or None), rig.counters
+    rig.heartbeat_lost_count, rig.heartbeat_lost_at (time.monotonic() or None)
+    rig.consumer_timeout_s -> float     heartbeat consumer time now in force (0x1016:01)
+    rig.counters -> {"rpdo_bad_length", "rpdo_ignored_not_operational", "master_heartbeats"}
     fault hooks: rig.silence_heartbeat(silent=True, node="both"|"io"|"encoder"),
                  rig.encoder_loss(lost=True), rig.sensor_dropout(dropped=True),
                  rig.send_malformed(kind="pressure"|"encoder", length=3),
