@@ -100,10 +100,12 @@ def test_heartbeat_loss_closes_valves_in_the_plant(setup):
     assert wait_for(lambda: topics["valves"][-1].data == 0x09, 5)
     master.stop_heartbeat()  # the I/O module's consumer (100 ms) must close everything
     assert wait_for(lambda: topics["valves"][-1].data == 0, 5)
-    time.sleep(0.2)
     p_a = topics["p1"][-1].fluid_pressure
-    time.sleep(0.3)
-    assert topics["p1"][-1].fluid_pressure == pytest.approx(p_a, abs=20e3)  # no more air in (only the arm moves)
+    time.sleep(0.8)
+    # no more air in: still filling, muscle 1 would be at the supply (600 kPa) by now; closed,
+    # its pressure only changes with the volume as the arm swings out (tens of kPa)
+    p_b = topics["p1"][-1].fluid_pressure
+    assert p_b < ATM + 560e3 and abs(p_b - p_a) < 70e3
 
 
 def test_runtime_faults_and_payload(setup):
@@ -114,8 +116,12 @@ def test_runtime_faults_and_payload(setup):
     assert topics["valves"][-1].data == 0
     assert topics["p1"][-1].fluid_pressure < ATM + 5e3
     assert wait_for(lambda: probe.diag.get(DIAG, (0, "", {}))[2].get("payload_kg") == "1", 5)
-    level, msg, _ = probe.diag[DIAG]
+    level, msg, values = probe.diag[DIAG]
     assert level == 1 and "valve_stuck_closed" in msg  # WARN while a fault is injected
+    # real time without drift: the plant is advanced by the measured elapsed time, so simulated
+    # time + skipped stalls trails wall time by at most one tick (plus the diagnostics' own lag)
+    lag = float(values["wall_time"]) - float(values["sim_time"]) - float(values["skipped_s"])
+    assert -1e-3 <= lag < 0.25
     ok, reason = set_params(probe, **{"fault.valve_stuck_open": 99})[0]
     assert not ok and "fault.valve_stuck_open" in reason
     assert set_params(probe, **{"fault.valve_stuck_closed": 0}) == [(True, "")]
