@@ -1,5 +1,22 @@
-# Parameters of the whole node graph against the simulated plant (placeholder; filled by the node issues)
+# Parameters of the node graph on the real rig (pam-actuator bringup --hardware): SocketCAN can0.
+# Bring the interface up first: sudo ip link set can0 up type can bitrate 500000
 /**:
   ros__parameters:
-    muscle_file: muscle_mas20.yaml
+    muscle_file: muscle_mas20.yaml    # re-calibrate for your muscles: README "Calibrating a new muscle"
     rig_file: rig.yaml
+    can.interface: socketcan
+    can.channel: can0
+    can.bitrate: 500000
+    can.io_node_id: 16                # 0x10, CiA 401 I/O module
+    can.encoder_node_id: 32           # 0x20, CiA 406 encoder
+
+/**/valve_driver:
+  ros__parameters:
+    command_timeout: 0.1
+    io_consumer_time: 0.1
+
+/**/sensor_bridge:
+  ros__parameters:
+    pressure.full_scale: 1000000.0    # transducer: 0…1000 kPa gauge <-> 0…32767
+    encoder.counts_per_rev: 4096
+    encoder.zero_offset: 0            # counts at the set-up position (both muscles equal)

@@ -1,5 +1,28 @@
-# Parameters of the whole node graph against the simulated plant (placeholder; filled by the node issues)
+# Parameters of the whole node graph against the simulated plant (pam-actuator bringup --sim / demo).
+# Every node's parameters, with types, units and ranges, are listed in the README; only what
+# differs from the defaults, or what several nodes must agree on, is set here.
 /**:
   ros__parameters:
-    muscle_file: muscle_mas20.yaml
-    rig_file: rig.yaml
+    muscle_file: muscle_mas20.yaml    # written by `pam-actuator calibrate`
+    rig_file: rig.yaml                # geometry, limits, arm and payload
+    # One CAN bus shared by the processes through python-can-remote on 127.0.0.1. `bringup` and
+    # `demo` start the server on a free port and override can.channel; with SocketCAN vcan0 use
+    # can.interface: socketcan, can.channel: vcan0.
+    can.interface: remote
+    can.channel: ws://127.0.0.1:54701/
+
+/**/simulated_plant:
+  ros__parameters:
+    plant_file: plant.yaml            # valves, volumes, supply, friction, sensor noise
+    seed: 1                           # deterministic sensor noise
+    update_rate: 1000.0               # sensor PDO / ground-truth rate [Hz]; physics sub-steps inside
+
+/**/valve_driver:
+  ros__parameters:
+    command_timeout: 0.1              # no fresh valves/command for this long -> all valves closed [s]
+    io_consumer_time: 0.1             # I/O module closes all valves this long after our heartbeat stops [s]
+
+/**/position_controller:
+  ros__parameters:
+    valve.law: three_state            # measured better than pwm (README, performance)
+    feedforward.enabled: true

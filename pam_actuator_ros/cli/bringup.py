@@ -39,7 +39,7 @@ def graphs_for(args, params_file: Path):
     out = []
     for k in range(args.actuators):
         ns = "/pam" if args.actuators == 1 else f"/pam/arm_{k + 1}"
-        ids = {"io_module.node_id": IO_NODE_ID + k, "encoder.node_id": ENCODER_NODE_ID + k}
+        ids = {"can.io_node_id": IO_NODE_ID + k, "can.encoder_node_id": ENCODER_NODE_ID + k}
         node_args = {n: ids for n in ("valve_driver", "sensor_bridge", "simulated_plant", "composed_rig")} if k else {}
         out.append(NodeGraph(params_file, namespace=ns, nodes=nodes, log_dir=args.log_dir, bridge=False,
                              node_args=node_args))
