@@ -23,8 +23,9 @@ Physics (SI, pressures gauge at the API, absolute inside):
   the muscles' contraction limits (±rig.stroke_angle_rad).
 * Integration: fixed step h = 1/physics_rate_hz, semi-implicit Euler for the arm; plain floats
   and ``math`` in the hot loop (the model's numpy functions are used to cross-check it in tests).
-* Sensors: Gaussian pressure noise, transducer ADC quantisation (0 … full scale ↔ 0 … counts,
-  clipped), encoder quantisation to counts_per_rev. Noise comes from ``random.Random(seed)``:
+* Sensors: Gaussian pressure noise, transducer ADC quantisation (full scale ↔ counts, INT16:
+  noise around ambient may read slightly negative, as a real transducer does; clipped at the top
+  of the scale), single-turn encoder quantised to counts_per_rev. Noise comes from ``random.Random(seed)``:
   the same seed and the same calls give the same numbers.
 
 API::
@@ -35,6 +36,7 @@ API::
     plant.advance(dt)               # integrate dt seconds (whole physics steps, remainder carried)
     plant.state                     # PlantState(t, phi, omega, p1, p2, torque, valves, m1, m2)
     plant.measure()                 # Measurement (noisy absolute pressures, encoder counts/angle)
+    plant.t, plant.command, plant.effective_valves(), plant.volume(kappa), plant.muscle_torque(phi, p1, p2)
     plant.payload_kg = 0.5          # payload change at run time
     plant.external_torque_nm = 0.0  # extra constant disturbance torque on the shaft
     plant.faults = PlantFaults(...) # fault injection (see PlantFaults)
@@ -421,12 +423,12 @@ class Plant:
             r1 = 0
         else:
             r1 = round((self.pa1 - atm + f.pressure_bias_1_pa + (gauss(0.0, sigma) if sigma > 0.0 else 0.0)) * to_raw)
-            r1 = 0 if r1 < 0 else (raw_max if r1 > raw_max else r1)
+            r1 = -32768 if r1 < -32768 else (raw_max if r1 > raw_max else r1)
         if f.pressure_dropout_2:
             r2 = 0
         else:
             r2 = round((self.pa2 - atm + f.pressure_bias_2_pa + (gauss(0.0, sigma) if sigma > 0.0 else 0.0)) * to_raw)
-            r2 = 0 if r2 < 0 else (raw_max if r2 > raw_max else r2)
+            r2 = -32768 if r2 < -32768 else (raw_max if r2 > raw_max else r2)
         if f.encoder_loss and self._last_enc is not None:
             counts, angle = self._last_enc
         else:
