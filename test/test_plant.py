@@ -292,3 +292,12 @@ def test_param_file_errors(tmp_path):
     p.write_text("plant:\n  pneumatics:\n    polytropic_index: 2.0\n")
     with pytest.raises(ParamError, match="polytropic_index"):
         load_plant_params(p)
+
+
+def test_bench_plant_reports_the_design_key():
+    """`pam-actuator bench plant` returns {"real_time_factor"} (design.md); the value is printed,
+    not asserted beyond being a positive number (no timed asserts)."""
+    import argparse
+    from pam_actuator_ros.benchmarks import plant as bench
+    res = bench.run(argparse.Namespace(seconds=0.2, json=True))
+    assert set(res) == {"real_time_factor"} and res["real_time_factor"] > 0

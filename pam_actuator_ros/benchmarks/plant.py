@@ -3,7 +3,9 @@
 The plant runs at the default physics rate (config/plant.yaml) under a 500 Hz closed loop that
 keeps the valves switching (a 3-state pressure law chasing a 0.5 Hz antagonistic pressure
 sine, as a controller would), including a sensor read every control period. The factor is
-simulated seconds per wall-clock second of that loop (``--seconds``: simulated time, default 20).
+simulated seconds per wall-clock second of that loop (``--seconds``: simulated time per run,
+default 10), best of 3 runs as timeit does, so that a busy machine measures the core, not the
+neighbours (the spread is large on a shared 2-core host).
 """
 from __future__ import annotations
 
@@ -37,9 +39,12 @@ def run(args) -> dict:
     rig = config_file("rig.yaml")
     actuator = RotaryActuator(Muscle(load_muscle(config_file("muscle_mas20.yaml"))), load_rig(rig), load_load(rig))
     plant = Plant(actuator, load_plant_params(config_file("plant.yaml")))
-    sim_s = float(getattr(args, "seconds", None) or 20.0)
-    law = _pressure_chaser(actuator.rig.atmospheric_pressure_pa)
-    t0 = time.perf_counter()
-    simulate(plant, sim_s, law, control_rate_hz=500.0)
-    wall = time.perf_counter() - t0
-    return {"real_time_factor": sim_s / wall}
+    sim_s = float(getattr(args, "seconds", None) or 10.0)
+    best = math.inf
+    for _ in range(3):
+        plant.reset()
+        law = _pressure_chaser(actuator.rig.atmospheric_pressure_pa)
+        t0 = time.perf_counter()
+        simulate(plant, sim_s, law, control_rate_hz=500.0)
+        best = min(best, time.perf_counter() - t0)
+    return {"real_time_factor": sim_s / best}
