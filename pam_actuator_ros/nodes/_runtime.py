@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import time
 from typing import Callable, Sequence
@@ -129,7 +130,17 @@ def run(factory: Callable[[], Node], args=None) -> int:
     EventsExecutor is spun with a timeout: in this rclpy wheel an untimed spin burns a core and
     ignores signals. A bad parameter ends the process with one line naming the key (exit 2).
     """
-    rclpy.init(args=args if args is not None else sys.argv)
+    from rclpy.signals import SignalHandlerOptions
+    # our own handlers: a signal sets a flag checked between callbacks, so no KeyboardInterrupt
+    # is ever raised inside a callback (which rclpy would log as a fatal callback exception)
+    stop = {"signal": None}
+
+    def on_signal(signum, frame):
+        stop["signal"] = signum
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     code = 0
     try:
@@ -142,8 +153,8 @@ def run(factory: Callable[[], Node], args=None) -> int:
         executor = EventsExecutor()
         executor.add_node(node)
         try:
-            while rclpy.ok():
-                executor.spin_once(timeout_sec=0.1)
+            while rclpy.ok() and stop["signal"] is None:
+                executor.spin_once(timeout_sec=0.05)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
     finally:

@@ -49,11 +49,10 @@ def step_metrics(t, err_deg, angle_deg, target_deg, previous_deg, t0, t1) -> dic
         out["settling_s"] = float(tt[last_out[-1] + 1] - t0) if last_out.size else 0.0
     start = previous_deg if previous_deg is not None else a[0]
     size = target_deg - start
-    if abs(size) > 1e-9:
+    if abs(size) > SETTLE_BAND_DEG:
         beyond = (a - target_deg) * math.copysign(1.0, size)
         out["overshoot_pct"] = float(max(0.0, beyond.max()) / abs(size) * 100.0)
-    else:
-        out["overshoot_pct"] = 0.0
+    # else: a step within the settling band has no meaningful overshoot ratio (stays None)
     w = tt >= max(t0, t1 - WINDOW_S)
     out["ss_error_deg"] = float(np.mean(np.abs(e[w])))
     out["ss_error_max_deg"] = float(np.max(np.abs(e[w])))
