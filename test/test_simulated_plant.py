@@ -62,7 +62,9 @@ def set_params(probe, **values):
     assert cli.wait_for_service(timeout_sec=10)
     req = SetParameters.Request()
     for name, v in values.items():
-        if isinstance(v, bool):
+        if isinstance(v, str):
+            pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=v)
+        elif isinstance(v, bool):
             pv = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=v)
         elif isinstance(v, int):
             pv = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=v)
@@ -127,3 +129,16 @@ def test_runtime_faults_and_payload(setup):
     assert set_params(probe, **{"fault.valve_stuck_closed": 0}) == [(True, "")]
     assert wait_for(lambda: topics["valves"][-1].data == 0x01, 5)
     assert wait_for(lambda: topics["p1"][-1].fluid_pressure > ATM + 100e3, 5)
+
+
+def test_device_heartbeat_silence_and_encoder_loss(setup):
+    """The CAN-side faults act on the emulated devices: the master stops hearing them."""
+    master, readings, probe, topics = setup
+    assert set_params(probe, **{"fault.heartbeat_silence": "io"}) == [(True, "")]
+    assert wait_for(lambda: master.heartbeat_age("io", time.monotonic()) > 0.3, 5)
+    assert master.heartbeat_age("encoder", time.monotonic()) < 0.3
+    assert set_params(probe, **{"fault.heartbeat_silence": "none", "fault.encoder_loss": True}) == [(True, "")] * 2
+    assert wait_for(lambda: master.heartbeat_age("io", time.monotonic()) < 0.1, 5)
+    assert wait_for(lambda: master.heartbeat_age("encoder", time.monotonic()) > 0.3, 5)
+    ok, reason = set_params(probe, **{"fault.heartbeat_silence": "sometimes"})[0]
+    assert not ok and "heartbeat_silence" in reason
