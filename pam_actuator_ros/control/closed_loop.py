@@ -5,10 +5,19 @@ pure Python, faster than real time. For tuning, tests and quick metrics.
 method, payload_kg, sine{amplitude_deg, frequency_hz, offset_deg, duration}) and returns the
 time series; ``segment_metrics(result)`` evaluates each event's segment like the demo does
 (ground truth angle, stiffness from true pressures and angle via the model).
+
+``delay=`` (default None: the ideal loop, measure → update → set_valves in one step) adds the
+transport delays of the real node graph: each sensor sample reaches the controller after a
+sensor-path delay, each command reaches the plant after a command-path delay (both FIFO, so a
+spike also holds up what queues behind it, as a busy DDS/CAN path does). The controller runs on
+ARRIVAL with the arrival time, like the position_controller node. See ``DelayModel`` and
+``DELAY_SCENARIOS``.
 """
 from __future__ import annotations
 
 import math
+import random
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -17,6 +26,67 @@ from .controller import Controller
 from .feedforward import FeedForward
 from .params import CONTROLLER_PARAMS, FEEDFORWARD_PARAMS, STIFFNESS_PARAMS
 from .stiffness import StiffnessManager
+
+
+@dataclass(frozen=True)
+class PathDelay:
+    """One transport path: fixed part + lognormal jitter (median, sigma) + rare spikes (scheduler
+    preemption on a loaded machine: probability per message, uniform in [spike_min, spike_max])."""
+    fixed_s: float = 0.0
+    jitter_median_s: float = 0.0
+    jitter_sigma: float = 0.6
+    spike_prob: float = 0.0
+    spike_min_s: float = 0.010
+    spike_max_s: float = 0.020
+
+    def sample(self, rng: random.Random) -> float:
+        d = self.fixed_s
+        if self.jitter_median_s > 0.0:
+            d += self.jitter_median_s * math.exp(self.jitter_sigma * rng.gauss(0.0, 1.0))
+        if self.spike_prob > 0.0 and rng.random() < self.spike_prob:
+            d += rng.uniform(self.spike_min_s, self.spike_max_s)
+        return d
+
+
+@dataclass(frozen=True)
+class DelayModel:
+    """Sensor path (plant sample → controller) and command path (controller → plant valves);
+    ``seed`` makes the delays reproducible (independent of the plant's noise)."""
+    sensor: PathDelay = field(default_factory=PathDelay)
+    command: PathDelay = field(default_factory=PathDelay)
+    seed: int = 0
+
+    def total_stats(self, n: int = 20000) -> dict:
+        """Median/p99/max [s] of sensor+command delay (Monte Carlo, for reports)."""
+        rng = random.Random(self.seed + 12345)
+        d = np.array([self.sensor.sample(rng) + self.command.sample(rng) for _ in range(n)])
+        return {"median_s": float(np.median(d)), "p99_s": float(np.percentile(d, 99)), "max_s": float(d.max())}
+
+
+def _paths(fixed, median, prob=0.0, lo=0.010, hi=0.020):
+    p = PathDelay(fixed, median, 0.6, prob, lo, hi)
+    return {"sensor": p, "command": p}
+
+
+#: named delay scenarios (totals are sensor + command; see DelayModel.total_stats)
+DELAY_SCENARIOS = {
+    "none": {},
+    # the measured node graph on the loaded 2-core machine: total median ≈ 3 ms, p99 ≈ 10-15 ms
+    "graph": _paths(0.0005, 0.001, 0.008, 0.004, 0.015),
+    # the tuning target: total median ≈ 5 ms, p99 ≈ 15 ms
+    "target": _paths(0.0012, 0.0012, 0.012, 0.005, 0.015),
+    # graceful degradation: target + 20-30 ms spikes on 1.5 % of the messages
+    "spikes": _paths(0.0012, 0.0012, 0.015, 0.020, 0.030),
+}
+
+
+def delay_model(spec, seed: int = 0) -> DelayModel | None:
+    """None / a DelayModel / a DELAY_SCENARIOS name → DelayModel (None or "none" → None)."""
+    if spec is None or spec == "none":
+        return None
+    if isinstance(spec, DelayModel):
+        return spec
+    return DelayModel(seed=seed, **DELAY_SCENARIOS[spec])
 
 
 def default_actuator():
@@ -46,12 +116,14 @@ def _target_at(t, events):
 
 def simulate(events, duration: float, controller_params=None, stiffness_params=None, ff_params=None,
              plant_params=None, seed: int = 0, rate_hz: float = 500.0, target_rate_hz: float = 100.0,
-             actuator=None, initial=None):
+             actuator=None, initial=None, delay=None):
     """Run the scenario; returns a dict of numpy arrays (t, phi, target, ref, p1, p2, sp1, sp2,
     valves, command, k_cmd, k_expected, feasible) plus 'controller'/'plant' objects.
 
     ``initial``: (phi, p1, p2) gauge Pa to start the plant from (default: at rest at the first
-    target with the feed-forward pressures, as after a bumpless start)."""
+    target with the feed-forward pressures, as after a bumpless start).
+    ``delay``: None (ideal loop), a DelayModel or a DELAY_SCENARIOS name (seeded with ``seed``).
+    Samples are taken every 1/rate_hz; delays are rounded to the plant's physics step."""
     from ..plant import Plant
     act = actuator or default_actuator()
     cp = validate(CONTROLLER_PARAMS, controller_params or {})
@@ -80,7 +152,40 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
     ev_i = 0
     last_target = None
     atm = act.rig.atmospheric_pressure_pa
+    dm = delay_model(delay, seed)
+    rng = random.Random(dm.seed) if dm else None
+    h = plant.h
+    sps = max(1, int(round(period / h)))  # physics steps per sample
+    step0 = int(round(plant.t / h))
+    sensor_q: list = []  # (arrival step, measurement), FIFO
+    cmd_q: list = []  # (apply step, bits), FIFO
+    last_s = last_c = -1
+    bits = 0
+
+    def run_to(step):
+        k = step - int(round(plant.t / h))
+        if k > 0:
+            plant.advance(k * h)
+
     for i in range(n):
+        s_step = step0 + i * sps
+        if dm is not None:
+            # deliver what arrives before this sample (controller acts on arrival, FIFO paths)
+            while True:
+                nxt = min(sensor_q[0][0] if sensor_q else math.inf, cmd_q[0][0] if cmd_q else math.inf)
+                if nxt >= s_step:
+                    break
+                run_to(nxt)
+                while cmd_q and cmd_q[0][0] <= nxt:
+                    plant.set_valves(cmd_q.pop(0)[1])
+                while sensor_q and sensor_q[0][0] <= nxt:
+                    m = sensor_q.pop(0)[1]
+                    bits = ctl.update(nxt * h, m.angle, m.p1_abs - atm, m.p2_abs - atm)
+                    last_c = max(nxt + int(round(dm.command.sample(rng) / h)), last_c)
+                    cmd_q.append((last_c, bits))
+                while cmd_q and cmd_q[0][0] <= nxt:
+                    plant.set_valves(cmd_q.pop(0)[1])
+            run_to(s_step)
         t = plant.t
         changed = False
         while ev_i < len(events) and events[ev_i]["t"] <= t + 1e-9:
@@ -100,14 +205,26 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
             ctl.set_point(t, target, f.p1, f.p2, f.passive_muscle)
             last_target = target
         m = plant.measure()
-        bits = ctl.update(t, m.angle, m.p1_abs - atm, m.p2_abs - atm)
-        plant.set_valves(bits)
+        if dm is None:
+            bits = ctl.update(t, m.angle, m.p1_abs - atm, m.p2_abs - atm)
+            plant.set_valves(bits)
+        else:
+            last_s = max(s_step + int(round(dm.sensor.sample(rng) / h)), last_s)
+            sensor_q.append((last_s, m))
+            if last_s == s_step:  # zero sensor delay: handle now (same order as the ideal loop)
+                sensor_q.pop()
+                bits = ctl.update(t, m.angle, m.p1_abs - atm, m.p2_abs - atm)
+                last_c = max(s_step + int(round(dm.command.sample(rng) / h)), last_c)
+                cmd_q.append((last_c, bits))
+                while cmd_q and cmd_q[0][0] <= s_step:
+                    plant.set_valves(cmd_q.pop(0)[1])
         s = plant.state
         row = (t, s.phi, target, ctl.ref, s.p1, s.p2, ctl.pressure_set_points[0], ctl.pressure_set_points[1],
                s.valves, bits, cmd.k_requested, f.stiffness, not cmd.clamped, plant.payload_kg)
         for k, v in zip(keys, row):
             out[k][i] = v
-        plant.advance(period)
+        if dm is None:
+            plant.advance(period)
     out["valves"] = out["valves"].astype(np.int64)
     out["command"] = out["command"].astype(np.int64)
     out["events"] = events
@@ -178,4 +295,34 @@ def segment_metrics(res, window: float = 0.5, band_deg: float = 0.5) -> list[dic
         seg["stiffness_error_pct"] = float(np.mean(np.abs(k_meas - k_cmd) / k_cmd) * 100)
         seg["valve_openings_per_s"] = valve_openings_per_s(res["valves"][a:b + 1], t[1] - t[0])
         out.append(seg)
+    return out
+
+
+START_EVENT = {"t": 0.0, "angle_deg": 0.0, "stiffness": 20.0, "method": "stiffness"}
+
+
+def step_and_sine(controller_params=None, delay=None, rate_hz: float = 500.0, seed: int = 0,
+                  hold_s: float = 1.5, sine: bool = True) -> dict:
+    """The issue's step and sine targets in one call (for tuning tables and tests).
+
+    0→30° step at 0.3 s held ``hold_s`` (metrics as the demo; ``hold_openings_per_s`` = max over
+    the 4 valves of openings/s in the last second of the hold), then, if ``sine``, the ±20° 0.5 Hz
+    sine for 2 s with and without feed-forward (same gains)."""
+    res = simulate([START_EVENT, {"t": 0.3, "angle_deg": 30.0}], 0.3 + hold_s, controller_params,
+                   seed=seed, rate_hz=rate_hz, delay=delay)
+    m = segment_metrics(res)[1]
+    dt = 1.0 / rate_hz
+    tail = res["t"] >= res["t"][-1] - 1.0
+    out = {k: m[k] for k in ("settling_s", "overshoot_pct", "ss_error_deg", "ss_error_max_deg",
+                             "limit_cycle_pp_deg")}
+    out["hold_openings_per_s"] = max(valve_openings_per_s(res["valves"][tail], dt))
+    out["max_abs_error_last_1s_deg"] = float(np.max(np.abs(np.degrees(res["phi"][tail]) - 30.0)))
+    if sine:
+        ev = [START_EVENT, {"t": 0.2, "sine": {"amplitude_deg": 20.0, "frequency_hz": 0.5, "duration": 2.0}}]
+        cp = dict(controller_params or {})
+        out["sine_rms_deg"] = segment_metrics(simulate(ev, 2.2, cp, seed=seed, rate_hz=rate_hz,
+                                                       delay=delay))[1]["rms_error_deg"]
+        out["sine_rms_fb_deg"] = segment_metrics(simulate(ev, 2.2, {**cp, "feedforward.enabled": False},
+                                                          seed=seed, rate_hz=rate_hz,
+                                                          delay=delay))[1]["rms_error_deg"]
     return out
