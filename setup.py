@@ -35,6 +35,7 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [f"{n} = {PACKAGE}.nodes.{n}:main" for n in NODES]
-        + ["pam-actuator = pam_actuator_ros.cli.main:main"],
+        + ["composed_rig = pam_actuator_ros.nodes.composed_rig:main",
+           "pam-actuator = pam_actuator_ros.cli.main:main"],
     },
 )

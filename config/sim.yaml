@@ -15,6 +15,7 @@
   ros__parameters:
     plant_file: plant.yaml            # valves, volumes, supply, friction, sensor noise
     seed: 1                           # deterministic sensor noise
+    publish_rate: 100.0               # sim/ ground-truth topics [Hz] (valve outputs also on every change)
     update_rate: 1000.0               # sensor PDO / ground-truth rate [Hz]; physics sub-steps inside
 
 /**/valve_driver:

@@ -44,6 +44,7 @@ class NodeGraph:
 
     def __init__(self, params_file, *, namespace="/pam", nodes=NODE_ORDER, log_dir=None, env=None,
                  overlay: dict | None = None, bridge=True, node_args: dict | None = None):
+        """``overlay``: parameters for every node; ``node_args``: {node name: {param: value}}."""
         self.params_file = Path(params_file)
         self.namespace = namespace
         self.nodes = tuple(nodes)
@@ -68,11 +69,16 @@ class NodeGraph:
             from ..bus.bridge import start_bridge
             self.bridge, self.channel = start_bridge()
             self.overlay["can.channel"] = self.channel
+        # Overrides go into a params file loaded after the user's: a later file wins, also over
+        # node-specific sections (a `-p node:name:=value` override does not, in this rcl).
+        doc = {f"/**/{n}": {"ros__parameters": dict(v)} for n, v in self.node_args.items() if v}
         if self.overlay:
+            doc["/**"] = {"ros__parameters": self.overlay}
+        if doc:
             d = self.log_dir or Path(os.environ.get("TMPDIR", "/tmp"))
             d.mkdir(parents=True, exist_ok=True)
             self._overlay_file = d / f"overlay-{os.getpid()}-{id(self)}.yaml"
-            self._overlay_file.write_text(yaml.safe_dump({"/**": {"ros__parameters": self.overlay}}))
+            self._overlay_file.write_text(yaml.safe_dump(doc))
         for n in self.nodes:
             self.start_node(n)
         return self
@@ -81,8 +87,6 @@ class NodeGraph:
         cmd = [_bin(name), "--ros-args", "-r", f"__ns:={self.namespace}", "--params-file", str(self.params_file)]
         if self._overlay_file:
             cmd += ["--params-file", str(self._overlay_file)]
-        for k, v in self.node_args.get(name, {}).items():
-            cmd += ["-p", f"{name}:{k}:={v}"]
         return cmd
 
     def start_node(self, name: str):

@@ -74,7 +74,7 @@ def run(args) -> int:
             print(f"[bringup] CAN bridge (python-can-remote) at {channel}", flush=True)
         if args.composed:
             for g in graphs:
-                g.overlay["can.interface"] = "virtual"
+                g.overlay.update({"can.interface": "virtual", "can.channel": f"pam_virtual{g.namespace.replace('/', '_')}"})
         for g in graphs:
             g.start()
             print(f"[bringup] {g.namespace}: started {', '.join(g.nodes)} (logs in {args.log_dir})", flush=True)

@@ -187,7 +187,7 @@ def run(args) -> int:
                 if seg.payload_kg is not None:
                     _set_remote_parameter(node, "simulated_plant", "payload_kg", seg.payload_kg)
             if t >= next_pub:
-                next_pub = t + 0.005
+                next_pub = t + 0.01  # set-points at 100 Hz: the controller shapes between them
                 pub_angle.publish(Float64(data=math.radians(scenario.angle_deg(t))))
                 pub_k.publish(Float64(data=float(seg.stiffness)))
             if t >= next_say:

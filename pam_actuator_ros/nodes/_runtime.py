@@ -56,7 +56,8 @@ class PamNode(Node):
                                        dynamic_typing=True)
             raw = self.declare_parameter(prm.name, prm.default, desc).value
             self.p[prm.name] = prm.check(raw)  # raises ParamError naming the key
-        self.counters: dict[str, int] = {}
+        self.counters: dict[str, int] = {}  # events worth reporting (published as is)
+        self.rejections: dict[str, int] = {}  # rejected inputs (published as rejected.<key>)
         self._last_warn: dict[str, float] = {}
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
@@ -82,15 +83,16 @@ class PamNode(Node):
 
     # --- rejections and diagnostics -------------------------------------------------------
     def count(self, key: str, n: int = 1):
+        """Count an event (clamped set-point, bus loss, ...) reported in /diagnostics."""
         self.counters[key] = self.counters.get(key, 0) + n
 
     def reject(self, key: str, message: str, period: float = 2.0):
         """Count a rejected input and warn at most once per ``period`` seconds per key."""
-        self.count(key)
+        self.rejections[key] = self.rejections.get(key, 0) + 1
         now = time.monotonic()
         if now - self._last_warn.get(key, -1e9) >= period:
             self._last_warn[key] = now
-            self.get_logger().warning(f"{message} (rejected so far: {self.counters[key]})")
+            self.get_logger().warning(f"{message} (rejected so far: {self.rejections[key]})")
 
     def diagnostics(self):
         return OK, "running", {}
@@ -99,7 +101,7 @@ class PamNode(Node):
         level, message, values = self.diagnostics()
         st = DiagnosticStatus(level=level, name=f"{self.get_namespace().rstrip('/')}/{self.get_name()}",
                               message=message, hardware_id="pam_actuator")
-        merged = {**{f"rejected.{k}": v for k, v in self.counters.items()}, **values}
+        merged = {**self.counters, **{f"rejected.{k}": v for k, v in self.rejections.items()}, **values}
         st.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in merged.items()]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()
@@ -124,8 +126,9 @@ def load_actuator(node: PamNode):
                           load_load(rig_path))
 
 
-def run(factory: Callable[[], Node], args=None) -> int:
-    """Start rclpy, build the node, spin until SIGINT/SIGTERM; returns the process exit code.
+def run(factory: Callable[[], Node | list], args=None) -> int:
+    """Start rclpy, build the node (or a list of nodes: composition in one process), spin until
+    SIGINT/SIGTERM; returns the process exit code.
 
     EventsExecutor is spun with a timeout: in this rclpy wheel an untimed spin burns a core and
     ignores signals. A bad parameter ends the process with one line naming the key (exit 2).
@@ -141,28 +144,29 @@ def run(factory: Callable[[], Node], args=None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    code = 0
+    nodes = []
     try:
         try:
-            node = factory()
+            made = factory()
+            nodes = list(made) if isinstance(made, (list, tuple)) else [made]
         except (ParamError, FileNotFoundError, ValueError) as e:
             print(f"[ERROR] {e}", file=sys.stderr)
             return 2
         from rclpy.experimental import EventsExecutor
         executor = EventsExecutor()
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
         try:
             while rclpy.ok() and stop["signal"] is None:
                 executor.spin_once(timeout_sec=0.05)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
     finally:
-        if node is not None:
+        for node in nodes:  # in order: the valve driver, listed first, closes the valves first
             try:
                 node.on_shutdown()
             finally:
                 node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
-    return code
+    return 0

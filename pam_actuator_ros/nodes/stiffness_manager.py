@@ -63,7 +63,7 @@ class StiffnessManagerNode(PamNode):
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping {self.core.stiffness:.4g} N·m/rad")
         self.core.stiffness = k
-        self._publish()
+        self._publish_if_changed()
 
     def _set_angle(self, value, key):
         try:
@@ -71,7 +71,7 @@ class StiffnessManagerNode(PamNode):
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping {self.core.angle:.4g} rad")
         self.core.angle = phi
-        self._publish()
+        self._publish_if_changed()
 
     def _on_angle(self, msg):
         self._set_angle(msg.data, "target_angle")
@@ -82,10 +82,20 @@ class StiffnessManagerNode(PamNode):
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping {self.core.angle:.4g} rad")
         self.core.angle = phi
-        self._publish()
+        self._publish_if_changed()
 
-    def _publish(self):
+    def _publish_if_changed(self):
+        """Publish at once only when what the feed-forward acts on changed; the timer covers the
+        slowly varying rest (feasible range at the current angle). Keeps the topic at ~publish_rate
+        while target_angle streams at 100+ Hz."""
         cmd = self.core.command()
+        last = self.last
+        if (last is None or cmd.method != last.method or cmd.mode != last.mode or cmd.fixed_muscle != last.fixed_muscle
+                or cmd.clamped != last.clamped or abs(cmd.value - last.value) > 1e-6 * max(1.0, abs(last.value))):
+            self._publish(cmd)
+
+    def _publish(self, cmd=None):
+        cmd = cmd if cmd is not None else self.core.command()
         if cmd.clamped and not (self.last is not None and self.last.clamped
                                 and self.last.k_requested == cmd.k_requested):
             self.count("clamped")

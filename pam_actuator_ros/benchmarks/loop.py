@@ -1,0 +1,126 @@
+"""`bench loop [--config processes|composed] [--rate HZ] [--seconds S]`: the closed loop's timing and CPU.
+
+Runs the graph against the simulated plant holding a set-point (with a slow sine so the valves
+work) and measures from a probe node: the controller's output rate and period jitter, the
+sensor-to-valve latency (valves/command arrival − the stamp of the joint_states sample it answers,
+stamped by sensor_bridge on CAN receive), message loss, and the CPU of every graph process.
+
+*processes*: every node its own process plus the python-can-remote bridge.
+*composed*: valve_driver + sensor_bridge + simulated_plant in one process on an in-process bus
+(composed_rig), the three control nodes as processes.
+"""
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..paths import config_file
+
+
+def _graph(config: str, rate: float, log_dir: Path):
+    from ..bringup import NODE_ORDER, NodeGraph
+    period = 1.0 / rate
+    rates = {"valve_driver": {"pdo_period": period},
+             "simulated_plant": {"update_rate": max(rate, 500.0), "publish_rate": 50.0}}
+    if config == "composed":
+        nodes = ("composed_rig", "stiffness_manager", "feedforward", "position_controller")
+        node_args = {"composed_rig": {}, "valve_driver": rates["valve_driver"], "simulated_plant": rates["simulated_plant"]}
+        return NodeGraph(config_file("sim.yaml"), nodes=nodes, log_dir=log_dir, bridge=False, node_args=node_args,
+                         overlay={"can.interface": "virtual", "can.channel": "pam_bench"})
+    return NodeGraph(config_file("sim.yaml"), nodes=NODE_ORDER, log_dir=log_dir, node_args=rates)
+
+
+def _cpu_seconds(pids) -> float:
+    import psutil
+    total = 0.0
+    for pid in pids:
+        try:
+            t = psutil.Process(pid).cpu_times()
+            total += t.user + t.system
+        except psutil.Error:
+            pass
+    return total
+
+
+def measure(config="processes", rate=500.0, seconds=10.0, warmup=4.0, log_dir=None) -> dict:
+    from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy)
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64, UInt8
+
+    log_dir = Path(log_dir or tempfile.mkdtemp(prefix="pam-bench-loop-"))
+    graph = _graph(config, rate, log_dir)
+    rclpy.init(args=["pam_bench_loop"])
+    node = rclpy.create_node("bench_loop_probe", namespace="/pam")
+    ex = EventsExecutor()
+    ex.add_node(node)
+    state = {"js_stamp": None, "js": 0, "cmd": 0, "measuring": False}
+    cmd_t, lat = [], []
+
+    def on_js(msg):
+        state["js_stamp"] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if state["measuring"]:
+            state["js"] += 1
+
+    def on_cmd(msg):
+        if not state["measuring"]:
+            return
+        now = node.get_clock().now().nanoseconds
+        state["cmd"] += 1
+        cmd_t.append(now * 1e-9)
+        if state["js_stamp"] is not None:
+            lat.append((now - state["js_stamp"]) * 1e-9)
+
+    qos = QoSProfile(depth=100)
+    node.create_subscription(JointState, "joint_states", on_js, qos)
+    node.create_subscription(UInt8, "valves/command", on_cmd, qos)
+    pub = node.create_publisher(Float64, "target_angle", 10)
+    try:
+        graph.start()
+        t0 = time.monotonic()
+        cpu0 = wall0 = None
+        while True:
+            t = time.monotonic() - t0
+            if t > warmup + seconds:
+                break
+            if cpu0 is None and t >= warmup:
+                named = {n: p.pid for n, p in graph.procs.items()}
+                if graph.bridge:
+                    named["can_bridge"] = graph.bridge.pid
+                pids = list(named.values())
+                per0 = {n: _cpu_seconds([pid]) for n, pid in named.items()}
+                cpu0, wall0 = _cpu_seconds(pids), time.monotonic()
+                state["measuring"] = True
+            pub.publish(Float64(data=math.radians(10.0 * math.sin(2 * math.pi * 0.25 * t))))
+            end = time.monotonic() + 0.01
+            while time.monotonic() < end:
+                ex.spin_once(timeout_sec=0.002)
+            graph.check_alive()
+        wall = time.monotonic() - wall0
+        cpu = (_cpu_seconds(pids) - cpu0) / wall
+        per = {n: round((_cpu_seconds([pid]) - per0[n]) / wall, 3) for n, pid in named.items()}
+    finally:
+        graph.stop()
+        node.destroy_node()
+        rclpy.shutdown()
+    ct = np.array(cmd_t)
+    periods = np.diff(ct) if ct.size > 2 else np.array([math.nan])
+    achieved = (ct.size - 1) / (ct[-1] - ct[0]) if ct.size > 2 else 0.0
+    lat_ms = np.array(lat) * 1e3
+    return {"config": config, "rate_hz": float(achieved),
+            "period_p99_error_ms": float(np.percentile(np.abs(periods - 1.0 / rate), 99) * 1e3),
+            "latency_p99_ms": float(np.percentile(lat_ms, 99)) if lat_ms.size else None,
+            "latency_median_ms": float(np.median(lat_ms)) if lat_ms.size else None,
+            "cpu_cores": float(cpu), "cpu_by_process": per, "target_rate_hz": float(rate),
+            "joint_states_received": state["js"], "commands_received": state["cmd"],
+            "loss_pct": float(max(0.0, 1 - state["cmd"] / max(1, state["js"])) * 100)}
+
+
+def run(args) -> dict:
+    return measure(config=args.config, rate=args.rate, seconds=args.seconds or 10.0)
