@@ -178,9 +178,10 @@ def test_controller_stop_closes_everything_and_restarts_bumplessly():
     assert c.update(0.0, 0.1, 350e3, 300e3) == 0  # first sample: set-points = measured state
     assert c.pressure_set_points == pytest.approx((350e3, 300e3))
     c.set_point(0.0, 0.3, 450e3, 260e3)
+    opened = 0
     for i in range(1, 30):
-        c.update(i * 0.002, 0.1, 350e3, 300e3)
-    assert c.bits != 0
+        opened |= c.update(i * 0.002, 0.1, 350e3, 300e3)
+    assert opened != 0
     assert c.stop() == 0 and not c.running
     c.update(1.0, 0.12, 360e3, 310e3)  # restart from the measured state
     assert c.ref == pytest.approx(0.12) and c.pressure_set_points[0] == pytest.approx(360e3, abs=2e3)

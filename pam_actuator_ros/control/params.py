@@ -61,9 +61,14 @@ CONTROLLER_PARAMS = (
     Param("shaping.jump_pressure", float, 5e3, "Pa", (0.0, 1e6),
           "a pressure set-point change larger than this is blended over shaping.pressure_time"),
     # PID on the angle -> antagonistic pressure difference dp (+dp muscle 1, -dp muscle 2)
-    Param("pid.kp", float, 2.0e5, "Pa/rad", (0.0, 1e9), "proportional gain"),
-    Param("pid.ki", float, 1.0e6, "Pa/(rad·s)", (0.0, 1e10), "integral gain"),
-    Param("pid.kd", float, 0.0, "Pa·s/rad", (0.0, 1e8), "derivative gain (on the filtered measurement)"),
+    Param("pid.kp", float, 1.0e5, "Pa/rad", (0.0, 1e9),
+          "proportional gain (2e5 was best with zero transport delay; 1e5 keeps the arm's ≈5.7 Hz "
+          "mode from ringing with the node graph's 3-15 ms sensor→valve delay)"),
+    Param("pid.ki", float, 4.0e5, "Pa/(rad·s)", (0.0, 1e10),
+          "integral gain (lowered from 1e6: less phase lag at the mechanical mode under delay)"),
+    Param("pid.kd", float, 0.0, "Pa·s/rad", (0.0, 1e8),
+          "derivative gain on the filtered velocity error (ref − measured). 0: through the delayed "
+          "on/off pressure loop any kd tried (2e3-8e3) made the delayed loop worse"),
     Param("pid.derivative_filter", float, 0.008, "s", (0.0, 1.0), "time constant of the velocity filter"),
     Param("pid.integral_limit", float, 150e3, "Pa", (0.0, 1e6), "|integral term| limit (anti-windup)"),
     Param("pid.output_limit", float, 300e3, "Pa", (0.0, 1e6), "|dp| limit"),
@@ -83,6 +88,9 @@ CONTROLLER_PARAMS = (
     Param("valve.off_threshold", float, 0.5e3, "Pa", (0.0, 1e5), "three_state: close it within this |error|"),
     Param("valve.look_ahead", float, 0.003, "s", (0.0, 0.1),
           "predict the pressure this far ahead (the valve delay) before deciding to close"),
+    Param("valve.transport_delay", float, 0.005, "s", (0.0, 0.1),
+          "three_state: expected sensor→controller→valve transport delay (median) added to the "
+          "look-ahead, so commands still travelling count as given"),
     Param("valve.min_pulse", float, 0.002, "s", (0.0, 0.1),
           "three_state: shortest opening and shortest hold between opposite openings (one 500 Hz "
           "sample measured best; the simulated valve delays a pulse, it does not swallow it)"),
@@ -93,3 +101,7 @@ CONTROLLER_PARAMS = (
     Param("pwm.full_duty_error", float, 20e3, "Pa", (1.0, 1e6), "pwm: |error| giving 100 % duty"),
     Param("pwm.deadband", float, 1.5e3, "Pa", (0.0, 1e5), "pwm: no pulse below this |error|"),
 )
+
+#: the previous tuning, best with (almost) zero transport delay (headless loop, composed graph
+#: with < 1 ms sensor→valve); the defaults above are tuned for the node graph's delay
+ZERO_DELAY_TUNING = {"pid.kp": 2.0e5, "pid.ki": 1.0e6, "valve.transport_delay": 0.0}

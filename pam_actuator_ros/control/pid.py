@@ -1,7 +1,9 @@
 """PID on the arm angle with the output in Pa (the antagonistic pressure difference).
 
-Derivative on a filtered measurement (no kick on set-point changes, encoder quantisation
-smoothed); anti-windup by conditional integration (only near the target, and not further into
+Derivative on the filtered velocity error: the reference (already shaped, so smooth) and the
+measurement go through the same first-order filter, so kd damps the arm's lightly damped
+mechanical mode (≈ 5.7 Hz at 20 N·m/rad) without braking the shaped motion the feed-forward
+drives, and encoder quantisation is smoothed; anti-windup by conditional integration (only near the target, and not further into
 a saturated output) plus an integral clamp; ``reset(phi)`` starts bumplessly (zero output).
 """
 from __future__ import annotations
@@ -21,7 +23,9 @@ class PID:
     def reset(self, phi: float, t: float | None, integral: float = 0.0):
         self.integral = integral
         self.phi_f = phi
+        self.ref_f = None
         self.vel = 0.0
+        self.ref_vel = 0.0
         self.t = t
         self.saturated = 0  # +1 / -1 when the last output hit a limit (in that direction)
 
@@ -30,20 +34,23 @@ class PID:
         output limit so the anti-windup sees the total."""
         dt = 0.0 if self.t is None else max(t - self.t, 0.0)
         self.t = t
+        if self.ref_f is None:
+            self.ref_f = ref  # bumpless: no reference velocity on the first sample
         if dt > 0.0:
             a = dt / (self.tau + dt)
             phi_f_new = self.phi_f + a * (phi - self.phi_f)
             self.vel = (phi_f_new - self.phi_f) / dt
             self.phi_f = phi_f_new
-        else:
-            self.phi_f = phi
+            ref_f_new = self.ref_f + a * (ref - self.ref_f)
+            self.ref_vel = (ref_f_new - self.ref_f) / dt
+            self.ref_f = ref_f_new
         e = ref - phi
         # within the dead band the error counts as zero: one valve pulse moves the arm by about
         # as much as the accuracy asked for, so chasing the last 0.1° only makes a limit cycle
         e = 0.0 if abs(e) <= self.deadband else e - math.copysign(self.deadband, e)
         if dt > 0.0 and abs(e) < self.band and not (self.saturated * e > 0):
             self.integral = min(max(self.integral + self.ki * e * dt, -self.i_lim), self.i_lim)
-        u = self.kp * e + self.integral - self.kd * self.vel + extra
+        u = self.kp * e + self.integral + self.kd * (self.ref_vel - self.vel) + extra
         self.saturated = 1 if u > self.u_lim else (-1 if u < -self.u_lim else 0)
         return min(max(u, -self.u_lim), self.u_lim)
 

@@ -41,6 +41,11 @@ class _Regulator:
         self.rate_tau = rate_filter
         self.reset()
 
+    @property
+    def reverse_hold(self) -> float:
+        """Shortest hold between openings in opposite directions."""
+        return self.min_pulse
+
     def reset(self):
         self.action = 0
         self.t_change = -1e9
@@ -78,7 +83,7 @@ class _Regulator:
         if self.action != 0 and want == -self.action:
             want = 0  # never straight from fill to exhaust: pass through hold
         if (self.action == 0 and want != 0 and want != self._last_open
-                and t - self.t_change < self.min_pulse):
+                and t - self.t_change < self.reverse_hold):
             want = 0  # minimum hold before an opening in the opposite direction
         if self.action != 0 and want == 0:
             self._last_open = self.action
@@ -96,10 +101,23 @@ class ThreeStateRegulator(_Regulator):
     valve is open (the filter lag makes them low, which measured better than the raw slope)."""
 
     def __init__(self, p_max, pressure_limit, on_threshold=3e3, off_threshold=0.5e3, look_ahead=0.003,
-                 min_pulse=0.003, rate_filter=0.004, fill_rate=1.5e6, exhaust_rate=1.2e6):
-        self.on, self.off, self.look_ahead = on_threshold, off_threshold, look_ahead
+                 min_pulse=0.003, rate_filter=0.004, fill_rate=1.5e6, exhaust_rate=1.2e6,
+                 transport_delay=0.0):
+        # a command reaches the valve after the command-path delay, acts after the valve delay,
+        # and its effect is seen after the sensor-path delay: all of it is "in flight"
+        self.on, self.off = on_threshold, off_threshold
+        self.look_ahead = look_ahead + transport_delay
         self.fill_rate0, self.exhaust_rate0 = fill_rate, exhaust_rate
         super().__init__(p_max, pressure_limit, min_pulse, rate_filter)
+
+    @property
+    def reverse_hold(self) -> float:
+        """Until everything in flight has shown up in the measured pressure, an apparent
+        overshoot may be the prediction's error (delay jitter, a wrong delay estimate): reversing
+        then makes fill and exhaust chase each other, so wait for the whole look-ahead."""
+        return max(self.min_pulse, self.look_ahead) if self.reverse_wait else self.min_pulse
+
+    reverse_wait = True
 
     def reset(self):
         super().reset()
@@ -214,4 +232,5 @@ def make_regulator(p: dict, p_max: float):
         return PwmRegulator(frequency=p["pwm.frequency"], full_duty_error=p["pwm.full_duty_error"],
                             deadband=p["pwm.deadband"], min_pulse=p["pwm.min_pulse"], **common)
     return ThreeStateRegulator(on_threshold=p["valve.on_threshold"], off_threshold=p["valve.off_threshold"],
-                               look_ahead=p["valve.look_ahead"], min_pulse=p["valve.min_pulse"], **common)
+                               look_ahead=p["valve.look_ahead"], min_pulse=p["valve.min_pulse"],
+                               transport_delay=p["valve.transport_delay"], **common)
