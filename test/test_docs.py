@@ -1,0 +1,62 @@
+"""The README's interface reference cannot drift from the code, nor the code from the graph."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+
+from pam_actuator_ros import docs
+
+ROOT = Path(__file__).resolve().parents[1]
+IGNORED = {"/rosout", "/parameter_events", "/diagnostics"}
+
+
+def test_readme_reference_is_the_generated_one():
+    text = (ROOT / "README.md").read_text()
+    assert docs.replace_section(text, docs.reference_markdown()) == text, \
+        "README reference is stale: run `python -m pam_actuator_ros.docs --write README.md`"
+
+
+def test_every_parameter_row_has_a_description_and_valid_default():
+    for name in docs.NODE_CLASSES:
+        for p in docs.node_class(name).PARAMS:
+            assert p.description, (name, p.name)
+            p.check(p.default)  # the default itself passes validation
+
+
+def test_topic_table_matches_the_running_graph(tmp_path):
+    """Start the whole simulated graph and compare each node's real publishers/subscriptions."""
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+
+    from pam_actuator_ros.bringup import NodeGraph
+    from pam_actuator_ros.paths import config_file
+
+    graph = NodeGraph(config_file("sim.yaml"), namespace="/pam", log_dir=tmp_path)
+    rclpy.init()
+    node = rclpy.create_node("docs_probe", namespace="/pam")
+    ex = EventsExecutor()
+    ex.add_node(node)
+    try:
+        graph.start()
+        want = {n for n in docs.NODE_CLASSES}
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.1)
+            names = {n for n, ns in node.get_node_names_and_namespaces() if ns == "/pam"}
+            if want <= names:
+                break
+        assert want <= names, f"nodes missing: {want - names}"
+        time.sleep(1.0)
+        for name in docs.NODE_CLASSES:
+            pubs = {t for t, _ in node.get_publisher_names_and_types_by_node(name, "/pam")} - IGNORED
+            subs = {t for t, _ in node.get_subscriber_names_and_types_by_node(name, "/pam")} - IGNORED
+            doc_pubs = {f"/pam/{t}" for n, d, t, _, _ in docs.TOPICS if n == name and d == "pub"}
+            doc_subs = {f"/pam/{t}" for n, d, t, _, _ in docs.TOPICS if n == name and d == "sub"}
+            assert pubs == doc_pubs, (name, pubs ^ doc_pubs)
+            assert subs == doc_subs, (name, subs ^ doc_subs)
+    finally:
+        graph.stop()
+        node.destroy_node()
+        rclpy.shutdown()
