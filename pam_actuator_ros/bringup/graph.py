@@ -14,8 +14,9 @@ import yaml
 NODE_ORDER = ("simulated_plant", "valve_driver", "sensor_bridge", "stiffness_manager", "feedforward",
               "position_controller")
 HARDWARE_NODES = tuple(n for n in NODE_ORDER if n != "simulated_plant")
-# stop order: the valve driver first (it writes "all closed" on SIGINT), then the command source
-STOP_ORDER = ("valve_driver", "position_controller", "feedforward", "stiffness_manager", "sensor_bridge",
+# stop order: the valve driver first (it writes "all closed" on SIGINT), then the command source;
+# composed_rig hosts the valve driver, so it goes first too
+STOP_ORDER = ("composed_rig", "valve_driver", "position_controller", "feedforward", "stiffness_manager", "sensor_bridge",
               "simulated_plant")
 
 

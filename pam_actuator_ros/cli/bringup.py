@@ -15,7 +15,7 @@ from pathlib import Path
 from ..paths import config_file
 from .main import UsageError
 
-IO_NODE_ID, ENCODER_NODE_ID = 0x10, 0x20
+IO_NODE_ID, ENCODER_NODE_ID, MASTER_NODE_ID = 0x10, 0x20, 0x01
 
 
 def add_arguments(p):
@@ -32,7 +32,7 @@ def add_arguments(p):
 
 def graphs_for(args, params_file: Path):
     """One NodeGraph per actuator; all share one CAN bus (and one bridge)."""
-    from ..bringup import HARDWARE_NODES, NODE_ORDER, NodeGraph
+    from ..bringup.graph import HARDWARE_NODES, NODE_ORDER, NodeGraph
     nodes = NODE_ORDER if args.sim else HARDWARE_NODES
     if args.composed:
         nodes = ("composed_rig",) + tuple(n for n in nodes if n not in ("simulated_plant", "valve_driver", "sensor_bridge"))
@@ -40,7 +40,11 @@ def graphs_for(args, params_file: Path):
     for k in range(args.actuators):
         ns = "/pam" if args.actuators == 1 else f"/pam/arm_{k + 1}"
         ids = {"can.io_node_id": IO_NODE_ID + k, "can.encoder_node_id": ENCODER_NODE_ID + k}
-        node_args = {n: ids for n in ("valve_driver", "sensor_bridge", "simulated_plant", "composed_rig")} if k else {}
+        # each arm's master has its own heartbeat (0x700 + id): with one shared id, arm 2's heartbeat
+        # would keep arm 1's I/O module alive after arm 1's valve driver died
+        master = {"can.master_node_id": MASTER_NODE_ID + k}
+        node_args = {"valve_driver": {**ids, **master}, "simulated_plant": {**ids, **master},
+                     "sensor_bridge": ids} if k else {}
         out.append(NodeGraph(params_file, namespace=ns, nodes=nodes, log_dir=args.log_dir, bridge=False,
                              node_args=node_args))
     return out
