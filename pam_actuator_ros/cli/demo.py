@@ -30,6 +30,8 @@ def add_arguments(p):
     p.add_argument("--json", action="store_true", help="last stdout line: the metrics as one JSON object")
     p.add_argument("--no-bag", action="store_true", help="do not write the rosbag2 recording")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--composed", action="store_true",
+                   help="valve_driver + sensor_bridge + plant in one process on an in-process bus (no CAN bridge)")
     p.add_argument("--ready-timeout", type=float, default=60.0, help="seconds to wait for the graph to come up")
 
 
@@ -136,7 +138,12 @@ def run(args) -> int:
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
     say(f"[demo] scenario {args.scenario}: {scenario.duration:.1f} s, {len(scenario.segments)} segments; "
         f"outputs in {out}/")
-    graph = NodeGraph(params_file, namespace=ns, log_dir=out / "logs")
+    if args.composed:
+        graph = NodeGraph(params_file, namespace=ns, log_dir=out / "logs", bridge=False,
+                          nodes=("composed_rig", "stiffness_manager", "feedforward", "position_controller"),
+                          overlay={"can.interface": "virtual", "can.channel": "pam_demo"})
+    else:
+        graph = NodeGraph(params_file, namespace=ns, log_dir=out / "logs")
     rclpy.init(args=["pam_demo"])
     node = rclpy.create_node("demo_driver", namespace=ns)
     executor = EventsExecutor()
@@ -144,7 +151,8 @@ def run(args) -> int:
     col = _Collector(actuator.rig.atmospheric_pressure_pa)
     recorder = None
     try:
-        say("[demo] starting the node graph (6 processes + CAN bridge) ...")
+        say("[demo] starting the node graph (" + ("composed rig + 3 control processes" if args.composed
+                                                  else "6 processes + CAN bridge") + ") ...")
         graph.start()
         recorder = TopicRecorder(node, None if args.no_bag else bag, prefixes=(ns,))
         recorder.on(f"{ns}/sim/joint_states", col.on_truth_js)

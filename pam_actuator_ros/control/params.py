@@ -48,6 +48,9 @@ CONTROLLER_PARAMS = (
           "pressure (same gains) for comparison. Run-time changeable"),
     Param("watchdog_timeout", float, 0.05, "s", (0.002, 5.0),
           "joint_states or a pressure older than this: all valves closed, diagnostics ERROR"),
+    Param("max_sample_age", float, 0.0, "s", (0.0, 1.0),
+          "a joint_states sample whose header stamp is older than this on arrival is not acted on: valves "
+          "held closed for that sample (0: off). Same-host clocks only"),
     Param("pressure_limit", float, 640e3, "Pa", (0.0, 1.5e6),
           "measured gauge pressure above this vents that muscle"),
     # set-point shaping

@@ -97,6 +97,13 @@ class PositionControllerNode(PamNode):
         if self.stale:
             self.get_logger().info("sensor data back: restarting from the measured state")
         self.stale = False
+        max_age = self.p["max_sample_age"]
+        if max_age > 0:
+            age = self.get_clock().now().nanoseconds * 1e-9 - (msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+            if age > max_age:  # acting on old data is worse than holding the pressures for one sample
+                self.count("late_samples")
+                self.pub.publish(UInt8(data=0))
+                return
         bits = self.core.update(now, phi, self.pressure[0][1], self.pressure[1][1])
         self.pub.publish(UInt8(data=int(bits)))
         self.compute_ms.append((time.perf_counter() - t0) * 1e3)

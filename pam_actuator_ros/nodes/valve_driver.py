@@ -46,6 +46,9 @@ class ValveDriver(PamNode):
         Param("command_timeout", float, 0.1, "s", (0.005, 10.0), "no fresh valves/command for this long: all valves closed"),
         Param("refresh_period", float, 0.05, "s", (0.005, 1.0), "RPDO1 is re-sent at least this often"),
         Param("watchdog_period", float, 0.01, "s", (0.001, 0.1), "period of the timeout / device watch"),
+        Param("max_open_time", float, 0.0, "s", (0.0, 10.0),
+              "open valves are closed when no fresh valves/command came for this long (0: off; only "
+              "command_timeout then): bounds the air a delayed or lost command stream lets through"),
         Param("configure_devices", bool, True, "",  None,
               "write the PDO period, device heartbeat period and the I/O module's heartbeat consumer time by SDO "
               "when a device is first heard (and after each boot-up)"),
@@ -68,6 +71,7 @@ class ValveDriver(PamNode):
         self.written = None  # last byte written to the bus
         self.written_at = -1e9
         self.timed_out = True
+        self.held = False
         self.fault = "bus not open"
         self.state_pub = self.create_publisher(UInt8, "valves/state", 10)
         self.create_subscription(UInt8, "valves/command", self.on_command, 10)
@@ -110,6 +114,7 @@ class ValveDriver(PamNode):
         self.commanded = safe
         self.last_command_at = time.monotonic()
         self.timed_out = False
+        self.held = False
         self._apply(self.last_command_at)
 
     def _target(self, now) -> int:
@@ -117,6 +122,12 @@ class ValveDriver(PamNode):
             if not self.timed_out:
                 self.timed_out = True
                 self.count("command_timeouts")
+            return 0
+        hold = self.p["max_open_time"]
+        if hold > 0 and now - self.last_command_at > hold:
+            if self.commanded and not self.held:
+                self.held = True
+                self.count("held_for_late_commands")
             return 0
         if self.fault:
             return 0

@@ -1,0 +1,53 @@
+"""max_sample_age: the controller does not act on joint_states samples that arrive too old."""
+from __future__ import annotations
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import FluidPressure, JointState
+from std_msgs.msg import Float64MultiArray, UInt8
+
+from test_control_harness import Harness, diag_values, start, stop
+
+ATM = 101325.0
+
+
+def test_old_samples_hold_the_valves_and_are_counted(bin_dir):
+    proc = start(bin_dir, "position_controller", "max_sample_age:=0.02", "watchdog_timeout:=0.2")
+    h = Harness()
+    try:
+        n = h.node
+        cmds, diags = [], []
+        n.create_subscription(UInt8, "valves/command", lambda m: cmds.append(m.data), 100)
+        n.create_subscription(DiagnosticArray, "/diagnostics",
+                              lambda m: diags.append(diag_values(m, "/pam/position_controller")), 10)
+        js_pub = n.create_publisher(JointState, "joint_states", 10)
+        p_pubs = [n.create_publisher(FluidPressure, f"muscle_{i}/pressure", 10) for i in (1, 2)]
+        sp_pub = n.create_publisher(Float64MultiArray, "feedforward/set_point", 10)
+        state = {"age_ns": 0}
+
+        def tick():
+            for pub in p_pubs:
+                pub.publish(FluidPressure(fluid_pressure=380e3 + ATM))
+            now = n.get_clock().now().nanoseconds - state["age_ns"]
+            js = JointState(name=["pam_joint"], position=[0.0], velocity=[0.0])
+            js.header.stamp = Time(sec=now // 1_000_000_000, nanosec=now % 1_000_000_000)
+            js_pub.publish(js)
+
+        n.create_timer(0.005, tick)
+        n.create_timer(0.2, lambda: sp_pub.publish(
+            Float64MultiArray(data=[0.3, 466e3 + ATM, 250e3 + ATM, 0.0, 20.0, 0.0])))
+        # fresh samples: the controller drives the valves (inlet 1 / outlet 2 for this set-point)
+        assert h.spin_until(lambda: any(c & 0x1 for c in cmds)), f"no valve activity: {sorted(set(cmds))}"
+        state["age_ns"] = 100_000_000  # samples now arrive 100 ms old
+        h.spin_for(0.3)
+        k = len(cmds)
+        h.spin_for(0.5)
+        assert len(cmds) > k and all(c == 0 for c in cmds[k:]), "acted on old samples"
+        assert h.spin_until(lambda: diags and diags[-1] and int(diags[-1][2].get("late_samples", 0)) > 10)
+        state["age_ns"] = 0  # fresh again: valve activity resumes
+        k = len(cmds)
+        assert h.spin_until(lambda: any(c & 0x1 for c in cmds[k:]))
+    finally:
+        h.close()
+        out = stop(proc)
+    assert "Traceback" not in out, out
