@@ -1,0 +1,263 @@
+"""`pam-actuator bringup` as a user runs it: a subprocess, stopped by SIGINT/SIGTERM or --duration.
+
+What is proven: every node (and the CAN bridge) starts, measured and ground-truth joint states
+flow, on a signal the valve driver exits before any other node and the last valve state is 0,
+no child process survives, exit code 0; --composed hosts the three hardware-facing nodes in one
+process; --actuators 2 runs two namespaces on one bus with distinct node-IDs seen on the wire;
+--hardware without can0 logs one clear error line and stops cleanly.
+"""
+from __future__ import annotations
+
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+
+from test_bus_emulated import wait_for
+from test_valve_driver import RosProbe
+
+NODES = ("simulated_plant", "valve_driver", "sensor_bridge", "stiffness_manager", "feedforward",
+         "position_controller", "composed_rig")
+
+
+def role(proc: psutil.Process) -> str | None:
+    """Which graph process this is: a node's console-script name, 'bridge', or None."""
+    try:
+        cmd = proc.cmdline()
+    except psutil.Error:
+        return None
+    for part in cmd[:2]:
+        if Path(part).name in NODES:
+            return Path(part).name
+    return "bridge" if "can_remote" in " ".join(cmd) else None
+
+
+class Bringup:
+    """`pam-actuator bringup ...` in a subprocess, its stdout in a file."""
+
+    def __init__(self, tmp_path: Path, *args: str):
+        self.log_dir = tmp_path / "logs"
+        self.out_file = tmp_path / "bringup.out"
+        self.t_start = time.monotonic()
+        self.proc = subprocess.Popen([str(Path(sys.executable).parent / "pam-actuator"), "bringup", *args,
+                                      "--log-dir", str(self.log_dir)],
+                                     stdout=open(self.out_file, "w"), stderr=subprocess.STDOUT)
+        self.children: list[psutil.Process] = []
+
+    def output(self) -> str:
+        return self.out_file.read_text()
+
+    def bridge_url(self) -> str:
+        assert wait_for(lambda: "CAN bridge" in self.output(), 20), self.output()
+        return re.search(r"(ws://127\.0\.0\.1:\d+/)", self.output()).group(1)
+
+    def snapshot(self, n_expected: int) -> dict[str, list[psutil.Process]]:
+        """The graph's child processes by role (waits until ``n_expected`` of them exist)."""
+        parent = psutil.Process(self.proc.pid)
+
+        def ready():
+            self.children = [c for c in parent.children(recursive=True) if role(c)]
+            return len(self.children) >= n_expected
+        assert wait_for(ready, 20), (self.children, self.output())
+        by_role: dict[str, list[psutil.Process]] = {}
+        for c in self.children:
+            by_role.setdefault(role(c), []).append(c)
+        return by_role
+
+    def stop(self, sig=signal.SIGINT, timeout=60.0) -> tuple[int, dict[int, float]]:
+        """Send ``sig``; returns the exit code and, per child pid, when it was seen gone."""
+        t0 = time.monotonic()
+        if sig is not None:
+            self.proc.send_signal(sig)
+        gone_at: dict[int, float] = {}
+        while time.monotonic() - t0 < timeout:
+            for c in self.children:
+                if c.pid not in gone_at and (not c.is_running() or c.status() == psutil.STATUS_ZOMBIE):
+                    gone_at[c.pid] = time.monotonic() - t0
+            if self.proc.poll() is not None and len(gone_at) == len(self.children):
+                break
+            time.sleep(0.005)
+        rc = self.proc.wait(timeout=5)
+        self.shutdown_s = time.monotonic() - t0
+        return rc, gone_at
+
+    def assert_no_orphans(self):
+        alive = [c for c in self.children if c.is_running() and c.status() != psutil.STATUS_ZOMBIE]
+        for c in alive:  # leave nothing behind even when the test fails
+            c.kill()
+        assert not alive, f"orphaned processes: {[(c.pid, role(c)) for c in alive]}"
+
+    def kill(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        for c in self.children:
+            if c.is_running():
+                c.kill()
+
+
+@pytest.fixture
+def bringup(tmp_path):
+    made = []
+
+    def start(*args):
+        b = Bringup(tmp_path, *args)
+        made.append(b)
+        return b
+    yield start
+    for b in made:
+        b.kill()
+
+
+def drive_and_wait_for_data(ns: str, n: int = 20, timeout: float = 40.0):
+    """A probe in namespace ``ns`` that publishes a target angle (so valves switch) and collects topics."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64, UInt8
+    probe = RosProbe(ns=ns)
+    topics = {"js": probe.subscribe(JointState, "joint_states"),
+              "truth": probe.subscribe(JointState, "sim/joint_states"),
+              "outputs": probe.subscribe(UInt8, "sim/valve_outputs"),
+              "state": probe.subscribe(UInt8, "valves/state")}
+    target = probe.node.create_publisher(Float64, "target_angle", 10)
+    probe.node.create_timer(0.02, lambda: target.publish(Float64(data=0.3)))
+    ok = wait_for(lambda: len(topics["js"]) > n and len(topics["truth"]) > n, timeout)
+    return probe, topics, ok
+
+
+def assert_valves_first(by_role, gone_at):
+    vd = [p.pid for p in by_role.get("valve_driver", by_role.get("composed_rig", []))]
+    assert vd
+    others = [gone_at[p.pid] for r, ps in by_role.items() if r not in ("valve_driver", "composed_rig", "bridge")
+              for p in ps]
+    assert max(gone_at[p] for p in vd) <= min(others), (gone_at, by_role)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_sim_graph_runs_and_stops_cleanly(bringup, sig):
+    b = bringup("--sim")
+    by_role = b.snapshot(7)
+    assert sorted(by_role) == sorted(["bridge"] + list(NODES[:6])), by_role
+    assert all(len(v) == 1 for v in by_role.values())
+    probe, topics, ok = drive_and_wait_for_data("/pam")
+    try:
+        assert ok, (len(topics["js"]), len(topics["truth"]), b.output())
+        startup = time.monotonic() - b.t_start
+        assert wait_for(lambda: any(m.data != 0 for m in topics["outputs"]), 20), "the valves never switched"
+        rc, gone_at = b.stop(sig)
+        time.sleep(0.3)  # the last messages reach the probe
+    finally:
+        probe.close()
+    print(f"\n[bringup --sim] startup to data {startup:.1f} s, shutdown ({signal.Signals(sig).name}) "
+          f"{b.shutdown_s:.1f} s")
+    assert rc == 0, b.output()
+    assert_valves_first(by_role, gone_at)
+    assert topics["state"] and topics["state"][-1].data == 0
+    assert topics["outputs"][-1].data == 0
+    b.assert_no_orphans()
+    out = b.output()
+    assert "stopping: valves closed first" in out and "non-zero exit codes" not in out, out
+    for f in b.log_dir.glob("*.log"):
+        assert "Traceback" not in f.read_text(), f.read_text()
+
+
+def test_composed_hosts_three_nodes_in_one_process(bringup):
+    b = bringup("--sim", "--composed")
+    by_role = b.snapshot(4)
+    assert sorted(by_role) == ["composed_rig", "feedforward", "position_controller", "stiffness_manager"], by_role
+    assert len(by_role["composed_rig"]) == 1
+    probe, topics, ok = drive_and_wait_for_data("/pam")
+    try:
+        assert ok, b.output()
+        names = {n for n, ns in probe.node.get_node_names_and_namespaces() if ns == "/pam"}
+        assert {"valve_driver", "sensor_bridge", "simulated_plant"} <= names, names
+        # all three live in the one composed process: no other process hosts them
+        assert len([c for c in psutil.Process(b.proc.pid).children(recursive=True) if role(c)]) == 4
+        cpu = psutil.Process(by_role["composed_rig"][0].pid).cpu_percent(interval=1.0)
+        rc, gone_at = b.stop(signal.SIGTERM)
+        time.sleep(0.3)
+    finally:
+        probe.close()
+    print(f"\n[bringup --composed] composed_rig CPU {cpu:.0f} % of a core, shutdown {b.shutdown_s:.1f} s")
+    assert rc == 0, b.output()
+    assert_valves_first(by_role, gone_at)
+    assert topics["state"] and topics["state"][-1].data == 0
+    b.assert_no_orphans()
+
+
+def get_params(probe, node: str, names: list[str]) -> list[int]:
+    from rcl_interfaces.srv import GetParameters
+    cli = probe.node.create_client(GetParameters, f"{node}/get_parameters")
+    assert cli.wait_for_service(timeout_sec=15), node
+    fut = cli.call_async(GetParameters.Request(names=names))
+    assert wait_for(fut.done, 10)
+    return [v.integer_value for v in fut.result().values]
+
+
+def test_two_actuators_share_one_bus_with_distinct_node_ids(bringup):
+    import can
+    b = bringup("--sim", "--actuators", "2")
+    url = b.bridge_url()
+    b.snapshot(13)
+    p1, t1, ok1 = drive_and_wait_for_data("/pam/arm_1", n=5, timeout=50)
+    p2, t2, ok2 = drive_and_wait_for_data("/pam/arm_2", n=5, timeout=50)
+    try:
+        assert ok1 and ok2, (len(t1["js"]), len(t2["js"]), b.output())
+        names = ["can.io_node_id", "can.encoder_node_id", "can.master_node_id"]
+        assert get_params(p2, "/pam/arm_2/valve_driver", names) == [0x11, 0x21, 0x02]
+        assert get_params(p2, "/pam/arm_2/simulated_plant", names) == [0x11, 0x21, 0x02]
+        assert get_params(p1, "/pam/arm_1/valve_driver", names) == [0x10, 0x20, 0x01]
+        # on the wire: both I/O modules' and encoders' heartbeats, both masters' heartbeats, and
+        # RPDO1 (valve outputs) to each I/O module
+        seen = set()
+        with can.Bus(interface="remote", channel=url) as bus:
+            t_end = time.monotonic() + 2.0
+            while time.monotonic() < t_end:
+                m = bus.recv(0.1)
+                if m is not None:
+                    seen.add(m.arbitration_id)
+        want = {0x710, 0x711, 0x720, 0x721, 0x701, 0x702, 0x210, 0x211}
+        assert want <= seen, sorted(hex(i) for i in want - seen)
+    finally:
+        p1.close()
+        p2.close()
+    rc, gone_at = b.stop(signal.SIGINT, timeout=90)
+    assert rc == 0, b.output()
+    b.assert_no_orphans()
+
+
+def test_duration_ends_the_graph_with_exit_0(bringup):
+    b = bringup("--hardware", "--duration", "2")
+    b.snapshot(5)
+    rc, _ = b.stop(None)  # no signal: --duration ends it
+    assert rc == 0, b.output()
+    assert "stopping: valves closed first" in b.output()
+    b.assert_no_orphans()
+
+
+def test_hardware_without_can0_reports_once_and_stops_cleanly(bringup):
+    b = bringup("--hardware")
+    by_role = b.snapshot(5)
+    assert "simulated_plant" not in by_role and "bridge" not in by_role, by_role
+    vd_log = b.log_dir / "pam_valve_driver.log"
+    assert wait_for(lambda: vd_log.exists() and "cannot open CAN bus" in vd_log.read_text(), 20)
+    probe = RosProbe()
+    try:
+        assert wait_for(lambda: "/pam/valve_driver" in probe.diag, 15)
+        time.sleep(3.0)  # several retries (0.5, 1, 2 s back-off) in this time
+        level, message, values = probe.diag["/pam/valve_driver"]
+    finally:
+        probe.close()
+    assert level == 2 and "CAN bus not open" in message, (level, message)
+    assert by_role["valve_driver"][0].is_running()  # still retrying, not exited
+    rc, gone_at = b.stop(signal.SIGINT)
+    assert rc == 0, b.output()
+    assert_valves_first(by_role, gone_at)
+    b.assert_no_orphans()
+    errors = [ln for ln in vd_log.read_text().splitlines() if "ERROR" in ln]
+    assert len(errors) == 1, errors
+    assert "can0" in errors[0] and "ip link" in errors[0], errors[0]
