@@ -111,6 +111,23 @@ class PamNode(Node):
         """Called once before the node is destroyed (SIGINT/SIGTERM or normal exit)."""
 
 
+class RateMeter:
+    """Events per second between two reads (for the loop/publish rates in diagnostics)."""
+
+    def __init__(self):
+        self.count = 0
+        self._mark = (time.monotonic(), 0)
+
+    def tick(self):
+        self.count += 1
+
+    def rate(self) -> float:
+        now = time.monotonic()
+        t0, n0 = self._mark
+        self._mark = (now, self.count)
+        return (self.count - n0) / (now - t0) if now > t0 else 0.0
+
+
 def _fmt(v) -> str:
     if isinstance(v, float):
         return f"{v:.6g}"

@@ -12,7 +12,6 @@ the stiffness manager's default stiffness.
 from __future__ import annotations
 
 import math
-import time
 
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
@@ -21,7 +20,7 @@ from ..control.feedforward import FeedForward
 from ..control.inputs import InputError, finite, joint_position
 from ..control.params import FEEDFORWARD_PARAMS, STIFFNESS_PARAMS
 from ..control.stiffness import StiffnessCommand
-from ._runtime import MODEL_PARAMS, OK, WARN, PamNode, load_actuator, run
+from ._runtime import MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run
 
 SET_POINT_LABELS = ("target_angle_rad", "p1_abs_pa", "p2_abs_pa", "passive_muscle", "stiffness_expected",
                     "clamped")
@@ -42,8 +41,7 @@ class FeedForwardNode(PamNode):
         self.cmd = StiffnessCommand(method="stiffness", mode="stiffness", value=k0, k_requested=k0)
         self.angle = 0.0
         self.last = None
-        self.n_published = 0
-        self._rate_mark = (time.monotonic(), 0)
+        self.published = RateMeter()
         self.have_command = False
         self.pub = self.create_publisher(Float64MultiArray, "feedforward/set_point", 10)
         self.create_subscription(Float64, "target_angle", self._on_angle, 10)
@@ -88,16 +86,10 @@ class FeedForwardNode(PamNode):
         msg.data = [self.angle, r.p1 + self.atm, r.p2 + self.atm, float(r.passive_muscle), r.stiffness,
                     1.0 if r.clamped else 0.0]
         self.pub.publish(msg)
-        self.n_published += 1
-
-    def _rate(self) -> float:
-        now = time.monotonic()
-        t0, n0 = self._rate_mark
-        self._rate_mark = (now, self.n_published)
-        return (self.n_published - n0) / (now - t0) if now > t0 else 0.0
+        self.published.tick()
 
     def diagnostics(self):
-        rate = self._rate()
+        rate = self.published.rate()
         r = self.last
         if r is None:
             return WARN, "no set-point yet", {}

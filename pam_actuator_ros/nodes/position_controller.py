@@ -19,7 +19,7 @@ from std_msgs.msg import Float64MultiArray, UInt8
 from ..control.controller import Controller
 from ..control.inputs import InputError, finite, joint_position
 from ..control.params import CONTROLLER_PARAMS
-from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, load_actuator, run
+from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run
 
 
 class PositionControllerNode(PamNode):
@@ -37,7 +37,7 @@ class PositionControllerNode(PamNode):
         self.stale_reason = "no data yet"
         self.n_samples = 0
         self.n_stale_events = 0
-        self._rate_t0, self._rate_n, self.rate_hz = time.monotonic(), 0, 0.0
+        self.loop = RateMeter()
         self.compute_ms = []
         self.pub = self.create_publisher(UInt8, "valves/command", 10)
         self.create_subscription(JointState, "joint_states", self._on_joint_states, 10)
@@ -89,7 +89,7 @@ class PositionControllerNode(PamNode):
             return self.reject(e.key, str(e))
         self.t_joint = now
         self.n_samples += 1
-        self._rate_n += 1
+        self.loop.tick()
         reason = self._fresh(now)
         if reason is not None:
             self._go_stale(reason)
@@ -121,9 +121,6 @@ class PositionControllerNode(PamNode):
 
     def _watchdog(self):
         now = time.monotonic()
-        if now - self._rate_t0 >= 1.0:
-            self.rate_hz = self._rate_n / (now - self._rate_t0)
-            self._rate_t0, self._rate_n = now, 0
         reason = self._fresh(now)
         if reason is not None and (not self.stale or self.t_joint is not None):
             self._go_stale(reason)
@@ -137,7 +134,7 @@ class PositionControllerNode(PamNode):
 
     def diagnostics(self):
         c = self.core
-        vals = {"rate_hz": self.rate_hz, "samples": self.n_samples, "stale_events": self.n_stale_events,
+        vals = {"rate_hz": self.loop.rate(), "samples": self.n_samples, "stale_events": self.n_stale_events,
                 "valve_law": self.p["valve.law"], "feedforward_enabled": c.feedforward_enabled,
                 "reference": c.ref, "p1_set_point_kpa_gauge": c.pressure_set_points[0] / 1e3,
                 "p2_set_point_kpa_gauge": c.pressure_set_points[1] / 1e3, "dp_kpa": c.dp / 1e3,

@@ -18,7 +18,7 @@ from sensor_msgs.msg import JointState
 from ..control.inputs import InputError, finite, joint_position
 from ..control.params import STIFFNESS_PARAMS
 from ..control.stiffness import ARRAY_LABELS, StiffnessManager
-from ._runtime import MODEL_PARAMS, OK, WARN, PamNode, load_actuator, run
+from ._runtime import MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run
 
 COMMAND_LABEL = "stiffness_command:" + ",".join(ARRAY_LABELS)
 
@@ -46,8 +46,7 @@ class StiffnessManagerNode(PamNode):
         self.create_subscription(JointState, "joint_command", self._on_joint_command, 10)
         self.create_timer(1.0 / self.p["publish_rate"], self._publish)
         self.last = None
-        self.n_published = 0
-        self._rate_mark = (time.monotonic(), 0)
+        self.published = RateMeter()
         self._publish()
 
     def on_param_change(self, name, value):
@@ -103,7 +102,7 @@ class StiffnessManagerNode(PamNode):
             self.warn_throttled(cmd)
         self.last = cmd
         self.pub.publish(command_message(cmd))
-        self.n_published += 1
+        self.published.tick()
 
     def warn_throttled(self, cmd):
         now = time.monotonic()
@@ -114,14 +113,8 @@ class StiffnessManagerNode(PamNode):
                 f"{math.degrees(self.core.angle):.1f}°: feasible {cmd.k_min:.4g}…{cmd.k_max:.4g}, "
                 f"using {cmd.k_expected:.4g}")
 
-    def _rate(self) -> float:
-        now = time.monotonic()
-        t0, n0 = self._rate_mark
-        self._rate_mark = (now, self.n_published)
-        return (self.n_published - n0) / (now - t0) if now > t0 else 0.0
-
     def diagnostics(self):
-        rate = self._rate()
+        rate = self.published.rate()
         c = self.last
         if c is None:
             return WARN, "no command yet", {}
