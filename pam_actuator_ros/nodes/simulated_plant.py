@@ -105,6 +105,7 @@ class SimulatedPlant(PamNode):
         self.rig = None
         self.bus_error = ""
         self._bus_retry_at = 0.0
+        self._rig_lost_at = None
         self._events: collections.deque = collections.deque()  # (monotonic time, bits) from the CAN thread
         self._last_outputs = 0
         self.stalls = 0
@@ -149,6 +150,23 @@ class SimulatedPlant(PamNode):
     # --- real-time loop ----------------------------------------------------------------------
     def _tick(self):
         now = time.monotonic()
+        if self.rig is not None and now >= self._bus_retry_at and self.rig.healthy():
+            # the bus connection died (bridge restarted). A real device stays on its bus, so the
+            # old rig keeps running until its heartbeat consumer has applied the error behaviour
+            # (outputs 0); then it is reopened.
+            if self._rig_lost_at is None:
+                self._rig_lost_at = now
+                self.count("bus_lost")
+                self.bus_error = f"bus connection lost ({self.rig.healthy()})"
+                self.get_logger().error(self.bus_error + ": reconnecting")
+            elif now - self._rig_lost_at > self.rig.consumer_timeout_s + 0.05:
+                try:
+                    self.rig.close()
+                except Exception:
+                    pass
+                self.rig = None
+                self._rig_lost_at = None
+                self._events.append((now, 0))  # a device whose consumer fired drives 0 (no-op then)
         if self.rig is None and now >= self._bus_retry_at:
             self._open_rig()
         gap = now - self._last
