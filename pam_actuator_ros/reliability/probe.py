@@ -1,0 +1,119 @@
+"""An in-process rclpy node that watches a running graph: ground truth (sim/valve_outputs,
+sim/joint_states), the valve driver's valves/state, /diagnostics per node; publishes set-points
+and sets other nodes' parameters. Its own rclpy context, EventsExecutor spun with timeouts."""
+from __future__ import annotations
+
+import time
+
+from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy)
+import rclpy  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+from rclpy.experimental import EventsExecutor  # noqa: E402
+from rclpy.qos import QoSProfile  # noqa: E402
+
+
+class GraphProbe:
+    def __init__(self, namespace: str = "/pam", name: str = "reliability_probe"):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64, UInt8
+        self.ns = namespace.rstrip("/")
+        self.ctx = Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node(name, namespace=namespace, context=self.ctx)
+        self.ex = EventsExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.valves: list[tuple[float, int]] = []  # sim/valve_outputs (ground truth)
+        self.valve_state: list[tuple[float, int]] = []  # valves/state (as written to the bus)
+        self.angle: list[tuple[float, float]] = []  # sim/joint_states position
+        self.diag: dict[str, tuple[int, str, dict, float]] = {}  # node -> (level, message, values, t)
+        self.diag_history: list[tuple[float, str, int, str]] = []
+        q = QoSProfile(depth=1000)
+        n = self.node
+        n.create_subscription(UInt8, "sim/valve_outputs", lambda m: self.valves.append((time.monotonic(), m.data)), q)
+        n.create_subscription(UInt8, "valves/state", lambda m: self.valve_state.append((time.monotonic(), m.data)), q)
+        n.create_subscription(JointState, "sim/joint_states", self._on_js, q)
+        n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
+        self.pub_angle = n.create_publisher(Float64, "target_angle", 10)
+        self._Float64 = Float64
+        self._clients = {}
+
+    def _on_js(self, m):
+        if m.position:
+            self.angle.append((time.monotonic(), float(m.position[0])))
+
+    def _on_diag(self, m):
+        now = time.monotonic()
+        for st in m.status:
+            name = st.name.rsplit("/", 1)[-1] if st.name.startswith(self.ns + "/") else st.name
+            vals = {kv.key: kv.value for kv in st.values}
+            level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
+            self.diag[name] = (level, st.message, vals, now)
+            self.diag_history.append((now, name, level, st.message))
+        if len(self.diag_history) > 20000:
+            del self.diag_history[:10000]
+
+    # --- spinning ------------------------------------------------------------------------
+    def spin_for(self, seconds: float, each=None):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.005)
+            if each is not None:
+                each(time.monotonic())
+
+    def spin_until(self, cond, timeout: float = 15.0, each=None) -> bool:
+        end = time.monotonic() + timeout
+        while not cond() and time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.005)
+            if each is not None:
+                each(time.monotonic())
+        return bool(cond())
+
+    # --- inputs --------------------------------------------------------------------------
+    def target(self, angle_rad: float):
+        self.pub_angle.publish(self._Float64(data=float(angle_rad)))
+
+    def set_params(self, node: str, timeout: float = 5.0, **values) -> list[tuple[bool, str]]:
+        """Set parameters of ``node`` (name within the namespace) and wait for the answer."""
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+        cli = self._clients.get(node)
+        if cli is None:
+            cli = self._clients[node] = self.node.create_client(SetParameters, f"{self.ns}/{node}/set_parameters")
+        self.spin_until(cli.service_is_ready, timeout)
+        req = SetParameters.Request()
+        for k, v in values.items():
+            if isinstance(v, bool):
+                pv = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=v)
+            elif isinstance(v, int):
+                pv = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=v)
+            elif isinstance(v, float):
+                pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=v)
+            else:
+                pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(v))
+            req.parameters.append(Parameter(name=k, value=pv))
+        fut = cli.call_async(req)
+        self.spin_until(fut.done, timeout)
+        if not fut.done():
+            raise TimeoutError(f"set_parameters of {node} did not answer within {timeout} s")
+        return [(r.successful, r.reason) for r in fut.result().results]
+
+    # --- queries -------------------------------------------------------------------------
+    def level(self, node: str):
+        d = self.diag.get(node)
+        return None if d is None else d[0]
+
+    def diag_value(self, node: str, key: str, default=None):
+        d = self.diag.get(node)
+        return default if d is None else d[2].get(key, default)
+
+    def fresh_diag(self, node: str, since: float, timeout: float = 5.0):
+        """Wait for a diagnostics status of ``node`` received after ``since``; returns it or None."""
+        self.spin_until(lambda: node in self.diag and self.diag[node][3] > since, timeout)
+        d = self.diag.get(node)
+        return d if d and d[3] > since else None
+
+    def close(self):
+        self.ex.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.ctx)

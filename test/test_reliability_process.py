@@ -1,0 +1,134 @@
+"""Process faults: kill -9 each node of the running graph (and the CAN bridge) in turn, measure
+on the plant's ground truth (sim/valve_outputs) how long until every valve is closed, restart
+it and measure the angle deviation after the restart.
+
+Times are printed (no timed asserts): goal <= 150 ms. Asserted: the all-closed state is reached,
+no inlet+outlet overlap ever appears, the loop comes back after the restart.
+To keep the valves working at the moment of the kill, the target is a slow sine and the kill is
+sent while the ground-truth outputs are not 0; from the kill on the target is held constant.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import time
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
+from pam_actuator_ros.bus.bridge import start_bridge  # noqa: E402
+from pam_actuator_ros.paths import config_file  # noqa: E402
+from pam_actuator_ros.reliability.analysis import overlaps, peak_deviation, time_to_closed, value_at  # noqa: E402
+from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
+
+OBSERVE_S = 0.6  # window after the kill in which the valves must close
+RESUME_S = 2.0  # window after the loop is back in which the deviation is measured
+RESULTS: dict = {}
+
+
+@pytest.fixture(scope="module")
+def graph(tmp_path_factory):
+    import zlib
+    os.environ["ROS_DOMAIN_ID"] = str(101 + (zlib.crc32(b"reliability_process") + os.getpid()) % 100)
+    g = NodeGraph(config_file("sim.yaml"), log_dir=tmp_path_factory.mktemp("graph"))
+    g.start()
+    probe = GraphProbe()
+    try:
+        yield g, probe
+    finally:
+        probe.close()
+        g.stop()
+        out = os.environ.get("PAM_RELIABILITY_OUT")
+        if out:
+            with open(out, "a") as f:
+                f.write(json.dumps({"process_faults": RESULTS}) + "\n")
+
+
+class Sine:
+    """Slow sine target while running; constant (its last value) once held."""
+
+    def __init__(self, probe, amplitude_deg=8.0, freq=0.3):
+        self.probe, self.a, self.f = probe, math.radians(amplitude_deg), freq
+        self.t0 = time.monotonic()
+        self.hold = None
+        self._next = 0.0
+
+    def __call__(self, now):
+        if now < self._next:
+            return
+        self._next = now + 0.02
+        value = self.hold if self.hold is not None else self.a * math.sin(2 * math.pi * self.f * (now - self.t0))
+        self.value = value
+        self.probe.target(value)
+
+
+def loop_running(probe, since):
+    """Valve driver driving and controller OK, both reported after ``since``."""
+    def ok():
+        vd, pc = probe.diag.get("valve_driver"), probe.diag.get("position_controller")
+        return bool(vd and pc and vd[3] > since and pc[3] > since and vd[0] == 0 and "driving" in vd[1]
+                    and pc[0] == 0)
+    return ok
+
+
+def restart(g, name):
+    if name == "can_bridge":
+        port = int(g.channel.rstrip("/").rsplit(":", 1)[1])
+        g.bridge, _ = start_bridge(port)
+    else:
+        g.start_node(name)
+
+
+def kill(g, name):
+    proc = g.bridge if name == "can_bridge" else g.procs[name]
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=5)
+
+
+# the nodes whose death must close all valves (the loop's data/command path); the other two
+# only feed set-points: the loop holds the last valid set-point (design.md), valves keep working
+SAFETY_PATH = ("valve_driver", "sensor_bridge", "position_controller", "can_bridge")
+
+
+@pytest.mark.parametrize("name", ["valve_driver", "sensor_bridge", "position_controller", "feedforward",
+                                  "stiffness_manager", "can_bridge"])
+def test_kill_9_closes_valves_and_restart_resumes(graph, name):
+    g, probe = graph
+    sine = Sine(probe)
+    assert probe.spin_until(loop_running(probe, time.monotonic()), 40, each=sine), \
+        f"loop not running before the kill: { {k: v[:2] for k, v in probe.diag.items()} }"
+    probe.spin_for(1.0, each=sine)
+    # kill while the ground truth shows an open valve
+    assert probe.spin_until(lambda: probe.valves and probe.valves[-1][1] != 0, 5, each=sine), "valves never open"
+    t_kill = time.monotonic()
+    kill(g, name)
+    sine.hold = sine.value
+    probe.spin_for(OBSERVE_S, each=sine)
+    window = [(t, b) for t, b in probe.valves if t_kill - 0.5 <= t <= t_kill + OBSERVE_S]
+    settled, first = time_to_closed(window, t_kill)
+    # restart; the deviation is measured against the angle just before the restart
+    t_restart = time.monotonic()
+    angle_before = value_at(probe.angle, t_restart)
+    restart(g, name)
+    back = probe.spin_until(loop_running(probe, time.monotonic() + 0.05), 30, each=sine)
+    t_back = time.monotonic()
+    probe.spin_for(RESUME_S, each=sine)
+    dev = peak_deviation(probe.angle, t_restart, t_back + RESUME_S, angle_before)
+    g.check_alive()
+    res = {"first_all_closed_ms": None if first is None else round(first * 1e3, 1),
+           "stays_closed_ms": None if settled is None else round(settled * 1e3, 1),
+           "restart_to_loop_s": round(t_back - t_restart, 2), "loop_back": back,
+           "angle_before_restart_deg": round(math.degrees(angle_before), 2),
+           "target_deg": round(math.degrees(sine.hold), 2),
+           "peak_deviation_after_restart_deg": round(math.degrees(dev), 2)}
+    RESULTS[name] = res
+    print(f"\n[process fault] kill -9 {name}: {res}")
+    assert not overlaps(probe.valves), f"inlet+outlet overlap: {overlaps(probe.valves)[:5]}"
+    assert first is not None, f"valves never all closed after killing {name}: {window[-10:]}"
+    if name in SAFETY_PATH:
+        assert settled is not None, f"valves did not stay closed after killing {name}: {window[-20:]}"
+    assert back, f"loop not back after restarting {name}: { {k: v[:2] for k, v in probe.diag.items()} }"
