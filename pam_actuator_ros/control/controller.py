@@ -64,6 +64,8 @@ class Controller:
         self.observer = DisturbanceObserver(ld.arm_inertia_kgm2 + ld.payload_kg * ld.arm_length_m ** 2,
                                             p["observer.damping"], p["observer.bandwidth"])
         self.set_point_value = None  # last valid (angle, p1, p2), gauge Pa
+        self._sp_last = None  # (t, p1, p2) of the last set-point, for its rate of change
+        self._sp_rate = (0.0, 0.0)  # filtered dp1/dt, dp2/dt of the set-points [Pa/s]
         self.passive = 0
         self.running = False
         # telemetry of the last update
@@ -85,10 +87,32 @@ class Controller:
         """A new (valid) set-point: target angle [rad] and feed-forward gauge pressures [Pa]."""
         p1 = min(max(p1, 0.0), self.p_max)
         p2 = min(max(p2, 0.0), self.p_max)
+        self._track_rate(t, float(angle), p1, p2)
         self.set_point_value = (float(angle), p1, p2)
         self.passive = int(passive_muscle)
         if self.running:
             self.shaper.set_target(t, self.set_point_value)
+
+    def _track_rate(self, t, angle, p1, p2, smoothing=0.03):
+        """Low-passed rate of the feed-forward pressures; a jump (shaped separately) resets it."""
+        last, prev = self._sp_last, self.set_point_value
+        self._sp_last = (t, p1, p2)
+        if last is None or prev is None or abs(angle - prev[0]) > self.p["shaping.jump_angle"]:
+            self._sp_rate = (0.0, 0.0)
+            return
+        dt = t - last[0]
+        if not 1e-4 < dt < 0.1:
+            self._sp_rate = (0.0, 0.0)
+            return
+        a = dt / (dt + smoothing)
+        r1, r2 = self._sp_rate
+        self._sp_rate = (r1 + a * ((p1 - last[1]) / dt - r1), r2 + a * ((p2 - last[2]) / dt - r2))
+
+    def _lead(self, t) -> tuple[float, float]:
+        lead = self.p["feedforward.lead"]
+        if lead <= 0 or self._sp_last is None or t - self._sp_last[0] > 0.1:  # set-points stopped
+            return 0.0, 0.0
+        return lead * self._sp_rate[0], lead * self._sp_rate[1]
 
     def stop(self) -> int:
         """All valves closed; the next update restarts bumplessly."""
@@ -114,6 +138,9 @@ class Controller:
         ref, f1, f2 = self.shaper.sample(t)
         if not self.feedforward_enabled:
             f1 = f2 = 0.5 * (f1 + f2)
+        else:
+            l1, l2 = self._lead(t)
+            f1, f2 = f1 + l1, f2 + l2
         extra = 0.0
         k1, k2 = self.act.contractions(phi)
         gain = self.act.r * float(self.act.muscle.g(k1) + self.act.muscle.g(k2))  # N·m per Pa of dp

@@ -46,6 +46,9 @@ CONTROLLER_PARAMS = (
     Param("feedforward.enabled", bool, True, "", None,
           "use the feed-forward pressure difference; false = feedback alone around the mean "
           "pressure (same gains) for comparison. Run-time changeable"),
+    Param("feedforward.lead", float, 0.02, "s", (0.0, 0.2),
+          "the feed-forward pressures lead by this much along the set-point's own rate of change, "
+          "so the slow pressure loop (valve delay, fill time, transport) does not lag a moving target"),
     Param("watchdog_timeout", float, 0.05, "s", (0.002, 5.0),
           "joint_states or a pressure older than this: all valves closed, diagnostics ERROR"),
     Param("max_sample_age", float, 0.0, "s", (0.0, 1.0),
