@@ -27,6 +27,9 @@ def add_arguments(p):
     p.add_argument("--params", default=None, help="parameter file (default: sim.yaml or hardware.yaml)")
     p.add_argument("--actuators", type=int, default=1, help="number of actuators side by side (namespaces /pam/arm_K)")
     p.add_argument("--log-dir", default="out/bringup/logs", help="one log file per node")
+    p.add_argument("--foxglove", action="store_true",
+                   help="serve the topics to Foxglove Studio (ws://127.0.0.1:PORT, foxglove-sdk)")
+    p.add_argument("--foxglove-port", type=int, default=8765, help="port of the Foxglove server (0: any free port)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until Ctrl-C)")
 
 
@@ -66,7 +69,7 @@ def run(args) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    bridge = None
+    bridge = live = None
     graphs = graphs_for(args, params_file)
     try:
         bus = read_bus_settings(params_file)
@@ -82,6 +85,8 @@ def run(args) -> int:
         for g in graphs:
             g.start()
             print(f"[bringup] {g.namespace}: started {', '.join(g.nodes)} (logs in {args.log_dir})", flush=True)
+        if args.foxglove:
+            live = _start_live(args, graphs[0].env)
         t_end = None if args.duration is None else time.monotonic() + args.duration
         while not stop["now"] and (t_end is None or time.monotonic() < t_end):
             time.sleep(0.2)
@@ -97,7 +102,28 @@ def run(args) -> int:
             bad = {n: c for n, c in codes.items() if c not in (0, None)}
             if bad:
                 print(f"[bringup] {g.namespace}: non-zero exit codes {bad}", flush=True)
+        if live is not None:
+            _stop_live(live)
         if bridge is not None:
             bridge.terminate()
             bridge.wait(timeout=5)
     return 0
+
+
+def _start_live(args, env):
+    """The Foxglove bridge (pam_actuator_ros.live) as one more process, its output on ours."""
+    import subprocess
+    import sys
+    return subprocess.Popen([sys.executable, "-m", "pam_actuator_ros.live", "--port", str(args.foxglove_port)],
+                            env=env, start_new_session=True)
+
+
+def _stop_live(proc):
+    import subprocess
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=8)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()

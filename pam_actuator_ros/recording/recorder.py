@@ -24,6 +24,8 @@ class TopicRecorder:
         self.prefixes = tuple(p.rstrip("/") + "/" for p in prefixes)
         self.extra = set(extra_topics)
         self.callbacks: dict[str, list[Callable]] = {}
+        self.sinks: list[Callable] = []  # sink(topic, type_name, cdr_bytes, t_ns) for every message
+        self.types: dict[str, str] = {}
         self.counts: dict[str, int] = {}
         self._subs = {}
         self._lock = threading.Lock()
@@ -42,6 +44,10 @@ class TopicRecorder:
         """Call ``callback(msg, t_receive_ns)`` with the decoded message of ``topic``."""
         self.callbacks.setdefault(topic, []).append(callback)
 
+    def add_sink(self, sink: Callable):
+        """Call ``sink(topic, type_name, cdr_bytes, t_receive_ns)`` for every message of every topic."""
+        self.sinks.append(sink)
+
     def _wanted(self, name: str) -> bool:
         return name in self.extra or name.startswith(self.prefixes)
 
@@ -58,6 +64,7 @@ class TopicRecorder:
                     self._conns[name] = self.writer.add_connection(name, types[0], typestore=self._typestore)
                 except Exception:  # a type the typestore does not know: record nothing of it
                     self._conns[name] = None
+            self.types[name] = types[0]
             qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
             self._subs[name] = self.node.create_subscription(
                 cls, name, lambda data, n=name, c=cls: self._on_raw(n, c, data), qos, raw=True)
@@ -69,6 +76,8 @@ class TopicRecorder:
         if conn is not None:
             with self._lock:
                 self.writer.write(conn, t, data)
+        for sink in self.sinks:
+            sink(name, self.types[name], data, t)
         cbs = self.callbacks.get(name)
         if cbs:
             msg = deserialize_message(data, cls)

@@ -1,0 +1,3 @@
+from .foxglove_bridge import main
+
+raise SystemExit(main())
