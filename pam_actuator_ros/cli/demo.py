@@ -32,6 +32,8 @@ def add_arguments(p):
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--composed", action="store_true",
                    help="valve_driver + sensor_bridge + plant in one process on an in-process bus (no CAN bridge)")
+    p.add_argument("--foxglove", action="store_true", help="serve the topics live to Foxglove Studio (ws://127.0.0.1:PORT)")
+    p.add_argument("--foxglove-port", type=int, default=8765, help="port of the Foxglove server (0: any free port)")
     p.add_argument("--ready-timeout", type=float, default=60.0, help="seconds to wait for the graph to come up")
 
 
@@ -149,12 +151,16 @@ def run(args) -> int:
     executor = EventsExecutor()
     executor.add_node(node)
     col = _Collector(actuator.rig.atmospheric_pressure_pa)
-    recorder = None
+    recorder = live = None
     try:
         say("[demo] starting the node graph (" + ("composed rig + 3 control processes" if args.composed
                                                   else "6 processes + CAN bridge") + ") ...")
         graph.start()
         recorder = TopicRecorder(node, None if args.no_bag else bag, prefixes=(ns,))
+        if args.foxglove:
+            from ..live import FoxgloveBridge
+            live = FoxgloveBridge(recorder=recorder, port=args.foxglove_port)
+            say(f"[demo] Foxglove: open a Foxglove WebSocket connection to {live.url}")
         recorder.on(f"{ns}/sim/joint_states", col.on_truth_js)
         recorder.on(f"{ns}/sim/muscle_1/pressure", col.on_p(1))
         recorder.on(f"{ns}/sim/muscle_2/pressure", col.on_p(2))
@@ -211,6 +217,8 @@ def run(args) -> int:
         return 1
     finally:
         codes = graph.stop()
+        if live is not None:
+            live.close()
         if recorder is not None:
             recorder.close()
         node.destroy_node()

@@ -1,0 +1,100 @@
+"""`pam-actuator demo` as a user runs it, and the rosbag2 it records.
+
+What is proven: a short scenario runs to exit 0 with progress lines, the summary table and a
+last JSON line (segments/loop/safety); the recording is a rosbag2 with MCAP storage and
+metadata.yaml that rosbags' Reader opens, with the measured, ground-truth, command and
+diagnostics topics, message counts > 0 and message definitions (what `ros2 bag info`,
+Foxglove and PlotJuggler need); --foxglove serves during the run on 127.0.0.1; a malformed
+scenario is one error line naming the field, exit 2. Control accuracy is not asserted here.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+SCENARIO = {"description": "3 s smoke test", "duration": 3.0,
+            "events": [{"t": 0.0, "angle_deg": 0.0, "stiffness": 20.0, "method": "stiffness"},
+                       {"t": 1.0, "angle_deg": 10.0}]}
+
+
+def demo(tmp_path, *args, timeout=120):
+    return subprocess.run([str(Path(sys.executable).parent / "pam-actuator"), "demo", *args],
+                          capture_output=True, text=True, timeout=timeout, cwd=tmp_path)
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("demo")
+    (tmp / "short.yaml").write_text(yaml.safe_dump(SCENARIO))
+    # a module fixture: the autouse per-test domain is not applied yet, so pick one here
+    import os
+    env_domain = os.environ.get("ROS_DOMAIN_ID")
+    os.environ["ROS_DOMAIN_ID"] = str(101 + os.getpid() % 100)
+    try:
+        r = demo(tmp, "--scenario", str(tmp / "short.yaml"), "--out", str(tmp / "out"), "--json",
+                 "--foxglove", "--foxglove-port", "0")
+    finally:
+        if env_domain is None:
+            os.environ.pop("ROS_DOMAIN_ID", None)
+        else:
+            os.environ["ROS_DOMAIN_ID"] = env_domain
+    return r, tmp / "out"
+
+
+def test_demo_exits_0_with_progress_summary_and_json(demo_run):
+    r, out = demo_run
+    assert r.returncode == 0, r.stdout + r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert any(ln.strip().startswith("t=") and "target" in ln and "error" in ln for ln in lines), r.stdout
+    assert any(ln.startswith("segment") and "settle s" in ln for ln in lines), r.stdout  # the table header
+    assert any(ln.startswith("loop:") for ln in lines) and any(ln.startswith("safety:") for ln in lines)
+    assert any("[demo] Foxglove:" in ln and "ws://127.0.0.1:" in ln for ln in lines), r.stdout
+    metrics = json.loads(lines[-1])
+    assert {"segments", "loop", "safety"} <= set(metrics)
+    assert len(metrics["segments"]) == 2
+    assert (out / "metrics.json").is_file()
+
+
+def test_recording_is_an_mcap_rosbag2_with_all_topics(demo_run):
+    from rosbags.rosbag2 import Reader
+    r, out = demo_run
+    assert r.returncode == 0, r.stderr
+    bag = out / "recording"
+    assert (bag / "metadata.yaml").is_file()
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["storage_identifier"] == "mcap"
+    assert [Path(p).suffix for p in meta["relative_file_paths"]] == [".mcap"]
+    with Reader(bag) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        types = {c.topic: c.msgtype for c in reader.connections}
+        defs = {c.topic: c.msgdef for c in reader.connections}
+        for topic, typ in {"/pam/joint_states": "sensor_msgs/msg/JointState",
+                           "/pam/sim/joint_states": "sensor_msgs/msg/JointState",
+                           "/pam/valves/command": "std_msgs/msg/UInt8",
+                           "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray"}.items():
+            assert counts.get(topic, 0) > 0, (topic, counts)
+            assert types[topic] == typ
+            assert defs[topic].data.strip(), topic  # the message definition, for readers without the types
+        # the CDR payloads decode with the bag's own definitions
+        from rosbags.typesys import Stores, get_typestore
+        ts = get_typestore(Stores.ROS2_JAZZY)
+        conn = [c for c in reader.connections if c.topic == "/pam/sim/joint_states"]
+        _, _, raw = next(reader.messages(connections=conn))
+        msg = ts.deserialize_cdr(raw, "sensor_msgs/msg/JointState")
+        assert len(msg.position) == 1
+    assert sum(counts.values()) == meta["message_count"]
+
+
+def test_malformed_scenario_is_one_line_exit_2(tmp_path):
+    bad = dict(SCENARIO, events=[{"t": 0.0, "angle_deg": "up"}])
+    (tmp_path / "bad.yaml").write_text(yaml.safe_dump(bad))
+    r = demo(tmp_path, "--scenario", str(tmp_path / "bad.yaml"), "--out", str(tmp_path / "out"), timeout=30)
+    assert r.returncode == 2
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and "angle_deg" in err[0] and "events[0]" in err[0], r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "out" / "recording").exists()
