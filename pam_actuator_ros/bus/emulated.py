@@ -100,6 +100,11 @@ class EmulatedRig:
             self.network.add_node(node)
             node.tpdo.read(from_od=True)
             node.rpdo.read(from_od=True)
+            # canopen subscribes a LocalNode's TPDOs for reception too: a foreign frame on the
+            # device's own TPDO COB-ID would replace the data it transmits (a real device ignores it)
+            for m in node.tpdo.map.values():
+                if m.enabled and m.on_message in self.network.subscribers.get(m.cob_id, []):
+                    self.network.unsubscribe(m.cob_id, m.on_message)
         if consumer_timeout_s is not None:
             self.io.data_store.setdefault(0x1016, {})[1] = struct.pack(
                 "<I", (master_node_id << 16) | int(round(consumer_timeout_s * 1000)))
