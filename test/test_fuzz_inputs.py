@@ -1,0 +1,263 @@
+"""Bad input to the running graph: >= 10^4 hypothesis-generated messages per input topic (NaN,
+±inf, huge, negative, wrong joint names, empty arrays, unsafe valve patterns) and random CAN
+frames onto the bus. Checked: no node crashed, no inlet+outlet overlap on the plant's ground
+truth (sim/valve_outputs), and every invalid message is counted in /diagnostics.
+
+An independent oracle (below, from design.md / the Param tables) says which messages are
+invalid. Two phases per topic:
+- flood: N_PER_TOPIC messages as fast as the probe can publish them in batches. The nodes'
+  depth-10 subscriptions drop what they cannot process in time (measured and printed), so the
+  counters can only be bounded: 0 < counted <= invalid;
+- accounting: N_PACED messages, paced so that nothing is lost: each node's rejection counter
+  must grow by exactly the number of invalid ones."""
+from __future__ import annotations
+
+import math
+import os
+import random
+import signal
+import time
+import zlib
+
+import pytest
+
+pytest.importorskip("rclpy")
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
+from pam_actuator_ros.paths import config_file  # noqa: E402
+from pam_actuator_ros.reliability.analysis import overlaps  # noqa: E402
+from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
+
+N_PER_TOPIC = 10_000
+BATCH = 100
+N_PACED = 300
+PACE_S = 0.004
+MAX_ANGLE = 0.6109  # rig.yaml rig.max_angle_rad
+MAX_STIFFNESS = 200.0  # stiffness_manager max_stiffness default
+JOINT = "pam_joint"
+
+FLOATS = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                   st.sampled_from([math.nan, math.inf, -math.inf, 1e308, -1e308, -1.0, 0.0, 1e7, 1e7 + 1]),
+                   st.floats(-2.0, 2.0), st.floats(-1e3, 1e7))
+NAMES = st.lists(st.sampled_from([JOINT, "other_joint", "", "PAM_JOINT", "pam_joint "]), max_size=3)
+POSITIONS = st.lists(st.one_of(FLOATS, st.floats(-1.0, 1.0)), max_size=3)
+
+
+def _finite_in(v, lo, hi):
+    return math.isfinite(v) and lo <= v <= hi
+
+
+def joint_invalid(names, positions, max_abs=math.inf) -> bool:
+    if not positions:
+        return True
+    if names:
+        if JOINT not in names:
+            return True
+        i = names.index(JOINT)
+        if i >= len(positions):
+            return True
+    elif len(positions) != 1:
+        return True
+    else:
+        i = 0
+    return not _finite_in(positions[i], -max_abs, max_abs)
+
+
+@pytest.fixture(scope="module")
+def graph(tmp_path_factory):
+    os.environ["ROS_DOMAIN_ID"] = str(101 + (zlib.crc32(b"fuzz_inputs") + os.getpid()) % 100)
+    g = NodeGraph(config_file("sim.yaml"), log_dir=tmp_path_factory.mktemp("graph"))
+    g.start()
+    probe = GraphProbe(name="fuzz_probe")
+    try:
+        ok = probe.spin_until(lambda: probe.level("valve_driver") == 0 and probe.level("position_controller") == 0
+                              and probe.level("sensor_bridge") == 0, 40, each=lambda t: probe.target(0.0))
+        assert ok, f"graph not up: { {k: v[:2] for k, v in probe.diag.items()} }"
+        yield g, probe
+    finally:
+        probe.close()
+        g.stop()
+
+
+def counter(probe, node, key) -> int:
+    return int(probe.diag_value(node, key, 0) or 0)
+
+
+def snapshot(probe, wanted):
+    """Counters after a diagnostics round that started after now (all nodes publish at 1 Hz)."""
+    since = time.monotonic() + 0.05
+    for node, _ in wanted:
+        assert probe.fresh_diag(node, since, 5.0), f"no diagnostics from {node}"
+    return {(n, k): counter(probe, n, k) for n, k in wanted}
+
+
+def fuzz(probe, publish, strategy, n=N_PER_TOPIC, batch=BATCH, pause=0.004):
+    """Publish n hypothesis-drawn messages in batches; returns the number the oracle calls invalid."""
+    state = {"sent": 0, "invalid": 0}
+
+    @settings(max_examples=n // batch, deadline=None, database=None, derandomize=True,
+              suppress_health_check=list(HealthCheck))
+    @given(st.lists(strategy, min_size=batch, max_size=batch))
+    def run(items):
+        for it in items:
+            if state["sent"] >= n:
+                return
+            state["invalid"] += publish(it)
+            state["sent"] += 1
+        probe.spin_for(pause)
+
+    while state["sent"] < n:  # a small value space (UInt8) is exhausted before n examples
+        run()
+    assert state["sent"] == n
+    return state["invalid"]
+
+
+def check_safe(g, probe, t0):
+    g.check_alive()
+    bad = overlaps([(t, b) for t, b in probe.valves if t >= t0])
+    assert not bad, f"inlet+outlet overlap on sim/valve_outputs: {bad[:5]}"
+    assert [t for t, _ in probe.valves if t > time.monotonic() - 0.5], "plant stopped publishing valve outputs"
+
+
+def fuzz_and_account(g, probe, name, publish, strategy, keys, quiet=None):
+    """Flood then paced accounting (module docstring); returns the figures."""
+    t0 = time.monotonic()
+    before = snapshot(probe, keys)
+    invalid = fuzz(probe, publish, strategy)
+    after = snapshot(probe, keys)
+    flood = {f"{k[0]}:{k[1]}": after[k] - before[k] for k in keys}
+    check_safe(g, probe, t0)
+    # the node that also streams into this topic at 500 Hz is paused meanwhile (SIGSTOP), so a
+    # depth-10 queue cannot overflow during a CPU stall and the count must be exact
+    stopped = g.procs[quiet] if quiet else None
+    if stopped:
+        os.kill(stopped.pid, signal.SIGSTOP)
+    try:
+        invalid_paced = fuzz(probe, publish, strategy, n=N_PACED, batch=1, pause=PACE_S)
+    finally:
+        if stopped:
+            os.kill(stopped.pid, signal.SIGCONT)
+    final = snapshot(probe, keys)
+    paced = {f"{k[0]}:{k[1]}": final[k] - after[k] for k in keys}
+    print(f"\n[fuzz] {name}: flood {N_PER_TOPIC} sent, {invalid} invalid by the oracle, counted {flood}; "
+          f"paced {N_PACED} sent, {invalid_paced} invalid, counted {paced}")
+    check_safe(g, probe, t0)
+    for k, d in flood.items():
+        assert 0 < d <= invalid, f"{name} flood: {k} counted {d} rejections for {invalid} invalid messages"
+    for k, d in paced.items():
+        assert d == invalid_paced, f"{name} paced: {k} counted {d} rejections for {invalid_paced} invalid messages"
+
+
+def test_fuzz_target_angle_and_stiffness(graph):
+    g, probe = graph
+    from std_msgs.msg import Float64
+    pub = probe.node.create_publisher(Float64, "target_angle", 10)
+
+    def send(v):
+        pub.publish(Float64(data=v))
+        return not _finite_in(v, -MAX_ANGLE, MAX_ANGLE)
+
+    fuzz_and_account(g, probe, "target_angle", send, FLOATS,
+                     [("stiffness_manager", "rejected.target_angle"), ("feedforward", "rejected.target_angle")])
+    pub_k = probe.node.create_publisher(Float64, "target_stiffness", 10)
+
+    def send_k(v):
+        pub_k.publish(Float64(data=v))
+        return not _finite_in(v, 0.0, MAX_STIFFNESS)
+
+    fuzz_and_account(g, probe, "target_stiffness", send_k, FLOATS, [("stiffness_manager", "rejected.target_stiffness")])
+
+
+def test_fuzz_joint_command(graph):
+    g, probe = graph
+    from sensor_msgs.msg import JointState
+    pub = probe.node.create_publisher(JointState, "joint_command", 10)
+
+    def send(item):
+        names, pos = item
+        pub.publish(JointState(name=names, position=pos))
+        return joint_invalid(names, pos, MAX_ANGLE)
+
+    fuzz_and_account(g, probe, "joint_command", send, st.tuples(NAMES, POSITIONS),
+                     [("stiffness_manager", "rejected.joint_command"), ("feedforward", "rejected.joint_command")])
+
+
+def test_fuzz_controller_inputs(graph):
+    """joint_states and muscle pressures straight into the position controller (alongside the
+    sensor bridge's real ones)."""
+    g, probe = graph
+    from sensor_msgs.msg import FluidPressure, JointState
+    pub = probe.node.create_publisher(JointState, "joint_states", 10)
+
+    def send(item):
+        names, pos = item
+        pub.publish(JointState(name=names, position=pos))
+        return joint_invalid(names, pos)
+
+    fuzz_and_account(g, probe, "joint_states", send, st.tuples(NAMES, POSITIONS),
+                     [("position_controller", "rejected.joint_states")], quiet="sensor_bridge")
+    for i in (1, 2):
+        pub_p = probe.node.create_publisher(FluidPressure, f"muscle_{i}/pressure", 10)
+
+        def send_p(v, pub_p=pub_p):
+            pub_p.publish(FluidPressure(fluid_pressure=v))
+            return not _finite_in(v, 0.0, 1e7)
+
+        fuzz_and_account(g, probe, f"muscle_{i}/pressure", send_p, FLOATS,
+                         [("position_controller", f"rejected.muscle_{i}_pressure")], quiet="sensor_bridge")
+
+
+def test_fuzz_valve_commands(graph):
+    g, probe = graph
+    from std_msgs.msg import UInt8
+    pub = probe.node.create_publisher(UInt8, "valves/command", 10)
+
+    def send(b):
+        pub.publish(UInt8(data=b))
+        return bool(b & 0xF0 or (b & 1 and b & 2) or (b & 4 and b & 8))
+
+    fuzz_and_account(g, probe, "valves/command", send, st.integers(0, 255), [("valve_driver", "rejected.unsafe_command")],
+                     quiet="position_controller")
+
+
+def test_random_can_frames(graph):
+    """Random frames from a python-can client on the bridge. The master's own ids (NMT 0x000,
+    SYNC 0x080, RPDO1 of the I/O module, SDO requests, the master heartbeat) are left out: a
+    frame there is a valid command to the devices (a real module obeys it too). Frames on the
+    sensor TPDO ids with the wrong length must be counted by sensor_bridge as bad_length."""
+    import can
+    g, probe = graph
+    t0 = time.monotonic()
+    io, enc = 0x10, 0x20
+    sensor_ids = {0x280 + io: 4, 0x180 + enc: 4}  # COB-ID: expected data length
+    excluded = {0x000, 0x080, 0x200 + io, 0x600 + io, 0x600 + enc, 0x701}
+    rng = random.Random(7)
+    keys = [("sensor_bridge", "bad_length")]
+    before = snapshot(probe, keys)
+    bus = can.Bus(interface="remote", channel=g.channel, receive_own_messages=False)
+    n, n_bad_len = 0, 0
+    try:
+        while n < N_PER_TOPIC:
+            if rng.random() < 0.3:
+                cob = rng.choice(sorted(sensor_ids))
+            else:
+                cob = rng.randrange(0x800)
+                if cob in excluded:
+                    continue
+            length = rng.randrange(9)
+            data = bytes(rng.randrange(256) for _ in range(length))
+            bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+            if cob in sensor_ids and length != sensor_ids[cob]:
+                n_bad_len += 1
+            n += 1
+            if n % 100 == 0:
+                probe.spin_for(0.004)
+    finally:
+        bus.shutdown()
+    after = snapshot(probe, keys)
+    d = after[keys[0]] - before[keys[0]]
+    print(f"\n[fuzz] CAN: {n} random frames, {n_bad_len} wrong-length sensor frames, sensor_bridge bad_length +{d}")
+    assert d == n_bad_len
+    check_safe(g, probe, t0)
