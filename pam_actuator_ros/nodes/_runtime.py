@@ -150,6 +150,7 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
     EventsExecutor is spun with a timeout: in this rclpy wheel an untimed spin burns a core and
     ignores signals. A bad parameter ends the process with one line naming the key (exit 2).
     """
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     from rclpy.signals import SignalHandlerOptions
     # our own handlers: a signal sets a flag checked between callbacks, so no KeyboardInterrupt
     # is ever raised inside a callback (which rclpy would log as a fatal callback exception)
@@ -160,7 +161,11 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    except _rclpy.RCLError as e:  # e.g. an unparsable --params-file: one line, no traceback
+        print(f"[ERROR] {str(e).splitlines()[0]}", file=sys.stderr)
+        return 2
     nodes = []
     try:
         try:
