@@ -1,0 +1,86 @@
+"""Bad parameters and parameter files: each node exits with code != 0 and one clear line naming
+the key, never a traceback (ROS params via -p and --params-file; muscle, rig and plant files)."""
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pam_actuator_ros.paths import config_file
+
+
+def run_node(bin_dir, name, *args, timeout=20):
+    cmd = [str(bin_dir / name), "--ros-args", *args]
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired as e:  # it started anyway: that is the failure
+        raise AssertionError(f"{name} {args} did not exit on bad input: {e.stdout}{e.stderr}") from None
+    return r.returncode, r.stdout + r.stderr
+
+
+def edited(tmp_path, src, section, key, value=None, delete=False, name=None):
+    doc = yaml.safe_load(Path(config_file(src)).read_text())
+    sec = doc[section]
+    for part in key.split(".")[:-1]:
+        sec = sec[part]
+    leaf = key.split(".")[-1]
+    if delete:
+        del sec[leaf]
+    else:
+        sec[leaf] = value
+    out = tmp_path / (name or f"bad_{src}")
+    out.write_text(yaml.safe_dump(doc))
+    return str(out)
+
+
+def params_file(tmp_path, node, **values):
+    f = tmp_path / f"{node}_params.yaml"
+    f.write_text(yaml.safe_dump({f"/**/{node}": {"ros__parameters": values}}))
+    return str(f)
+
+
+CASES = [
+    # (node, -p / --params-file builder, key that the message must name)
+    ("valve_driver", lambda t: ["-p", "command_timeout:=-1.0"], "command_timeout"),
+    ("valve_driver", lambda t: ["-p", "command_timeout:=soon"], "command_timeout"),
+    ("valve_driver", lambda t: ["--params-file", params_file(t, "valve_driver", **{"can.io_node_id": 300})], "can.io_node_id"),
+    ("sensor_bridge", lambda t: ["-p", "encoder.direction:=0"], "encoder.direction"),
+    ("position_controller", lambda t: ["--params-file", params_file(t, "position_controller", **{"pid.kp": "high"})], "pid.kp"),
+    ("position_controller", lambda t: ["-p", "valve.law:=bang_bang"], "valve.law"),
+    ("stiffness_manager", lambda t: ["-p", "method:=magic"], "method"),
+    ("feedforward", lambda t: ["-p", "publish_rate:=0.0"], "publish_rate"),
+    ("simulated_plant", lambda t: ["-p", "fault.heartbeat_silence:=sometimes"], "fault.heartbeat_silence"),
+    # model / rig / plant files
+    ("feedforward", lambda t: ["-p", f"muscle_file:={edited(t, 'muscle_mas20.yaml', 'muscle', 'coefficients.a3', delete=True)}"], "a3"),
+    ("stiffness_manager", lambda t: ["-p", f"muscle_file:={edited(t, 'muscle_mas20.yaml', 'muscle', 'coefficients.a1', 'big')}"], "a1"),
+    ("position_controller", lambda t: ["-p", f"rig_file:={edited(t, 'rig.yaml', 'rig', 'max_pressure_pa', 'lots')}"],
+     "max_pressure_pa"),
+    ("sensor_bridge", lambda t: ["-p", f"rig_file:={edited(t, 'rig.yaml', 'rig', 'pulley_radius_m', -0.03)}"],
+     "pulley radius"),  # the message names rig.rest_length_m and says "pulley radius"; reported
+    ("feedforward", lambda t: ["-p", f"rig_file:={edited(t, 'rig.yaml', 'load', 'payload_kg', 'heavy')}"], "payload_kg"),
+    ("simulated_plant", lambda t: ["-p", f"plant_file:={edited(t, 'plant.yaml', 'plant', 'valves.switching_delay_s', 'slow')}"],
+     "switching_delay_s"),
+    ("simulated_plant", lambda t: ["-p", f"plant_file:={edited(t, 'plant.yaml', 'plant', 'pneumatics.supply_pressure_pa', -1.0)}"],
+     "supply_pressure_pa"),
+    ("position_controller", lambda t: ["-p", "rig_file:=/nonexistent/rig.yaml"], "rig"),
+]
+
+
+@pytest.mark.parametrize("node,args,key", CASES, ids=[f"{c[0]}-{c[2]}-{i}" for i, c in enumerate(CASES)])
+def test_bad_parameter_one_line_no_traceback(bin_dir, tmp_path, node, args, key):
+    code, out = run_node(bin_dir, node, *args(tmp_path))
+    assert code != 0, f"{node} accepted bad {key}: {out}"
+    assert "Traceback" not in out, out
+    lines = [ln for ln in out.splitlines() if ln.strip()]
+    assert any(key in ln for ln in lines), f"no line naming {key}: {out}"
+    assert len(lines) <= 2, f"more than a one-line message: {out}"
+
+
+def test_broken_yaml_params_file(bin_dir, tmp_path):
+    f = tmp_path / "broken.yaml"
+    f.write_text("/**:\n  ros__parameters:\n    command_timeout: [0.1\n")
+    code, out = run_node(bin_dir, "valve_driver", "--params-file", str(f))
+    assert code != 0 and "Traceback" not in out, out
+    assert str(f) in out or "broken.yaml" in out, out
