@@ -26,7 +26,14 @@ WANT="$(cat "$ROOT/requirements.txt" "$ROOT/setup.py" "$ROOT/setup.cfg" "$ROOT/p
 if [ "$(cat "$STAMP" 2>/dev/null)" != "$WANT" ]; then
     echo "[bootstrap] installing pinned requirements into .venv (first run takes about a minute)" >&2
     "$VENV/bin/python" -m pip install -q --disable-pip-version-check -r "$ROOT/requirements.txt"
-    "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e "$ROOT"
+    # --use-pep517: an editable wheel puts the console scripts into .venv/bin (a legacy
+    # `setup.py develop` would follow setup.cfg's ROS script_dir and hide them in lib/)
+    "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation \
+        --use-pep517 -e "$ROOT"
+    for exe in pam-actuator valve_driver sensor_bridge feedforward position_controller stiffness_manager \
+               simulated_plant composed_rig; do
+        [ -x "$VENV/bin/$exe" ] || { echo "[bootstrap] $exe was not installed into .venv/bin" >&2; exit 1; }
+    done
     echo "$WANT" > "$STAMP"
 fi
 
