@@ -30,8 +30,10 @@ def add_arguments(p):
     p.add_argument("--json", action="store_true", help="last stdout line: the metrics as one JSON object")
     p.add_argument("--no-bag", action="store_true", help="do not write the rosbag2 recording")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
-    p.add_argument("--composed", action="store_true",
-                   help="valve_driver + sensor_bridge + plant in one process on an in-process bus (no CAN bridge)")
+    p.add_argument("--config", choices=("composed", "processes"), default="composed",
+                   help="composed (default): valve_driver + sensor_bridge + plant in one process on an in-process "
+                        "bus, the control nodes as processes; processes: every node its own process over the "
+                        "python-can-remote CAN bridge (saturates a 2-core machine together with the recorder: README)")
     p.add_argument("--foxglove", action="store_true", help="serve the topics live to Foxglove Studio (ws://127.0.0.1:PORT)")
     p.add_argument("--foxglove-port", type=int, default=8765, help="port of the Foxglove server (0: any free port)")
     p.add_argument("--ready-timeout", type=float, default=60.0, help="seconds to wait for the graph to come up")
@@ -140,7 +142,7 @@ def run(args) -> int:
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
     say(f"[demo] scenario {args.scenario}: {scenario.duration:.1f} s, {len(scenario.segments)} segments; "
         f"outputs in {out}/")
-    if args.composed:
+    if args.config == "composed":
         graph = NodeGraph(params_file, namespace=ns, log_dir=out / "logs", bridge=False,
                           nodes=("composed_rig", "stiffness_manager", "feedforward", "position_controller"),
                           overlay={"can.interface": "virtual", "can.channel": "pam_demo"})
@@ -153,7 +155,7 @@ def run(args) -> int:
     col = _Collector(actuator.rig.atmospheric_pressure_pa)
     recorder = live = None
     try:
-        say("[demo] starting the node graph (" + ("composed rig + 3 control processes" if args.composed
+        say("[demo] starting the node graph (" + ("composed rig + 3 control processes" if args.config == "composed"
                                                   else "6 processes + CAN bridge") + ") ...")
         graph.start()
         recorder = TopicRecorder(node, None if args.no_bag else bag, prefixes=(ns,))
@@ -188,7 +190,8 @@ def run(args) -> int:
         col.t0_ns = node.get_clock().now().nanoseconds
         t0 = time.monotonic()
         applied = set()
-        next_pub = next_say = 0.0
+        next_pub = next_say = next_k = 0.0
+        last_k = None
         while True:
             t = time.monotonic() - t0
             if t >= scenario.duration:
@@ -203,7 +206,9 @@ def run(args) -> int:
             if t >= next_pub:
                 next_pub = t + 0.01  # set-points at 100 Hz: the controller shapes between them
                 pub_angle.publish(Float64(data=math.radians(scenario.angle_deg(t))))
-                pub_k.publish(Float64(data=float(seg.stiffness)))
+                if seg.stiffness != last_k or t >= next_k:  # on change, else at 5 Hz (late joiners)
+                    last_k, next_k = seg.stiffness, t + 0.2
+                    pub_k.publish(Float64(data=float(seg.stiffness)))
             if t >= next_say:
                 next_say = t + 0.5
                 tgt = scenario.angle_deg(t)
