@@ -90,6 +90,7 @@ class EmulatedRig:
         self._silent = {"io": False, "encoder": False}
         self._encoder_lost = False
         self._sensor_dropout = False
+        self._malformed = {"pressure": 0, "encoder": 0}  # wrong TPDO length sent instead (0: off)
         self._raw = [0, 0]
         self._counts = encoder_scale.angle_to_counts(0.0)
 
@@ -172,9 +173,15 @@ class EmulatedRig:
             try:
                 if pdo_map is self._pressure_pdo:
                     if self.io.nmt.state == OPERATIONAL and not self._sensor_dropout:
-                        pdo_map.transmit()
+                        if self._malformed["pressure"]:
+                            self.send_malformed("pressure", self._malformed["pressure"])
+                        else:
+                            pdo_map.transmit()
                 elif self.encoder.nmt.state == OPERATIONAL and not self._encoder_lost:
-                    pdo_map.transmit()
+                    if self._malformed["encoder"]:
+                        self.send_malformed("encoder", self._malformed["encoder"])
+                    else:
+                        pdo_map.transmit()
             except (can.CanError, OSError, RuntimeError):
                 pass  # a real device does not crash when the bus is gone either
 
@@ -200,6 +207,11 @@ class EmulatedRig:
     def sensor_dropout(self, dropped: bool = True):
         """The I/O module stops sending its analog TPDO (heartbeat continues)."""
         self._sensor_dropout = dropped
+
+    def malformed_pdos(self, kind: str = "pressure", length: int = 3):
+        """A faulty device: its sensor TPDO goes out ``length`` bytes long instead of the mapped
+        length (``length`` 0: correct again). ``kind``: pressure | encoder."""
+        self._malformed[kind] = int(length)
 
     def send_malformed(self, kind: str = "pressure", length: int = 3):
         cob = (self._pressure_pdo if kind == "pressure" else self._encoder_pdo).cob_id

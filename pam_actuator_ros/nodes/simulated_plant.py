@@ -46,6 +46,9 @@ FAULT_PARAMS = (
     Param("fault.supply_loss", bool, False, "", None, "supply at atmospheric pressure (an open inlet drains)"),
     Param("fault.heartbeat_silence", str, "none", "", None, "devices whose heartbeat stops",
           choices=("none", "io", "encoder", "both")),
+    Param("fault.malformed_pdo", str, "none", "", None,
+          "devices whose sensor TPDO goes out with a wrong length (3 bytes) instead of the correct one",
+          choices=("none", "pressure", "encoder", "both")),
 )
 
 
@@ -244,6 +247,9 @@ class SimulatedPlant(PamNode):
             rig.encoder_loss(p["fault.encoder_loss"])
             self._encoder_lost = p["fault.encoder_loss"]
         rig.sensor_dropout(p["fault.pressure_tpdo_silent"])
+        bad = p["fault.malformed_pdo"]
+        rig.malformed_pdos("pressure", 3 if bad in ("pressure", "both") else 0)
+        rig.malformed_pdos("encoder", 3 if bad in ("encoder", "both") else 0)
 
     def active_faults(self) -> list[str]:
         out = []
