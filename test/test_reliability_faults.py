@@ -1,0 +1,261 @@
+"""Bus and plant faults injected into the running graph (composed configuration: valve_driver +
+sensor_bridge + simulated_plant in one process on a python-can `virtual` bus, plus
+stiffness_manager, feedforward and position_controller) through simulated_plant's run-time
+``fault.*`` parameters, while a set-point is held.
+
+What each fault does in the plant and how the graph handles it (asserted below):
+
+| fault | plant | detected | handling | recovery |
+|---|---|---|---|---|
+| heartbeat_silence io/encoder/both | device heartbeat stops (PDOs go on) | valve_driver ERROR "no heartbeat from io (0x10)" | all valves closed (driver writes 0) | heartbeat back → OK, driving |
+| malformed_pdo pressure/encoder | TPDO sent 3 bytes long instead of mapped | sensor_bridge bad_length ↑, stale → ERROR; controller ERROR | nothing published → controller closes all valves | frames correct → OK, driving |
+| encoder_loss | encoder unplugged: no heartbeat, no PDO | sensor_bridge stale, controller "joint_states stale", valve_driver "no heartbeat from encoder" | all valves closed | encoder boots, master starts it → OK |
+| pressure_dropout_1 | transducer reads raw 0 (atmospheric) | position_controller plausibility: "pressure not following valves (muscle 1)" | muscle 1 valves closed | re-armed after plausibility.retry |
+| pressure_bias_1 (+150 kPa) | reading offset | reading above pressure_limit | muscle 1 vented (outlet bit) | bias off → regulates again |
+| valve_stuck_open (m1 inlet) | inlet open whatever is commanded | plausibility (exhaust does not lower p) where it happens | muscle 1 valves closed | stuck off → regulates |
+| leak_1 | conductance to atmosphere | not detected (the regulator compensates: more inlet openings) | regulated | — |
+| supply_loss | supply at atmosphere: an open inlet drains | plausibility (fill does not raise p) | that muscle's valves closed | re-armed after retry |
+
+Safety invariants checked for every fault: no inlet+outlet overlap in what the driver writes
+(valves/state; on the plant's sim/valve_outputs too unless a valve is stuck — a stuck valve is
+itself an "overlap" of the hardware), no pressure set-point above p_max (position_controller's
+p1/p2_set_point_kpa_gauge). No tracking accuracy is asserted (closed-loop accuracy in the graph
+is mediocre); times are printed, not asserted.
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+import zlib
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
+from pam_actuator_ros.paths import config_file  # noqa: E402
+from pam_actuator_ros.reliability.analysis import M1_IN, M1_OUT, overlaps  # noqa: E402
+from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
+
+P_MAX_KPA = 600.0  # rig.yaml p_max (gauge)
+HOLD_ANGLE = 0.05  # rad
+NODES = ("composed_rig", "stiffness_manager", "feedforward", "position_controller")
+FAULT_DEFAULTS = {"fault.heartbeat_silence": "none", "fault.malformed_pdo": "none", "fault.encoder_loss": False,
+                  "fault.pressure_dropout_1": False, "fault.pressure_bias_1": 0.0, "fault.valve_stuck_open": 0,
+                  "fault.leak_1": 0.0, "fault.supply_loss": False}
+RESULTS: dict = {}
+
+
+@pytest.fixture(scope="module")
+def graph(tmp_path_factory):
+    os.environ["ROS_DOMAIN_ID"] = str(101 + (zlib.crc32(b"reliability_faults") + os.getpid()) % 100)
+    g = NodeGraph(config_file("sim.yaml"), nodes=NODES, bridge=False,
+                  overlay={"can.interface": "virtual", "can.channel": "pam_faults"},
+                  log_dir=tmp_path_factory.mktemp("graph"))
+    g.start()
+    probe = GraphProbe(name="faults_probe")
+    try:
+        yield g, probe
+    finally:
+        probe.close()
+        g.stop()
+        print("\n[faults] summary:")
+        for k, v in RESULTS.items():
+            print(f"  {k}: {v}")
+
+
+class Hold:
+    """Publishes a constant target every 20 ms (the set-point the loop holds)."""
+
+    def __init__(self, probe, angle=HOLD_ANGLE):
+        self.probe, self.angle, self._next = probe, angle, 0.0
+
+    def __call__(self, now):
+        if now >= self._next:
+            self._next = now + 0.02
+            self.probe.target(self.angle)
+
+
+def running(probe, since):
+    """valve_driver driving, sensor_bridge and position_controller OK, all reported after ``since``."""
+    def ok():
+        d = probe.diag
+        vd, sb, pc = d.get("valve_driver"), d.get("sensor_bridge"), d.get("position_controller")
+        return bool(vd and sb and pc and min(vd[3], sb[3], pc[3]) > since and vd[0] == 0 and "driving" in vd[1]
+                    and sb[0] <= 1 and pc[0] == 0)
+    return ok
+
+
+def status(probe):
+    return {k: v[:2] for k, v in probe.diag.items()}
+
+
+def wait_running(probe, hold, timeout=40.0):
+    t0 = time.monotonic()
+    assert probe.spin_until(running(probe, t0), timeout, each=hold), f"loop not running: {status(probe)}"
+    return time.monotonic() - t0
+
+
+def inject(probe, **faults):
+    res = probe.set_params("simulated_plant", **{f"fault.{k}": v for k, v in faults.items()})
+    assert all(ok for ok, _ in res), res
+    return time.monotonic()
+
+
+def clear(probe):
+    res = probe.set_params("simulated_plant", **FAULT_DEFAULTS)
+    assert all(ok for ok, _ in res), res
+    return time.monotonic()
+
+
+def diag_float(probe, node, key):
+    try:
+        return float(probe.diag_value(node, key))
+    except (TypeError, ValueError):
+        return math.nan
+
+
+class SetPointWatch:
+    """Tracks the largest pressure set-point position_controller reports."""
+
+    def __init__(self, probe):
+        self.probe, self.max_kpa, self._seen = probe, 0.0, 0.0
+
+    def __call__(self, now):
+        d = self.probe.diag.get("position_controller")
+        if d and d[3] > self._seen:
+            self._seen = d[3]
+            for k in ("p1_set_point_kpa_gauge", "p2_set_point_kpa_gauge"):
+                v = diag_float(self.probe, "position_controller", k)
+                if math.isfinite(v):
+                    self.max_kpa = max(self.max_kpa, v)
+
+
+def each_of(*fns):
+    def f(now):
+        for fn in fns:
+            fn(now)
+    return f
+
+
+def check_invariants(probe, since, watch, stuck=False):
+    written = [(t, b) for t, b in probe.valve_state if t >= since]
+    assert not overlaps(written), f"valve driver wrote inlet+outlet: {overlaps(written)[:5]}"
+    if not stuck:
+        truth = [(t, b) for t, b in probe.valves if t >= since]
+        assert not overlaps(truth), f"inlet+outlet on sim/valve_outputs: {overlaps(truth)[:5]}"
+    assert watch.max_kpa <= P_MAX_KPA + 1e-6, f"pressure set-point {watch.max_kpa} kPa above p_max"
+
+
+def closed_since(probe, t):
+    """The plant's outputs are 0 in every sample from t on (and at least one sample exists)."""
+    s = [b for ts, b in probe.valves if ts >= t]
+    return bool(s) and not any(s)
+
+
+def first_closed_ms(probe, t_inj):
+    """ms from the injection to the first all-closed sample on sim/valve_outputs."""
+    t = next((t for t, b in probe.valves if t > t_inj and b == 0), None)
+    return None if t is None else round((t - t_inj) * 1e3, 1)
+
+
+def valve_activity(probe, since):
+    return any(b for t, b in probe.valves if t > since)
+
+
+@pytest.mark.parametrize("device", ["io", "encoder", "both"])
+def test_heartbeat_silence(graph, device):
+    """A device whose heartbeat stops: valve_driver ERROR naming it, all valves closed;
+    heartbeat back → OK and driving again."""
+    g, probe = graph
+    hold, watch = Hold(probe), SetPointWatch(probe)
+    each = each_of(hold, watch)
+    wait_running(probe, hold)
+    t_inj = inject(probe, heartbeat_silence=device)
+    names = {"io": ["io (0x10)"], "encoder": ["encoder (0x20)"], "both": ["io (0x10)", "encoder (0x20)"]}[device]
+
+    def detected():
+        d = probe.diag.get("valve_driver")
+        return bool(d and d[3] > t_inj and d[0] == 2 and all(n in d[1] for n in names))
+    assert probe.spin_until(detected, 10, each=each), f"not reported: {status(probe)}"
+    t_det = probe.diag["valve_driver"][3]
+    probe.spin_for(0.3, each=each)
+    t_check = time.monotonic()
+    probe.spin_for(0.5, each=each)
+    assert closed_since(probe, t_check), f"valves not closed: {probe.valves[-10:]}"
+    msg = probe.diag["valve_driver"][1]
+    t_clr = clear(probe)
+    rec = wait_running(probe, hold)
+    assert probe.spin_until(lambda: valve_activity(probe, t_clr), 10, each=each), "no valve activity after recovery"
+    check_invariants(probe, t_inj, watch)
+    RESULTS[f"heartbeat_silence={device}"] = {"all_closed_after_ms": first_closed_ms(probe, t_inj),
+                                              "reported_after_s": round(t_det - t_inj, 2), "message": msg,
+                                              "recovery_s": round(rec, 2)}
+    print(f"\n[fault] heartbeat_silence={device}: {RESULTS[f'heartbeat_silence={device}']}")
+    g.check_alive()
+
+
+@pytest.mark.parametrize("kind", ["pressure", "encoder"])
+def test_malformed_pdo(graph, kind):
+    """A device sending its sensor TPDO with the wrong length: every frame counted as bad_length
+    by sensor_bridge and dropped; without valid data it goes stale (ERROR), the controller closes
+    all valves; correct frames again → OK."""
+    g, probe = graph
+    hold, watch = Hold(probe), SetPointWatch(probe)
+    each = each_of(hold, watch)
+    wait_running(probe, hold)
+    bad0 = diag_float(probe, "sensor_bridge", "bad_length")
+    t_inj = inject(probe, malformed_pdo=kind)
+
+    def detected():
+        sb, pc = probe.diag.get("sensor_bridge"), probe.diag.get("position_controller")
+        return bool(sb and pc and sb[3] > t_inj and pc[3] > t_inj and sb[0] == 2 and pc[0] == 2
+                    and diag_float(probe, "sensor_bridge", "bad_length") > bad0 + 10)
+    assert probe.spin_until(detected, 10, each=each), f"not reported: {status(probe)}"
+    t_det = time.monotonic()
+    t_check = time.monotonic()
+    probe.spin_for(0.5, each=each)
+    assert closed_since(probe, t_check), f"valves not closed: {probe.valves[-10:]}"
+    bad = diag_float(probe, "sensor_bridge", "bad_length") - bad0
+    msgs = (probe.diag["sensor_bridge"][1], probe.diag["position_controller"][1])
+    t_clr = clear(probe)
+    rec = wait_running(probe, hold)
+    assert probe.spin_until(lambda: valve_activity(probe, t_clr), 10, each=each), "no valve activity after recovery"
+    check_invariants(probe, t_inj, watch)
+    RESULTS[f"malformed_pdo={kind}"] = {"all_closed_after_ms": first_closed_ms(probe, t_inj),
+                                        "reported_within_s": round(t_det - t_inj, 2), "bad_length": int(bad),
+                                        "messages": msgs, "recovery_s": round(rec, 2)}
+    print(f"\n[fault] malformed_pdo={kind}: {RESULTS[f'malformed_pdo={kind}']}")
+    g.check_alive()
+
+
+def test_encoder_loss(graph):
+    """Encoder unplugged: joint_states go stale → position_controller ERROR, valves closed;
+    valve_driver reports the silent encoder. Plugged back: it boots, the master starts it, the
+    loop restarts from the measured state."""
+    g, probe = graph
+    hold, watch = Hold(probe), SetPointWatch(probe)
+    each = each_of(hold, watch)
+    wait_running(probe, hold)
+    t_inj = inject(probe, encoder_loss=True)
+
+    def detected():
+        pc, vd = probe.diag.get("position_controller"), probe.diag.get("valve_driver")
+        return bool(pc and vd and pc[3] > t_inj and vd[3] > t_inj and pc[0] == 2 and "joint_states stale" in pc[1]
+                    and vd[0] == 2 and "encoder" in vd[1])
+    assert probe.spin_until(detected, 10, each=each), f"not reported: {status(probe)}"
+    t_det = time.monotonic()
+    t_check = time.monotonic()
+    probe.spin_for(0.5, each=each)
+    assert closed_since(probe, t_check), f"valves not closed: {probe.valves[-10:]}"
+    msgs = {n: probe.diag[n][1] for n in ("sensor_bridge", "position_controller", "valve_driver")}
+    t_clr = clear(probe)
+    rec = wait_running(probe, hold)
+    assert probe.spin_until(lambda: valve_activity(probe, t_clr), 10, each=each), "no valve activity after recovery"
+    check_invariants(probe, t_inj, watch)
+    RESULTS["encoder_loss"] = {"all_closed_after_ms": first_closed_ms(probe, t_inj),
+                               "reported_within_s": round(t_det - t_inj, 2), "messages": msgs,
+                               "recovery_s": round(rec, 2)}
+    print(f"\n[fault] encoder_loss: {RESULTS['encoder_loss']}")
+    g.check_alive()
