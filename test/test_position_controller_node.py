@@ -16,7 +16,8 @@ ATM = 101325.0
 
 
 def test_commands_watchdog_and_bumpless_recovery(bin_dir):
-    proc = start(bin_dir, "position_controller", "watchdog_timeout:=0.1")
+    proc = start(bin_dir, "position_controller", "watchdog_timeout:=0.1",
+                 "plausibility.timeout:=0.0")  # the fake pressures below do not follow the valves
     h = Harness()
     try:
         n = h.node

@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from .pid import PID
+from .plausibility import PressurePlausibility
 from .shaping import SetPointShaper
 from .valves import bits_of, make_regulator, safe_bits
 
@@ -60,6 +61,8 @@ class Controller:
                        p["pid.integral_limit"], p["pid.output_limit"], p["pid.integral_band"],
                        p["pid.deadband"])
         self.regulators = [make_regulator(p, self.p_max), make_regulator(p, self.p_max)]
+        self.plausibility = PressurePlausibility(self.p_max, p["plausibility.timeout"], p["plausibility.min_change"],
+                                                 p["plausibility.margin"], p["plausibility.retry"])
         ld = actuator.load
         self.observer = DisturbanceObserver(ld.arm_inertia_kgm2 + ld.payload_kg * ld.arm_length_m ** 2,
                                             p["observer.damping"], p["observer.bandwidth"])
@@ -128,6 +131,7 @@ class Controller:
         self.observer.reset(phi)
         for r in self.regulators:
             r.reset()
+        self.plausibility.reset()
         self.running = True
         if self.set_point_value is not None:
             self.shaper.set_target(t, self.set_point_value)
@@ -178,6 +182,14 @@ class Controller:
             self.pid.hold_saturation(-1)
         a1 = self.regulators[0].update(t, s1c, p1)
         a2 = self.regulators[1].update(t, s2c, p2)
+        # a muscle whose pressure does not follow its valves is no longer driven (over-pressure
+        # venting stays: the regulator vents above pressure_limit whatever the check says)
+        c1, c2 = self.plausibility.update(t, (a1, a2), (p1, p2))
+        for i, (a, c, p) in enumerate(((a1, c1, p1), (a2, c2, p2))):
+            if c != a and p <= self.p["pressure_limit"]:
+                self.regulators[i].reset()
+        a1 = a1 if p1 > self.p["pressure_limit"] else c1
+        a2 = a2 if p2 > self.p["pressure_limit"] else c2
         self.ref, self.pressure_set_points, self.dp = float(ref), (s1c, s2c), dp
         self.bits = safe_bits(bits_of(a1, a2))
         return self.bits

@@ -56,6 +56,19 @@ CONTROLLER_PARAMS = (
           "held closed for that sample (0: off). Same-host clocks only"),
     Param("pressure_limit", float, 640e3, "Pa", (0.0, 1.5e6),
           "measured gauge pressure above this vents that muscle"),
+    # pressure plausibility (control/plausibility.py)
+    Param("plausibility.timeout", float, 0.3, "s", (0.0, 10.0),
+          "a muscle whose inlet (outlet) was commanded open this long in total without its measured pressure "
+          "rising (falling) by plausibility.min_change: diagnostics ERROR 'pressure not following valves', its "
+          "valves closed (catches a transducer reading atmospheric, a lost supply, a stuck valve; 0: off)"),
+    Param("plausibility.min_change", float, 5e3, "Pa", (0.0, 1e6),
+          "pressure rise (fall) that counts as following the open inlet (outlet)"),
+    Param("plausibility.margin", float, 50e3, "Pa", (0.0, 1e6),
+          "fill not checked within this of p_max (the supply: filling slows to nothing), exhaust not "
+          "checked within this of atmospheric"),
+    Param("plausibility.retry", float, 2.0, "s", (0.0, 600.0),
+          "a muscle taken out by the check is driven again after this long, and re-checked (0: until the "
+          "controller restarts)"),
     # set-point shaping
     Param("shaping.time", float, 0.32, "s", (0.0, 5.0),
           "minimum-jerk duration of an angle jump (0 = no shaping)"),

@@ -37,6 +37,7 @@ class PositionControllerNode(PamNode):
         self.stale_reason = "no data yet"
         self.n_samples = 0
         self.n_stale_events = 0
+        self._trips_logged = 0
         self.loop = RateMeter()
         self.compute_ms = []
         self.pub = self.create_publisher(UInt8, "valves/command", 10)
@@ -106,6 +107,9 @@ class PositionControllerNode(PamNode):
                 return
         bits = self.core.update(now, phi, self.pressure[0][1], self.pressure[1][1])
         self.pub.publish(UInt8(data=int(bits)))
+        if self.core.plausibility.trips != self._trips_logged:
+            self._trips_logged = self.core.plausibility.trips
+            self.get_logger().error("; ".join(self.core.plausibility.faults) + ": its valves closed")
         self.compute_ms.append((time.perf_counter() - t0) * 1e3)
         if len(self.compute_ms) > 2000:
             del self.compute_ms[:1000]
@@ -139,9 +143,13 @@ class PositionControllerNode(PamNode):
                 "reference": c.ref, "p1_set_point_kpa_gauge": c.pressure_set_points[0] / 1e3,
                 "p2_set_point_kpa_gauge": c.pressure_set_points[1] / 1e3, "dp_kpa": c.dp / 1e3,
                 "valve_openings_m1": c.valve_openings[0], "valve_openings_m2": c.valve_openings[1],
-                "compute_p99_ms": float(np.percentile(self.compute_ms, 99)) if self.compute_ms else math.nan}
+                "compute_p99_ms": float(np.percentile(self.compute_ms, 99)) if self.compute_ms else math.nan,
+                "plausibility_trips": c.plausibility.trips}
         if self.stale:
             return ERROR, f"{self.stale_reason}: all valves closed", vals
+        faults = c.plausibility.faults
+        if faults:
+            return ERROR, "; ".join(faults) + ": its valves closed", vals
         if c.set_point_value is None:
             return WARN, "no feedforward/set_point: holding the measured state", vals
         return OK, "running", vals
