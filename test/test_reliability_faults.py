@@ -259,3 +259,63 @@ def test_encoder_loss(graph):
                                "recovery_s": round(rec, 2)}
     print(f"\n[fault] encoder_loss: {RESULTS['encoder_loss']}")
     g.check_alive()
+
+
+def plausibility_tripped(probe, since, muscle=None):
+    def f():
+        pc = probe.diag.get("position_controller")
+        tag = "pressure not following valves" + ("" if muscle is None else f" (muscle {muscle}")
+        return bool(pc and pc[3] > since and pc[0] == 2 and tag in pc[1])
+    return f
+
+
+# fault -> (parameters, muscle whose plausibility check must trip or None if not detected, stuck)
+PLANT_FAULTS = {
+    "pressure_dropout_1": ({"pressure_dropout_1": True}, 1, False),
+    "supply_loss": ({"supply_loss": True}, 0, False),  # 0: either muscle
+    "valve_stuck_open_m1_inlet": ({"valve_stuck_open": M1_IN}, 1, True),
+    "pressure_bias_1": ({"pressure_bias_1": 100e3}, None, False),
+    "leak_1": ({"leak_1": 2e-9}, None, False),
+}
+
+
+@pytest.mark.parametrize("name", list(PLANT_FAULTS))
+def test_plant_fault(graph, name):
+    """Inject a plant fault while holding a set-point; see the table in the module docstring."""
+    g, probe = graph
+    faults, muscle, stuck = PLANT_FAULTS[name]
+    hold, watch = Hold(probe), SetPointWatch(probe)
+    each = each_of(hold, watch)
+    wait_running(probe, hold)
+    probe.spin_for(1.0, each=each)
+    trips0 = diag_float(probe, "position_controller", "plausibility_trips")
+    t_inj = inject(probe, **faults)
+    det = probe.spin_until(plausibility_tripped(probe, t_inj, muscle or None), 8 if muscle is not None else 4,
+                           each=each)
+    t_det = time.monotonic()
+    msgs = {n: probe.diag[n][1] for n in ("sensor_bridge", "position_controller", "valve_driver")}
+    res = {"detected": det, "reported_within_s": round(t_det - t_inj, 2) if det else None, "messages": msgs}
+    if det:
+        # the tripped muscle's valves stay closed in what the driver writes (until the retry)
+        pc = probe.diag["position_controller"][1]
+        bits = (M1_IN | M1_OUT) if "(muscle 1" in pc else (0x4 | 0x8)
+        t_check = time.monotonic() + 0.1
+        probe.spin_for(0.6, each=each)
+        after = [b for t, b in probe.valve_state if t > t_check]
+        res["tripped_muscle_valves_after"] = sorted({b & bits for b in after})
+        res["trips"] = diag_float(probe, "position_controller", "plausibility_trips") - trips0
+        assert res["tripped_muscle_valves_after"] == [0], f"tripped muscle still driven: {res}"
+        assert res["trips"] >= 1
+    else:
+        assert muscle is None, f"{name} not detected: {msgs}"
+        probe.spin_for(1.0, each=each)
+    res["angle_deg_at_end"] = round(math.degrees(probe.angle[-1][1]), 2) if probe.angle else None
+    t_clr = clear(probe)
+    rec = wait_running(probe, hold, timeout=40)
+    assert probe.spin_until(lambda: valve_activity(probe, t_clr), 10, each=each), "no valve activity after recovery"
+    res["recovery_s"] = round(rec, 2)
+    res["max_pressure_set_point_kpa"] = round(watch.max_kpa, 1)
+    RESULTS[name] = res
+    print(f"\n[fault] {name}: {res}")
+    check_invariants(probe, t_inj, watch, stuck=stuck)
+    g.check_alive()
