@@ -20,16 +20,18 @@ fi
 
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 
+# pip without the index-location warnings some machines' pip configuration prints (exit code kept)
+pip_install() { "$VENV/bin/python" -m pip install -q --disable-pip-version-check "$@" 2> >(grep -v "^WARNING: Location" >&2); }
+
 # Re-install only when the pins or the package metadata changed.
 STAMP="$VENV/.pam_bootstrap_stamp"
 WANT="$(cat "$ROOT/requirements.txt" "$ROOT/setup.py" "$ROOT/setup.cfg" "$ROOT/package.xml" | sha256sum | cut -d' ' -f1)"
 if [ "$(cat "$STAMP" 2>/dev/null)" != "$WANT" ]; then
     echo "[bootstrap] installing pinned requirements into .venv (first run takes about a minute)" >&2
-    "$VENV/bin/python" -m pip install -q --disable-pip-version-check -r "$ROOT/requirements.txt"
+    pip_install -r "$ROOT/requirements.txt"
     # --use-pep517: an editable wheel puts the console scripts into .venv/bin (a legacy
     # `setup.py develop` would follow setup.cfg's ROS script_dir and hide them in lib/)
-    "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation \
-        --use-pep517 -e "$ROOT"
+    pip_install --no-deps --no-build-isolation --use-pep517 -e "$ROOT"
     for exe in pam-actuator valve_driver sensor_bridge feedforward position_controller stiffness_manager \
                simulated_plant composed_rig; do
         [ -x "$VENV/bin/$exe" ] || { echo "[bootstrap] $exe was not installed into .venv/bin" >&2; exit 1; }

@@ -159,7 +159,8 @@ def test_kill_9_module_closes_valves_via_heartbeat_consumer(rig, probe, bin_dir,
     try:
         assert wait_for(lambda: rig.states["io"] == "OPERATIONAL", 15)
         assert wait_for(lambda: rig.consumer_timeout_s == pytest.approx(0.08), 3)
-        assert rig.io.tpdo[2].event_timer == 4 and rig.encoder.tpdo[1].event_timer == 4
+        # the two devices are configured one after the other: wait for both
+        assert wait_for(lambda: rig.io.tpdo[2].event_timer == 4 and rig.encoder.tpdo[1].event_timer == 4, 5)
         probe.command = 0x05
         assert wait_for(lambda: rig.outputs == 0x05, 10)
         time.sleep(0.2)
