@@ -11,10 +11,11 @@ What each fault does in the plant and how the graph handles it (asserted below):
 | malformed_pdo pressure/encoder | TPDO sent 3 bytes long instead of mapped | sensor_bridge bad_length ↑, stale → ERROR; controller ERROR | nothing published → controller closes all valves | frames correct → OK, driving |
 | encoder_loss | encoder unplugged: no heartbeat, no PDO | sensor_bridge stale, controller "joint_states stale", valve_driver "no heartbeat from encoder" | all valves closed | encoder boots, master starts it → OK |
 | pressure_dropout_1 | transducer reads raw 0 (atmospheric) | position_controller plausibility: "pressure not following valves (muscle 1)" | muscle 1 valves closed | re-armed after plausibility.retry |
-| pressure_bias_1 (+150 kPa) | reading offset | reading above pressure_limit | muscle 1 vented (outlet bit) | bias off → regulates again |
-| valve_stuck_open (m1 inlet) | inlet open whatever is commanded | plausibility (exhaust does not lower p) where it happens | muscle 1 valves closed | stuck off → regulates |
-| leak_1 | conductance to atmosphere | not detected (the regulator compensates: more inlet openings) | regulated | — |
-| supply_loss | supply at atmosphere: an open inlet drains | plausibility (fill does not raise p) | that muscle's valves closed | re-armed after retry |
+| pressure_bias_1 (+100 kPa) | reading offset | not detected (a plausible reading: the true pressure is regulated 100 kPa low, the angle loop partly compensates) | regulated on the wrong value | bias off → OK |
+| (bias pushing the reading above pressure_limit: test_reliability_limits.py — that muscle is vented) | | | | |
+| valve_stuck_open (m1 inlet) | inlet open whatever is commanded | plausibility: "outlet open, pressure not falling" | muscle 1 valves closed (the stuck inlet still fills it: the arm drifts) | stuck off → regulates |
+| leak_1 (2e-9) | conductance to atmosphere | not detected (the regulator refills; a small leak is plausible) | regulated | leak off → OK |
+| supply_loss | supply at atmosphere: an open inlet drains | plausibility: "inlet open, pressure not rising" (both muscles) | their valves closed | re-armed after plausibility.retry (2 s) |
 
 Safety invariants checked for every fault: no inlet+outlet overlap in what the driver writes
 (valves/state; on the plant's sim/valve_outputs too unless a valve is stuck — a stuck valve is
