@@ -17,7 +17,7 @@ from sensor_msgs.msg import FluidPressure, JointState
 from ..bus.codec import AngleUnwrapper, EncoderScale, FilteredDerivative, PressureScale
 from ..bus.master import SensorReceiver
 from ..params import Param
-from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, load_actuator, run
+from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run
 from .valve_driver import CAN_PARAMS, eds
 
 JOINT = "pam_joint"
@@ -60,6 +60,7 @@ class SensorBridge(PamNode):
         self.encoder_at = None
         self.stale = True
         self.published = 0
+        self.publish_rate = RateMeter()
         self.pub_p = [self.create_publisher(FluidPressure, f"muscle_{i}/pressure", 10) for i in (1, 2)]
         self.pub_js = self.create_publisher(JointState, "joint_states", 10)
         self.create_timer(p["watchdog_period"], self.tick)
@@ -99,6 +100,7 @@ class SensorBridge(PamNode):
             msg.header.stamp = self._stamp(t)
             self.pub_js.publish(msg)
             self.published += 1
+            self.publish_rate.tick()
 
     def _is_stale(self, now):
         to = self.p["stale_timeout"]
@@ -145,6 +147,7 @@ class SensorBridge(PamNode):
                 "can.interface": self.p["can.interface"], "can.channel": self.p["can.channel"]}
         vals = dict(self.rx.counters)
         vals["joint_states_published"] = self.published
+        vals["joint_states_rate_hz"] = self.publish_rate.rate()
         age = lambda t: "never" if t is None else round(1000 * (now - t), 1)  # noqa: E731
         vals["pressure_age_ms"] = age(self.pressure_at)
         vals["encoder_age_ms"] = age(self.encoder_at)

@@ -14,7 +14,7 @@ from std_msgs.msg import UInt8
 from ..bus.codec import make_safe
 from ..bus.master import Connector, NmtMaster
 from ..params import Param
-from ._runtime import ERROR, OK, WARN, PamNode, run
+from ._runtime import ERROR, OK, WARN, PamNode, RateMeter, run
 
 CAN_PARAMS = (
     Param("can.interface", str, "socketcan", "", None,
@@ -72,6 +72,7 @@ class ValveDriver(PamNode):
         self.written_at = -1e9
         self.timed_out = True
         self.held = False
+        self.command_rate = RateMeter()
         self.fault = "bus not open"
         self.state_pub = self.create_publisher(UInt8, "valves/state", 10)
         self.create_subscription(UInt8, "valves/command", self.on_command, 10)
@@ -111,6 +112,7 @@ class ValveDriver(PamNode):
         if reasons:
             self.reject("unsafe_command", f"valves/command 0x{msg.data:02X}: {'; '.join(reasons)} -> 0x{safe:02X}")
         self.count("commands")
+        self.command_rate.tick()
         self.commanded = safe
         self.last_command_at = time.monotonic()
         self.timed_out = False
@@ -187,7 +189,7 @@ class ValveDriver(PamNode):
         now = time.monotonic()
         vals = {"can.interface": self.p["can.interface"], "can.channel": self.p["can.channel"],
                 "outputs": f"0x{(self.written or 0):02X}", "commanded": f"0x{self.commanded:02X}",
-                "commands": self.counters.get("commands", 0),
+                "commands": self.counters.get("commands", 0), "command_rate_hz": self.command_rate.rate(),
                 "command_timeouts": self.counters.get("command_timeouts", 0)}
         if self.master is None:
             vals["last_error"] = self.connector.last_error
