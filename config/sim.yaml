@@ -23,7 +23,7 @@
     command_timeout: 0.1              # no fresh valves/command for this long -> all valves closed [s]
     io_consumer_time: 0.1             # I/O module closes all valves this long after our heartbeat stops [s]
     max_open_time: 0.012              # a late command stream (CPU stall) lets valves stay open at most this long [s]
-    watchdog_period: 0.004            # checks the timeouts this often [s]
+    watchdog_period: 0.01             # checks the timeouts this often [s]
 
 /**/position_controller:
   ros__parameters:

@@ -295,9 +295,10 @@ class EmulatedRig:
                         if now >= next_tx[id(m)]:
                             self._transmit(m)
                             period = max(1, m.event_timer or 2) / 1000.0
-                            # keep the cadence; after a long stall restart it instead of bursting
+                            # keep the cadence (a thread woken a little late catches up), but after a
+                            # long stall (> 5 periods) restart it instead of bursting
                             nxt = next_tx[id(m)] + period
-                            next_tx[id(m)] = nxt if nxt > now else now + period
+                            next_tx[id(m)] = nxt if nxt > now - 5 * period else now + period
             except Exception:
                 pass
             wake = min(next_tx.values()) if self.auto_transmit else now + 0.002
