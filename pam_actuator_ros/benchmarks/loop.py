@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..paths import config_file
+from .hoststeal import StealMeter
 
 
 def _graph(config: str, rate: float, log_dir: Path):
@@ -96,6 +97,7 @@ def measure(config="processes", rate=500.0, seconds=10.0, warmup=4.0, log_dir=No
                 pids = list(named.values())
                 per0 = {n: _cpu_seconds([pid]) for n, pid in named.items()}
                 cpu0, wall0 = _cpu_seconds(pids), time.monotonic()
+                steal = StealMeter()
                 state["measuring"] = True
             pub.publish(Float64(data=math.radians(10.0 * math.sin(2 * math.pi * 0.25 * t))))
             end = time.monotonic() + 0.01
@@ -117,7 +119,7 @@ def measure(config="processes", rate=500.0, seconds=10.0, warmup=4.0, log_dir=No
             "period_p99_error_ms": float(np.percentile(np.abs(periods - 1.0 / rate), 99) * 1e3),
             "latency_p99_ms": float(np.percentile(lat_ms, 99)) if lat_ms.size else None,
             "latency_median_ms": float(np.median(lat_ms)) if lat_ms.size else None,
-            "cpu_cores": float(cpu), "cpu_by_process": per, "target_rate_hz": float(rate),
+            "cpu_cores": float(cpu), "cpu_by_process": per, "host_cpu_steal_pct": steal.percent(), "target_rate_hz": float(rate),
             "joint_states_received": state["js"], "commands_received": state["cmd"],
             "loss_pct": float(max(0.0, 1 - state["cmd"] / max(1, state["js"])) * 100)}
 

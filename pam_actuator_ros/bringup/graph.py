@@ -44,8 +44,10 @@ class NodeGraph:
     """
 
     def __init__(self, params_file, *, namespace="/pam", nodes=NODE_ORDER, log_dir=None, env=None,
-                 overlay: dict | None = None, bridge=True, node_args: dict | None = None):
-        """``overlay``: parameters for every node; ``node_args``: {node name: {param: value}}."""
+                 overlay: dict | None = None, bridge=True, node_args: dict | None = None,
+                 niceness: dict | None = None):
+        """``overlay``: parameters for every node; ``node_args``: {node name: {param: value}};
+        ``niceness``: {node name: increment} for nodes that may yield the CPU to the loop."""
         self.params_file = Path(params_file)
         self.namespace = namespace
         self.nodes = tuple(nodes)
@@ -57,6 +59,7 @@ class NodeGraph:
         self.overlay = dict(overlay or {})
         self.want_bridge = bridge
         self.node_args = node_args or {}
+        self.niceness = niceness or {}
         self.procs: dict[str, subprocess.Popen] = {}
         self.bridge = None
         self.channel = None
@@ -97,8 +100,10 @@ class NodeGraph:
             tag = self.namespace.strip("/").replace("/", "_")
             out = open(self.log_dir / f"{tag}_{name}.log", "a")
             self._logs[name] = out
+        inc = self.niceness.get(name, 0)
         self.procs[name] = subprocess.Popen(self.command(name), env=self.env, stdout=out,
-                                            stderr=subprocess.STDOUT, start_new_session=True)
+                                            stderr=subprocess.STDOUT, start_new_session=True,
+                                            preexec_fn=(lambda: os.nice(inc)) if inc else None)
         return self.procs[name]
 
     def check_alive(self):

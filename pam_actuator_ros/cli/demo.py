@@ -7,6 +7,7 @@ truth (sim/ topics): metrics.json, four plots and, with --json, one JSON line at
 from __future__ import annotations
 
 import json
+import os
 import math
 import shutil
 import sys
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..benchmarks.hoststeal import StealMeter
 from ..paths import config_file
 from .main import UsageError
 
@@ -142,12 +144,13 @@ def run(args) -> int:
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
     say(f"[demo] scenario {args.scenario}: {scenario.duration:.1f} s, {len(scenario.segments)} segments; "
         f"outputs in {out}/")
+    slow = {"stiffness_manager": 5, "feedforward": 5}
     if args.config == "composed":
         graph = NodeGraph(params_file, namespace=ns, log_dir=out / "logs", bridge=False,
                           nodes=("composed_rig", "stiffness_manager", "feedforward", "position_controller"),
-                          overlay={"can.interface": "virtual", "can.channel": "pam_demo"})
+                          overlay={"can.interface": "virtual", "can.channel": "pam_demo"}, niceness=slow)
     else:
-        graph = NodeGraph(params_file, namespace=ns, log_dir=out / "logs")
+        graph = NodeGraph(params_file, namespace=ns, log_dir=out / "logs", niceness=slow)
     rclpy.init(args=["pam_demo"])
     node = rclpy.create_node("demo_driver", namespace=ns)
     executor = EventsExecutor()
@@ -184,10 +187,14 @@ def run(args) -> int:
             missing = [t for t in need if recorder.counts.get(t, 0) <= 20]
             raise GraphError(f"graph not ready after {args.ready_timeout:.0f} s: no data on {', '.join(missing)} "
                              f"(logs in {out / 'logs'})")
+        # the recorder must not take the control loop's CPU on a small machine: this process and
+        # the two slow set-point nodes yield to the loop (plant, sensors, controller, valves)
+        os.nice(10)
         say("[demo] graph up; running the scenario")
 
         first = scenario.segments[0]
         col.t0_ns = node.get_clock().now().nanoseconds
+        steal = StealMeter()
         t0 = time.monotonic()
         applied = set()
         next_pub = next_say = next_k = 0.0
@@ -241,6 +248,7 @@ def run(args) -> int:
                 t_cmd=np.array(col.cmd), latency_s=np.array(col.latency))
     metrics = evaluate(scenario, tr, actuator)
     metrics["exit_codes"] = codes
+    metrics["loop"]["host_cpu_steal_pct"] = steal.percent()  # hypervisor steal during the run: context
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     figs = plot_all(scenario, tr, actuator, out / "plots")
     _print_summary(metrics, say)
@@ -268,7 +276,8 @@ def _print_summary(m, say):
             f"{_fmt(s.get('stiffness_error_pct'), '.1f'):>8}{_fmt(s.get('angle_drift_deg')):>8}  {s['feasible']}")
     lp, sf = m["loop"], m["safety"]
     say(f"loop: {_fmt(lp.get('rate_hz'), '.0f')} Hz, period p99 error {_fmt(lp.get('period_p99_error_ms'))} ms, "
-        f"sensor→valve latency p99 {_fmt(lp.get('latency_p99_ms'))} ms")
+        f"sensor→valve latency p99 {_fmt(lp.get('latency_p99_ms'))} ms, "
+        f"CPU stolen by the host {_fmt(lp.get('host_cpu_steal_pct'), '.0f')} %")
     opens = ", ".join(f"{k} {v:.1f}" for k, v in sf["valve_openings_per_s"].items())
     say(f"safety: inlet+outlet overlaps {sf['inlet_outlet_overlaps']}, max pressure {sf['max_pressure_kpa']:.0f} kPa, "
         f"valve openings/s: {opens}")

@@ -1,6 +1,7 @@
 """Shared rclpy plumbing for the package's nodes (the only place that knows executor quirks)."""
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import sys
@@ -178,6 +179,10 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
         executor = EventsExecutor()
         for node in nodes:
             executor.add_node(node)
+        # fewer and shorter GC pauses in the 500 Hz loop: what start-up made lives for good
+        gc.collect()
+        gc.freeze()
+        gc.set_threshold(20000, 50, 50)
         try:
             while rclpy.ok() and stop["signal"] is None:
                 executor.spin_once(timeout_sec=0.05)
