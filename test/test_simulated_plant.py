@@ -81,12 +81,17 @@ def test_valves_fill_muscles_and_truth_matches_transducers(setup):
     js = topics["js"][-1]
     assert js.name == ["pam_joint"] and len(js.position) == len(js.velocity) == len(js.effort) == 1
     assert topics["p1"][-1].fluid_pressure == pytest.approx(ATM, abs=1.0)  # starts vented (absolute Pa)
-    master.write_outputs(0x05)  # both inlets: both muscles fill, the arm stays centred
-    assert wait_for(lambda: topics["valves"][-1].data == 0x05, 5)
-    assert wait_for(lambda: topics["p1"][-1].fluid_pressure > ATM + 550e3 and readings
+    def drive(bits):
+        """Keep writing like the valve driver does (a module that lost our heartbeat under CPU
+        starvation is started again), then report whether the plant drives ``bits``."""
+        master.ensure_operational(time.monotonic(), 0.2)
+        master.write_outputs(bits)
+        return topics["valves"][-1].data == bits
+
+    assert wait_for(lambda: drive(0x05), 10)  # both inlets: both muscles fill, the arm stays centred
+    assert wait_for(lambda: drive(0x05) and topics["p1"][-1].fluid_pressure > ATM + 550e3 and readings
                     and readings[-1][1] > ATM + 540e3, 10)
-    master.write_outputs(0x00)  # hold
-    assert wait_for(lambda: topics["valves"][-1].data == 0, 5)
+    assert wait_for(lambda: drive(0x00), 5)  # hold
     time.sleep(0.1)
     truth = topics["p1"][-1].fluid_pressure
     n = len(readings)
