@@ -256,6 +256,9 @@ def test_random_can_frames(graph):
                 probe.spin_for(0.004)
     finally:
         bus.shutdown()
+    # under CPU starvation the bridge and the node work through a backlog: wait (bounded) until
+    # the frames have been processed before reading the counter
+    probe.spin_until(lambda: counter(probe, *keys[0]) - before[keys[0]] >= n_bad_len, 15)
     after = snapshot(probe, keys)
     d = after[keys[0]] - before[keys[0]]
     print(f"\n[fuzz] CAN: {n} random frames, {n_bad_len} wrong-length sensor frames, sensor_bridge bad_length +{d}")
