@@ -154,12 +154,8 @@ class NodeGraph:
         for n in [n for n in STOP_ORDER if n in self.procs] + [n for n in self.procs if n not in STOP_ORDER]:
             codes[n] = self.stop_node(n)
         if self.bridge is not None:
-            self.bridge.terminate()
-            try:
-                self.bridge.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.bridge.kill()
-                self.bridge.wait()
+            from ..bus.bridge import stop_bridge
+            stop_bridge(self.bridge)
             self.bridge = None
         if self._overlay_file and self._overlay_file.exists():
             self._overlay_file.unlink()

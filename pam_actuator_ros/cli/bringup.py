@@ -105,8 +105,8 @@ def run(args) -> int:
         if live is not None:
             _stop_live(live)
         if bridge is not None:
-            bridge.terminate()
-            bridge.wait(timeout=5)
+            from ..bus.bridge import stop_bridge
+            stop_bridge(bridge)
     return 0
 
 
