@@ -8,7 +8,7 @@ rig:
   max_contraction: 0.25        # paper (high): κ_max = 25 % of l0
   max_pressure_pa: 600000.0    # paper (high): p_max = 600 kPa gauge
   atmospheric_pressure_pa: 101325.0  # topics carry absolute pressure; the model uses gauge
-  max_angle_rad: 0.6109        # ±35°: commanded angles are clamped to this (stroke is ±71.6°)
+  max_angle_rad: 0.6109        # ±35°: targets beyond are rejected, the last valid one kept (stroke is ±71.6°)
 load:
   arm_length_m: 0.25           # feasibility study: 0.2 kg at 0.25 m, arm hanging down at φ = 0
   payload_kg: 0.2

@@ -79,6 +79,10 @@ class _Collector:
             self.meas_angle = msg.position[0]
         self.last_js_stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
+    def on_set_point(self, msg, t_ns):
+        if self.t0_ns is not None and len(msg.data) >= 3:
+            self.setpoints.append((self.rel(t_ns), msg.data[1] - self.atm, msg.data[2] - self.atm))
+
     def on_cmd(self, msg, t_ns):
         if self.t0_ns is None:
             return
@@ -126,6 +130,14 @@ def run(args) -> int:
     rig_path = config_file("rig.yaml")
     actuator = RotaryActuator(Muscle(load_muscle(config_file("muscle_mas20.yaml"))), load_rig(rig_path),
                               load_load(rig_path))
+    limit = math.degrees(actuator.rig.max_angle_rad)
+    for i, seg in enumerate(scenario.segments):  # segment i is events[i]
+        lo_hi = ([seg.angle_deg] if seg.sine is None else
+                 [seg.sine.offset_deg - seg.sine.amplitude_deg, seg.sine.offset_deg + seg.sine.amplitude_deg])
+        if any(a is not None and abs(a) > limit + 1e-9 for a in lo_hi):
+            field = "angle_deg" if seg.sine is None else "sine"
+            raise UsageError(f"scenario: events[{i}].{field}: beyond the rig's angle limit ±{limit:.1f}° "
+                             f"(rig.yaml max_angle_rad); the nodes would reject such a target")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     bag = out / "recording"
@@ -142,7 +154,7 @@ def run(args) -> int:
 
     ns = args.namespace.rstrip("/")
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
-    say(f"[demo] scenario {args.scenario}: {scenario.duration:.1f} s, {len(scenario.segments)} segments; "
+    say(f"[demo] scenario {config_file(args.scenario)}: {scenario.duration:.1f} s, {len(scenario.segments)} segments; "
         f"outputs in {out}/")
     slow = {"stiffness_manager": 5, "feedforward": 5}
     if args.config == "composed":
@@ -172,6 +184,7 @@ def run(args) -> int:
         recorder.on(f"{ns}/sim/valve_outputs", col.on_valves)
         recorder.on(f"{ns}/joint_states", col.on_js)
         recorder.on(f"{ns}/valves/command", col.on_cmd)
+        recorder.on(f"{ns}/feedforward/set_point", col.on_set_point)
         pub_angle = node.create_publisher(Float64, "target_angle", 10)
         pub_k = node.create_publisher(Float64, "target_stiffness", 10)
 
@@ -219,9 +232,13 @@ def run(args) -> int:
             if t >= next_say:
                 next_say = t + 0.5
                 tgt = scenario.angle_deg(t)
-                ang = math.degrees(col.angle[-1][1]) if col.angle else float("nan")
-                say(f"  t={t:5.1f}/{scenario.duration:.1f} s  {seg.kind:<9} target {tgt:+6.1f}°  "
-                    f"angle {ang:+6.1f}°  error {ang - tgt:+5.2f}°  K* {seg.stiffness:.1f} N·m/rad")
+                if col.angle:
+                    ang = math.degrees(col.angle[-1][1])
+                    now = f"angle {ang:+6.1f}°  error {ang - tgt:+5.2f}°"
+                else:
+                    now = "angle    -    error    -  "
+                say(f"  t={t:5.1f}/{scenario.duration:.1f} s  {seg.kind:<9} target {tgt:+6.1f}°  {now}  "
+                    f"K* {seg.stiffness:.1f} N·m/rad")
                 graph.check_alive()
             executor.spin_once(timeout_sec=0.001)
     except GraphError as e:
@@ -250,7 +267,9 @@ def run(args) -> int:
     metrics["exit_codes"] = codes
     metrics["loop"]["host_cpu_steal_pct"] = steal.percent()  # hypervisor steal during the run: context
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    figs = plot_all(scenario, tr, actuator, out / "plots")
+    sp = arr(col.setpoints, 3)
+    figs = plot_all(scenario, tr, actuator, out / "plots",
+                    set_points={"t": sp[:, 0], "p1": sp[:, 1], "p2": sp[:, 2]} if len(sp) else None)
     _print_summary(metrics, say)
     say(f"[demo] plots:     {', '.join(str(f) for f in figs)}")
     say(f"[demo] metrics:   {out / 'metrics.json'}")
@@ -274,6 +293,8 @@ def _print_summary(m, say):
             f"{_fmt(s.get('ss_error_deg')):>9}{_fmt(s.get('ss_error_max_deg')):>9}"
             f"{_fmt(s.get('limit_cycle_pp_deg')):>10}{_fmt(s.get('rms_error_deg')):>7}"
             f"{_fmt(s.get('stiffness_error_pct'), '.1f'):>8}{_fmt(s.get('angle_drift_deg')):>8}  {s['feasible']}")
+    say("(settle s = settling_s into ±0.5°, cycle pp = limit_cycle_pp_deg, K err = stiffness_error_pct, "
+        "drift = angle_drift_deg; names as in metrics.json)")
     lp, sf = m["loop"], m["safety"]
     say(f"loop: {_fmt(lp.get('rate_hz'), '.0f')} Hz, period p99 error {_fmt(lp.get('period_p99_error_ms'))} ms, "
         f"sensor→valve latency p99 {_fmt(lp.get('latency_p99_ms'))} ms, "

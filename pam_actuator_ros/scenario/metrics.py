@@ -47,8 +47,8 @@ def step_metrics(t, err_deg, angle_deg, target_deg, previous_deg, t0, t1) -> dic
     if not outside[-1]:
         last_out = np.nonzero(outside)[0]
         out["settling_s"] = float(tt[last_out[-1] + 1] - t0) if last_out.size else 0.0
-    start = previous_deg if previous_deg is not None else a[0]
-    size = target_deg - start
+    # overshoot is relative to the commanded step; the first segment has no previous target
+    size = target_deg - previous_deg if previous_deg is not None else 0.0
     if abs(size) > SETTLE_BAND_DEG:
         beyond = (a - target_deg) * math.copysign(1.0, size)
         out["overshoot_pct"] = float(max(0.0, beyond.max()) / abs(size) * 100.0)
