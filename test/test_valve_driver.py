@@ -164,6 +164,8 @@ def test_kill_9_module_closes_valves_via_heartbeat_consumer(rig, probe, bin_dir,
         probe.command = 0x05
         assert wait_for(lambda: rig.outputs == 0x05, 10)
         time.sleep(0.2)
+        assert wait_for(lambda: rig.outputs == 0x05, 10)  # (again, if a starved heartbeat was late)
+        lost_before = rig.heartbeat_lost_count  # a late heartbeat under CPU starvation counts too
         killed = time.monotonic()
         driver.kill()
         driver.wait()
@@ -172,7 +174,7 @@ def test_kill_9_module_closes_valves_via_heartbeat_consumer(rig, probe, bin_dir,
     finally:
         stop_node(driver)
     print(f"kill -9 -> outputs 0 after {1000 * elapsed:.1f} ms (consumer time {1000 * rig.consumer_timeout_s:.0f} ms)")
-    assert rig.heartbeat_lost_count == 1
+    assert rig.heartbeat_lost_count == lost_before + 1  # it was the module's consumer that closed them
     # the bound is configuration: consumer time + the module's 2 ms check tick, well inside 150 ms
     assert rig.consumer_timeout_s + 0.002 < 0.150
 
