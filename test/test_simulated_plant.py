@@ -56,21 +56,11 @@ def setup(bin_dir, tmp_path):
 
 def set_params(probe, **values):
     """SetParameters on the node; returns the list of (successful, reason)."""
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
     cli = probe.node.create_client(SetParameters, f"{DIAG}/set_parameters")
     assert cli.wait_for_service(timeout_sec=10)
-    req = SetParameters.Request()
-    for name, v in values.items():
-        if isinstance(v, str):
-            pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=v)
-        elif isinstance(v, bool):
-            pv = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=v)
-        elif isinstance(v, int):
-            pv = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=v)
-        else:
-            pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(v))
-        req.parameters.append(Parameter(name=name, value=pv))
+    req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
     fut = cli.call_async(req)
     assert wait_for(fut.done, 10)
     return [(r.successful, r.reason) for r in fut.result().results]

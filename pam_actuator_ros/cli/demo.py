@@ -95,20 +95,18 @@ class _Collector:
 
 def _set_remote_parameter(node, target_node: str, name: str, value):
     """Set a parameter of another node through its set_parameters service (fire and forget)."""
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
     key = (target_node, "client")
     clients = node.__dict__.setdefault("_param_clients", {})
     if key not in clients:
         clients[key] = node.create_client(SetParameters, f"{target_node}/set_parameters")
     cli = clients[key]
-    if isinstance(value, str):
-        pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
-    else:
-        pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(value))
+    if not isinstance(value, str):
+        value = float(value)  # the run-time parameters set here are doubles or strings
     if not cli.service_is_ready():
         cli.wait_for_service(timeout_sec=2.0)
-    return cli.call_async(SetParameters.Request(parameters=[Parameter(name=name, value=pv)]))
+    return cli.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
 
 
 def run(args) -> int:

@@ -75,23 +75,13 @@ class GraphProbe:
 
     def set_params(self, node: str, timeout: float = 5.0, **values) -> list[tuple[bool, str]]:
         """Set parameters of ``node`` (name within the namespace) and wait for the answer."""
-        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
         from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
         cli = self._clients.get(node)
         if cli is None:
             cli = self._clients[node] = self.node.create_client(SetParameters, f"{self.ns}/{node}/set_parameters")
         self.spin_until(cli.service_is_ready, timeout)
-        req = SetParameters.Request()
-        for k, v in values.items():
-            if isinstance(v, bool):
-                pv = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=v)
-            elif isinstance(v, int):
-                pv = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=v)
-            elif isinstance(v, float):
-                pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=v)
-            else:
-                pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(v))
-            req.parameters.append(Parameter(name=k, value=pv))
+        req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
         fut = cli.call_async(req)
         self.spin_until(fut.done, timeout)
         if not fut.done():
