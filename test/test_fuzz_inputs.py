@@ -86,8 +86,9 @@ def counter(probe, node, key) -> int:
 
 
 def snapshot(probe, wanted):
-    """Counters after a diagnostics round that started after now (all nodes publish at 1 Hz)."""
-    since = time.monotonic() + 0.05
+    """Counters from statuses published after now + 0.2 s (all nodes publish at 1 Hz): the
+    margin lets a node work off the few messages still in its depth-10 queue first."""
+    since = time.monotonic() + 0.2
     for node, _ in wanted:
         assert probe.fresh_diag(node, since, 5.0), f"no diagnostics from {node}"
     return {(n, k): counter(probe, n, k) for n, k in wanted}

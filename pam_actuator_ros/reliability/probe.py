@@ -28,6 +28,7 @@ class GraphProbe:
         self.angle: list[tuple[float, float]] = []  # sim/joint_states position
         self.diag: dict[str, tuple[int, str, dict, float]] = {}  # node -> (level, message, values, t)
         self.diag_history: list[tuple[float, str, int, str]] = []
+        self.diag_stamp: dict[str, float] = {}  # node -> header stamp of its last status (wall clock, s)
         q = QoSProfile(depth=1000)
         n = self.node
         n.create_subscription(UInt8, "sim/valve_outputs", lambda m: self.valves.append((time.monotonic(), m.data)), q)
@@ -44,11 +45,13 @@ class GraphProbe:
 
     def _on_diag(self, m):
         now = time.monotonic()
+        stamp = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
         for st in m.status:
             name = st.name.rsplit("/", 1)[-1] if st.name.startswith(self.ns + "/") else st.name
             vals = {kv.key: kv.value for kv in st.values}
             level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
             self.diag[name] = (level, st.message, vals, now)
+            self.diag_stamp[name] = stamp
             self.diag_history.append((now, name, level, st.message))
         if len(self.diag_history) > 20000:
             del self.diag_history[:10000]
@@ -98,10 +101,13 @@ class GraphProbe:
         return default if d is None else d[2].get(key, default)
 
     def fresh_diag(self, node: str, since: float, timeout: float = 5.0):
-        """Wait for a diagnostics status of ``node`` received after ``since``; returns it or None."""
-        self.spin_until(lambda: node in self.diag and self.diag[node][3] > since, timeout)
-        d = self.diag.get(node)
-        return d if d and d[3] > since else None
+        """Wait for a diagnostics status of ``node`` *published* after ``since`` (monotonic);
+        returns it or None. Judged by the message's header stamp, not by when this probe got to
+        it: a probe busy publishing works through a backlog of old statuses, and one received
+        late still holds the counters of the moment it was sent."""
+        since_wall = time.time() - (time.monotonic() - since)
+        self.spin_until(lambda: self.diag_stamp.get(node, 0.0) > since_wall, timeout)
+        return self.diag[node] if self.diag_stamp.get(node, 0.0) > since_wall else None
 
     def close(self):
         self.ex.shutdown()
