@@ -65,6 +65,9 @@ CASES = [
     ("simulated_plant", lambda t: ["-p", f"plant_file:={edited(t, 'plant.yaml', 'plant', 'pneumatics.supply_pressure_pa', -1.0)}"],
      "supply_pressure_pa"),
     ("position_controller", lambda t: ["-p", "rig_file:=/nonexistent/rig.yaml"], "rig"),
+    # a misspelled key (rclpy alone would ignore it and keep the default)
+    ("valve_driver", lambda t: ["--params-file", params_file(t, "valve_driver", command_timout=0.5)], "command_timeout"),
+    ("position_controller", lambda t: ["-p", "pid.kpp:=2.0"], "pid.kpp"),
 ]
 
 

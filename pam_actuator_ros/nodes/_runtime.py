@@ -1,7 +1,9 @@
 """Shared rclpy plumbing for the package's nodes (the only place that knows executor quirks)."""
 from __future__ import annotations
 
+import difflib
 import gc
+import importlib
 import os
 import signal
 import sys
@@ -32,6 +34,19 @@ MODEL_PARAMS = (
     Param("rig_file", str, "rig.yaml", "", None, "rig geometry, limits and load file; name in config/ or a path"),
 )
 
+ROS_OWN_PARAMS = frozenset({"use_sim_time", "start_type_description_service"})
+
+
+def package_parameter_names() -> set[str]:
+    """Every parameter name some node of the package declares (from the node classes' tables)."""
+    from ..docs import NODE_CLASSES
+    names = {p.name for p in MODEL_PARAMS}
+    for path in NODE_CLASSES.values():
+        mod, cls = path.split(":")
+        names.update(p.name for p in getattr(importlib.import_module(mod), cls).PARAMS)
+    return names
+
+
 _PTYPE = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER, float: Parameter.Type.DOUBLE,
           str: Parameter.Type.STRING, list: Parameter.Type.DOUBLE_ARRAY}
 
@@ -57,6 +72,7 @@ class PamNode(Node):
                                        dynamic_typing=True)
             raw = self.declare_parameter(prm.name, prm.default, desc).value
             self.p[prm.name] = prm.check(raw)  # raises ParamError naming the key
+        self._refuse_unknown_overrides()
         self.counters: dict[str, int] = {}  # events worth reporting (published as is)
         self.rejections: dict[str, int] = {}  # rejected inputs (published as rejected.<key>)
         self._last_warn: dict[str, float] = {}
@@ -81,6 +97,21 @@ class PamNode(Node):
 
     def on_param_change(self, name, value):
         pass
+
+    def _refuse_unknown_overrides(self):
+        """rclpy ignores a value given for a parameter no one declares, so a misspelled key in a
+        parameters file would silently leave the default in force. Keys that another node of
+        the package declares pass: `/**` sections are shared by every node."""
+        unknown = [n for n in self._parameter_overrides
+                   if n not in self._table and n not in ROS_OWN_PARAMS and not n.startswith("qos_overrides.")]
+        if not unknown:
+            return
+        known = package_parameter_names()
+        for name in sorted(unknown):
+            if name not in known:
+                hint = difflib.get_close_matches(name, list(self._table) + sorted(known), n=1)
+                raise ParamError(name, f"no node of pam_actuator_ros has this parameter"
+                                       + (f"; did you mean '{hint[0]}'?" if hint else ""))
 
     # --- rejections and diagnostics -------------------------------------------------------
     def count(self, key: str, n: int = 1):
