@@ -32,3 +32,21 @@ def ros_domain(request, monkeypatch):
 def bin_dir() -> Path:
     """Where the venv's console scripts are."""
     return Path(sys.executable).parent
+
+
+@pytest.fixture
+def bridge():
+    """A python-can-remote bridge on 127.0.0.1 (a free port); yields its ws:// URL."""
+    from pam_actuator_ros.bus.bridge import start_bridge, stop_bridge
+    proc, url = start_bridge()
+    yield url
+    stop_bridge(proc)
+
+
+@pytest.fixture
+def rig(bridge):
+    """The emulated I/O module and encoder on that bridge."""
+    from pam_actuator_ros.bus.emulated import EmulatedRig
+    r = EmulatedRig(bridge)
+    yield r
+    r.close()

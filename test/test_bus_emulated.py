@@ -5,7 +5,6 @@ import pytest
 
 from pam_actuator_ros.bus.bridge import free_port, start_bridge, stop_bridge
 from pam_actuator_ros.bus.codec import EncoderScale
-from pam_actuator_ros.bus.emulated import EmulatedRig
 from pam_actuator_ros.bus.interfaces import open_bus
 from pam_actuator_ros.bus.master import Connector, NmtMaster, SensorReceiver
 
@@ -21,16 +20,10 @@ def wait_for(pred, timeout=3.0):
 
 @pytest.fixture(scope="module")
 def bridge():
+    """One bridge for the module (conftest's is per test)."""
     proc, url = start_bridge()
     yield url
     stop_bridge(proc)
-
-
-@pytest.fixture
-def rig(bridge):
-    r = EmulatedRig(bridge)
-    yield r
-    r.close()
 
 
 @pytest.fixture

@@ -2,13 +2,14 @@
 our own (own rclpy context, EventsExecutor spun with timeouts)."""
 from __future__ import annotations
 
-import signal
 import subprocess
 import time
 
 import rclpy
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
+
+from pam_actuator_ros.bringup.graph import interrupt
 
 
 def start(bin_dir, name, *params):
@@ -19,13 +20,7 @@ def start(bin_dir, name, *params):
 
 
 def stop(proc):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=8)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    interrupt(proc)
     return proc.stdout.read() if proc.stdout else ""
 
 

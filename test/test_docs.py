@@ -4,8 +4,6 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import pytest
-
 from pam_actuator_ros import docs
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -15,7 +15,7 @@ from scipy.integrate import quad, solve_ivp
 from pam_actuator_ros.model import Muscle, RotaryActuator, load_load, load_muscle, load_rig
 from pam_actuator_ros.params import ParamError
 from pam_actuator_ros.paths import config_file
-from pam_actuator_ros.plant import (R_AIR, RHO0, Plant, PlantFaults, iso6358_mass_flow,
+from pam_actuator_ros.plant import (R_AIR, Plant, PlantFaults, iso6358_mass_flow,
                                     load_plant_params, simulate)
 
 M1_IN, M1_OUT, M2_IN, M2_OUT = 1, 2, 4, 8

@@ -8,6 +8,7 @@ import time
 
 import pytest
 
+from pam_actuator_ros.bringup.graph import interrupt
 from pam_actuator_ros.bus.bridge import free_port, start_bridge, stop_bridge
 from pam_actuator_ros.bus.emulated import EmulatedRig
 from test_bus_emulated import wait_for
@@ -78,27 +79,7 @@ def start_node(bin_dir, name, url, log_path, *params, env=None):
 
 
 def stop_node(proc):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
-@pytest.fixture
-def bridge():
-    proc, url = start_bridge()
-    yield url
-    stop_bridge(proc)
-
-
-@pytest.fixture
-def rig(bridge):
-    r = EmulatedRig(bridge)
-    yield r
-    r.close()
+    interrupt(proc, 5)
 
 
 @pytest.fixture

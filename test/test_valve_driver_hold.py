@@ -2,10 +2,10 @@
 import time
 
 from test_bus_emulated import wait_for
-from test_valve_driver import RosProbe, bridge, rig, start_node, stop_node  # noqa: F401 (fixtures)
+from test_valve_driver import RosProbe, start_node, stop_node
 
 
-def test_open_valves_close_when_commands_pause_but_the_driver_keeps_running(rig, bin_dir, bridge, tmp_path):  # noqa: F811
+def test_open_valves_close_when_commands_pause_but_the_driver_keeps_running(rig, bin_dir, bridge, tmp_path):
     # command_timeout is long (5 s): only max_open_time can close the valve within the wait below
     proc = start_node(bin_dir, "valve_driver", bridge, tmp_path / "vd.log",
                       "command_timeout:=5.0", "max_open_time:=0.03", "watchdog_period:=0.005")

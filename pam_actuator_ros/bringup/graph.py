@@ -5,7 +5,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import yaml
@@ -22,6 +21,23 @@ STOP_ORDER = ("composed_rig", "valve_driver", "position_controller", "feedforwar
 
 class GraphError(RuntimeError):
     pass
+
+
+def interrupt(proc: subprocess.Popen, timeout: float = 8.0) -> int:
+    """Stop a process as a user's Ctrl-C would (our nodes close the valves on SIGINT; a process
+    that is not spinning ignores SIGTERM), then SIGTERM, then SIGKILL; returns the exit code."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.terminate()
+            try:
+                proc.wait(timeout=3)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    return proc.returncode
 
 
 def _bin(name: str) -> str:
@@ -132,17 +148,7 @@ class NodeGraph:
         p = self.procs.get(name)
         if p is None:
             return None
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)  # a process that is not spinning ignores SIGTERM
-            try:
-                p.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                p.terminate()
-                try:
-                    p.wait(timeout=3)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+        interrupt(p, timeout)
         f = self._logs.pop(name, None)
         if f:
             f.close()

@@ -119,11 +119,5 @@ def _start_live(args, env):
 
 
 def _stop_live(proc):
-    import subprocess
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=8)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    from ..bringup.graph import interrupt
+    interrupt(proc)

@@ -110,7 +110,7 @@ class PamNode(Node):
         for name in sorted(unknown):
             if name not in known:
                 hint = difflib.get_close_matches(name, list(self._table) + sorted(known), n=1)
-                raise ParamError(name, f"no node of pam_actuator_ros has this parameter"
+                raise ParamError(name, "no node of pam_actuator_ros has this parameter"
                                        + (f"; did you mean '{hint[0]}'?" if hint else ""))
 
     # --- rejections and diagnostics -------------------------------------------------------

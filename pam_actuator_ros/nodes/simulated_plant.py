@@ -18,7 +18,6 @@ override the plant file's sensors section.
 from __future__ import annotations
 
 import collections
-import math
 import time
 from dataclasses import replace
 
