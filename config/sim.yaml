@@ -30,3 +30,9 @@
     valve.law: three_state            # measured better than pwm (README, performance)
     feedforward.enabled: true
     max_sample_age: 0.010             # do not act on joint_states samples older than this [s]
+    # Robust to the delay spikes of a loaded machine (README, performance): the regulators open
+    # only at 5 kPa error and wait 15 ms for what is in flight, so a late command does not set
+    # fill and exhaust chasing each other and pumping the lightly damped arm mode.
+    valve.on_threshold: 5000.0
+    valve.off_threshold: 2000.0
+    valve.transport_delay: 0.015

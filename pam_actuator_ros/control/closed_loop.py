@@ -77,6 +77,9 @@ DELAY_SCENARIOS = {
     "target": _paths(0.0012, 0.0012, 0.012, 0.005, 0.015),
     # graceful degradation: target + 20-30 ms spikes on 1.5 % of the messages
     "spikes": _paths(0.0012, 0.0012, 0.015, 0.020, 0.030),
+    # the demo's graph on the shared 2-core VM with host CPU steal (sensor→valve p99 15-40 ms):
+    # 10-40 ms spikes on 3 % of the messages of each path; reproduces the arm oscillation seen there
+    "loaded": _paths(0.0008, 0.0015, 0.03, 0.010, 0.040),
 }
 
 
@@ -116,14 +119,18 @@ def _target_at(t, events):
 
 def simulate(events, duration: float, controller_params=None, stiffness_params=None, ff_params=None,
              plant_params=None, seed: int = 0, rate_hz: float = 500.0, target_rate_hz: float = 100.0,
-             actuator=None, initial=None, delay=None):
+             actuator=None, initial=None, delay=None, max_open_time: float = 0.0):
     """Run the scenario; returns a dict of numpy arrays (t, phi, target, ref, p1, p2, sp1, sp2,
     valves, command, k_cmd, k_expected, feasible) plus 'controller'/'plant' objects.
 
     ``initial``: (phi, p1, p2) gauge Pa to start the plant from (default: at rest at the first
     target with the feed-forward pressures, as after a bumpless start).
     ``delay``: None (ideal loop), a DelayModel or a DELAY_SCENARIOS name (seeded with ``seed``).
-    Samples are taken every 1/rate_hz; delays are rounded to the plant's physics step."""
+    Samples are taken every 1/rate_hz; delays are rounded to the plant's physics step.
+    With a delay model the node graph's two stall guards apply too: the controller's
+    ``max_sample_age`` (a sample older than that on arrival → all valves hold, no update) and
+    the valve driver's ``max_open_time`` (an open valve with no fresh command for that long
+    closes; checked at each sample)."""
     from ..plant import Plant
     act = actuator or default_actuator()
     cp = validate(CONTROLLER_PARAMS, controller_params or {})
@@ -161,6 +168,13 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
     cmd_q: list = []  # (apply step, bits), FIFO
     last_s = last_c = -1
     bits = 0
+    max_age_steps = cp["max_sample_age"] / h if cp["max_sample_age"] > 0 else math.inf
+    hold_steps = max_open_time / h if max_open_time > 0 else math.inf
+    applied = {"step": 0, "bits": 0}
+
+    def apply(step, b):
+        plant.set_valves(b)
+        applied["step"], applied["bits"] = step, b
 
     def run_to(step):
         k = step - int(round(plant.t / h))
@@ -177,15 +191,20 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
                     break
                 run_to(nxt)
                 while cmd_q and cmd_q[0][0] <= nxt:
-                    plant.set_valves(cmd_q.pop(0)[1])
+                    apply(nxt, cmd_q.pop(0)[1])
                 while sensor_q and sensor_q[0][0] <= nxt:
-                    m = sensor_q.pop(0)[1]
-                    bits = ctl.update(nxt * h, m.angle, m.p1_abs - atm, m.p2_abs - atm)
+                    taken, m = sensor_q.pop(0)[1]
+                    if nxt - taken > max_age_steps:
+                        bits = 0  # the node's late-sample rule: hold, do not update
+                    else:
+                        bits = ctl.update(nxt * h, m.angle, m.p1_abs - atm, m.p2_abs - atm)
                     last_c = max(nxt + int(round(dm.command.sample(rng) / h)), last_c)
                     cmd_q.append((last_c, bits))
                 while cmd_q and cmd_q[0][0] <= nxt:
-                    plant.set_valves(cmd_q.pop(0)[1])
+                    apply(nxt, cmd_q.pop(0)[1])
             run_to(s_step)
+            if applied["bits"] and s_step - applied["step"] > hold_steps:
+                apply(s_step, 0)  # the driver's max_open_time
         t = plant.t
         changed = False
         while ev_i < len(events) and events[ev_i]["t"] <= t + 1e-9:
@@ -210,14 +229,14 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
             plant.set_valves(bits)
         else:
             last_s = max(s_step + int(round(dm.sensor.sample(rng) / h)), last_s)
-            sensor_q.append((last_s, m))
+            sensor_q.append((last_s, (s_step, m)))
             if last_s == s_step:  # zero sensor delay: handle now (same order as the ideal loop)
                 sensor_q.pop()
                 bits = ctl.update(t, m.angle, m.p1_abs - atm, m.p2_abs - atm)
                 last_c = max(s_step + int(round(dm.command.sample(rng) / h)), last_c)
                 cmd_q.append((last_c, bits))
                 while cmd_q and cmd_q[0][0] <= s_step:
-                    plant.set_valves(cmd_q.pop(0)[1])
+                    apply(s_step, cmd_q.pop(0)[1])
         s = plant.state
         row = (t, s.phi, target, ctl.ref, s.p1, s.p2, ctl.pressure_set_points[0], ctl.pressure_set_points[1],
                s.valves, bits, cmd.k_requested, f.stiffness, not cmd.clamped, plant.payload_kg)
@@ -302,14 +321,14 @@ START_EVENT = {"t": 0.0, "angle_deg": 0.0, "stiffness": 20.0, "method": "stiffne
 
 
 def step_and_sine(controller_params=None, delay=None, rate_hz: float = 500.0, seed: int = 0,
-                  hold_s: float = 1.5, sine: bool = True) -> dict:
+                  hold_s: float = 1.5, sine: bool = True, max_open_time: float = 0.0) -> dict:
     """The issue's step and sine targets in one call (for tuning tables and tests).
 
     0→30° step at 0.3 s held ``hold_s`` (metrics as the demo; ``hold_openings_per_s`` = max over
     the 4 valves of openings/s in the last second of the hold), then, if ``sine``, the ±20° 0.5 Hz
     sine for 2 s with and without feed-forward (same gains)."""
     res = simulate([START_EVENT, {"t": 0.3, "angle_deg": 30.0}], 0.3 + hold_s, controller_params,
-                   seed=seed, rate_hz=rate_hz, delay=delay)
+                   seed=seed, rate_hz=rate_hz, delay=delay, max_open_time=max_open_time)
     m = segment_metrics(res)[1]
     dt = 1.0 / rate_hz
     tail = res["t"] >= res["t"][-1] - 1.0
@@ -321,8 +340,8 @@ def step_and_sine(controller_params=None, delay=None, rate_hz: float = 500.0, se
         ev = [START_EVENT, {"t": 0.2, "sine": {"amplitude_deg": 20.0, "frequency_hz": 0.5, "duration": 2.0}}]
         cp = dict(controller_params or {})
         out["sine_rms_deg"] = segment_metrics(simulate(ev, 2.2, cp, seed=seed, rate_hz=rate_hz,
-                                                       delay=delay))[1]["rms_error_deg"]
+                                                       delay=delay, max_open_time=max_open_time))[1]["rms_error_deg"]
         out["sine_rms_fb_deg"] = segment_metrics(simulate(ev, 2.2, {**cp, "feedforward.enabled": False},
                                                           seed=seed, rate_hz=rate_hz,
-                                                          delay=delay))[1]["rms_error_deg"]
+                                                          delay=delay, max_open_time=max_open_time))[1]["rms_error_deg"]
     return out
