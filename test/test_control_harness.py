@@ -44,6 +44,22 @@ class Harness:
         while time.monotonic() < deadline:
             self.ex.spin_once(timeout_sec=0.01)
 
+    def controller_io(self):
+        """The position controller's wiring seen from here: the valves/command and its
+        diagnostics as they arrive (lists), and publishers of joint_states, the two muscle
+        pressures and the feed-forward set-point."""
+        from diagnostic_msgs.msg import DiagnosticArray
+        from sensor_msgs.msg import FluidPressure, JointState
+        from std_msgs.msg import Float64MultiArray, UInt8
+        n = self.node
+        cmds, diags = [], []
+        n.create_subscription(UInt8, "valves/command", lambda m: cmds.append(m.data), 100)
+        n.create_subscription(DiagnosticArray, "/diagnostics",
+                              lambda m: diags.append(diag_values(m, "/pam/position_controller")), 10)
+        return (cmds, diags, n.create_publisher(JointState, "joint_states", 10),
+                [n.create_publisher(FluidPressure, f"muscle_{i}/pressure", 10) for i in (1, 2)],
+                n.create_publisher(Float64MultiArray, "feedforward/set_point", 10))
+
     def close(self):
         self.ex.shutdown()
         self.node.destroy_node()

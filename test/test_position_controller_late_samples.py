@@ -2,11 +2,10 @@
 from __future__ import annotations
 
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import FluidPressure, JointState
-from std_msgs.msg import Float64MultiArray, UInt8
+from std_msgs.msg import Float64MultiArray
 
-from test_control_harness import Harness, diag_values, start, stop
+from test_control_harness import Harness, start, stop
 
 ATM = 101325.0
 
@@ -16,13 +15,7 @@ def test_old_samples_hold_the_valves_and_are_counted(bin_dir):
     h = Harness()
     try:
         n = h.node
-        cmds, diags = [], []
-        n.create_subscription(UInt8, "valves/command", lambda m: cmds.append(m.data), 100)
-        n.create_subscription(DiagnosticArray, "/diagnostics",
-                              lambda m: diags.append(diag_values(m, "/pam/position_controller")), 10)
-        js_pub = n.create_publisher(JointState, "joint_states", 10)
-        p_pubs = [n.create_publisher(FluidPressure, f"muscle_{i}/pressure", 10) for i in (1, 2)]
-        sp_pub = n.create_publisher(Float64MultiArray, "feedforward/set_point", 10)
+        cmds, diags, js_pub, p_pubs, sp_pub = h.controller_io()
         state = {"age_ns": 0}
 
         def tick():

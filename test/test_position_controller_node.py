@@ -6,11 +6,11 @@ import math
 import pytest
 
 pytest.importorskip("rclpy")
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
-from std_msgs.msg import Float64MultiArray, UInt8  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
 
-from test_control_harness import Harness, diag_values, start, stop  # noqa: E402
+from test_control_harness import Harness, start, stop  # noqa: E402
 
 ATM = 101325.0
 
@@ -21,13 +21,7 @@ def test_commands_watchdog_and_bumpless_recovery(bin_dir):
     h = Harness()
     try:
         n = h.node
-        cmds, diags = [], []
-        n.create_subscription(UInt8, "valves/command", lambda m: cmds.append(m.data), 100)
-        n.create_subscription(DiagnosticArray, "/diagnostics",
-                              lambda m: diags.append(diag_values(m, "/pam/position_controller")), 10)
-        js_pub = n.create_publisher(JointState, "joint_states", 10)
-        p_pubs = [n.create_publisher(FluidPressure, f"muscle_{i}/pressure", 10) for i in (1, 2)]
-        sp_pub = n.create_publisher(Float64MultiArray, "feedforward/set_point", 10)
+        cmds, diags, js_pub, p_pubs, sp_pub = h.controller_io()
         state = {"joint": True, "pos": 0.0, "bad": None}
 
         def tick():
