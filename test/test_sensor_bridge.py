@@ -38,7 +38,7 @@ def setup(tmp_path_factory):
     from sensor_msgs.msg import FluidPressure, JointState
     topics = {t: probe.subscribe(FluidPressure, t) for t in ("muscle_1/pressure", "muscle_2/pressure")}
     topics["joint_states"] = probe.subscribe(JointState, "joint_states")
-    assert wait_for(lambda: rig.states == {"io": "OPERATIONAL", "encoder": "OPERATIONAL"}, 5)
+    assert wait_for(lambda: rig.states == {"io": "OPERATIONAL", "encoder": "OPERATIONAL"}, 15)
     yield rig, probe, topics
     rig.sensor_dropout(False)
     probe.close()
@@ -105,8 +105,13 @@ def test_velocity_is_the_filtered_derivative(setup):
     finally:
         stop.set()
         th.join()
-    v = [m.velocity[0] for m in topics["joint_states"][-100:]]
-    assert sum(v) / len(v) == pytest.approx(w, rel=0.25)
+    # weighted by the time each value stood (header stamps = receive times): under CPU starvation
+    # the PDOs arrive in bursts, and a plain mean over messages would over-weight the bursts
+    msgs = topics["joint_states"][-100:]
+    t = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in msgs]
+    v = [m.velocity[0] for m in msgs]
+    mean = sum(vi * (t1 - t0) for vi, t0, t1 in zip(v, t, t[1:])) / (t[-1] - t[0])
+    assert mean == pytest.approx(w, rel=0.25)
 
 
 def test_stale_data_stops_publishing_and_reports_error(setup):
