@@ -68,6 +68,7 @@ CASES = [
     # a misspelled key (rclpy alone would ignore it and keep the default)
     ("valve_driver", lambda t: ["--params-file", params_file(t, "valve_driver", command_timout=0.5)], "command_timeout"),
     ("position_controller", lambda t: ["-p", "pid.kpp:=2.0"], "pid.kpp"),
+    ("valve_driver", lambda t: ["-p", "can.interface:=bogus"], "can.interface"),  # not retried for ever
 ]
 
 
@@ -87,3 +88,19 @@ def test_broken_yaml_params_file(bin_dir, tmp_path):
     code, out = run_node(bin_dir, "valve_driver", "--params-file", str(f))
     assert code != 0 and "Traceback" not in out, out
     assert str(f) in out or "broken.yaml" in out, out
+
+
+def test_params_file_section_matching_no_node_is_refused(tmp_path):
+    """A misspelled section (`/**/valve_drivr:`) would be ignored by every node: bringup and demo
+    refuse the file, naming the section; the shipped files pass."""
+    from pam_actuator_ros.bringup.graph import NODE_ORDER, ParamsFileError, check_sections
+    for name in ("sim.yaml", "hardware.yaml"):
+        check_sections(config_file(name), NODE_ORDER)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(config_file("sim.yaml").read_text().replace("/**/valve_driver:", "/**/valve_drivr:"))
+    with pytest.raises(ParamsFileError, match="valve_drivr"):
+        check_sections(bad, NODE_ORDER)
+    ok = tmp_path / "ok.yaml"
+    ok.write_text("/pam/arm_1/valve_driver:\n  ros__parameters: {command_timeout: 0.2}\n"
+                  "position_controller:\n  ros__parameters: {}\n")
+    check_sections(ok, NODE_ORDER)

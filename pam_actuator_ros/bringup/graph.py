@@ -45,6 +45,21 @@ def _bin(name: str) -> str:
     return str(exe) if exe.exists() else name
 
 
+class ParamsFileError(ValueError):
+    """The graph's params file is unusable (the CLI prints it as one line)."""
+
+
+def check_sections(params_file: Path, nodes) -> None:
+    """A section whose name matches none of the graph's nodes (``/**/valve_drivr:``) would be
+    ignored by every node without a word; refuse the file instead."""
+    doc = yaml.safe_load(Path(params_file).read_text()) or {}
+    for key in doc:
+        name = str(key).rstrip("/").rsplit("/", 1)[-1]
+        if key != "/**" and name not in nodes and name != "**":
+            raise ParamsFileError(f"params file {params_file}: section '{key}' matches no node "
+                             f"(nodes: {', '.join(nodes)})")
+
+
 def read_bus_settings(params_file: Path) -> dict:
     """The `can.*` parameters of the params file's `/**` section."""
     doc = yaml.safe_load(Path(params_file).read_text()) or {}
@@ -84,6 +99,7 @@ class NodeGraph:
 
     # --- start ------------------------------------------------------------------------------
     def start(self):
+        check_sections(self.params_file, NODE_ORDER)
         bus = read_bus_settings(self.params_file)
         if self.want_bridge and bus.get("can.interface") == "remote":
             from ..bus.bridge import start_bridge

@@ -18,6 +18,9 @@ SUBCOMMANDS = {
 }
 
 
+from ..bringup.graph import ParamsFileError  # noqa: E402
+
+
 class UsageError(Exception):
     """Bad input: printed as one line, exit code 2."""
 
@@ -37,7 +40,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(modules[args.command].run(args) or 0)
-    except UsageError as e:
+    except (UsageError, ParamsFileError) as e:
         print(f"pam-actuator {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 
+import can
 from std_msgs.msg import UInt8
 
 from ..bus.codec import make_safe
@@ -18,7 +19,8 @@ from ._runtime import ERROR, OK, WARN, PamNode, RateMeter, run
 
 CAN_PARAMS = (
     Param("can.interface", str, "socketcan", "", None,
-          "python-can interface: socketcan on the rig, remote (python-can-remote bridge) or virtual in simulation"),
+          "python-can interface: socketcan on the rig, remote (python-can-remote bridge) or virtual in simulation",
+          choices=tuple(sorted(can.interfaces.VALID_INTERFACES))),
     Param("can.channel", str, "can0", "", None, "channel: can0 / vcan0, or ws://127.0.0.1:PORT/ for remote"),
     Param("can.bitrate", int, 500000, "bit/s", (10000, 1000000), "bus bit rate (ignored by virtual/remote)"),
     Param("can.io_node_id", int, 0x10, "", (1, 127), "CANopen node-ID of the CiA 401 I/O module"),
