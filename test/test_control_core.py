@@ -105,6 +105,29 @@ def test_min_jerk_profile_and_shaper():
     assert sh.sample(3.25)[1] == pytest.approx(425.5e3)
 
 
+def test_shaper_judges_jumps_against_the_stream_trend():
+    """A streamed ramp with late set-points (3° after a 50 ms gap) passes unshaped, with the
+    pressures moving along; a step out of that stream is still shaped."""
+    sh = SetPointShaper(0.3, math.radians(2.0), 0.5, 5e3)
+    sh.reset((0.0, 300e3, 300e3))
+    w, wp = math.radians(60.0), 400e3  # rad/s and Pa/s of the stream
+    t = 0.0
+    for dt in [0.01] * 20 + [0.05] + [0.01] * 5:  # one late set-point: a 3° increment
+        t += dt
+        x = (w * t, 300e3 + wp * t, 300e3 - wp * t)
+        sh.set_target(t, x)
+        assert sh.sample(t) == pytest.approx(x), f"streamed set-point shaped at t={t:.2f}"
+    assert sh.duration == 0.0
+    step = (w * t + 0.5, 300e3 + wp * t, 300e3 - wp * t)  # +29° on top of the trend
+    sh.set_target(t + 0.01, step)
+    assert sh.duration == pytest.approx(0.3) and sh.sample(t + 0.01)[0] < step[0] - 0.4
+    # the raw increment alone (no trend) would have been a jump: 3° > 2°
+    fresh = SetPointShaper(0.3, math.radians(2.0), 0.5, 5e3)
+    fresh.reset((0.0, 300e3, 300e3))
+    fresh.set_target(0.05, (w * 0.05, 300e3, 300e3))
+    assert fresh.duration == pytest.approx(0.3)
+
+
 def test_stiffness_blend_keeps_the_torque():
     """Both ends of a stiffness change lie on the torque line, so the blend holds the angle."""
     sm = manager(method="stiffness")

@@ -46,14 +46,22 @@ def test_topic_table_matches_the_running_graph(tmp_path):
             if want <= names:
                 break
         assert want <= names, f"nodes missing: {want - names}"
-        time.sleep(1.0)
-        for name in docs.NODE_CLASSES:
-            pubs = {t for t, _ in node.get_publisher_names_and_types_by_node(name, "/pam")} - IGNORED
-            subs = {t for t, _ in node.get_subscriber_names_and_types_by_node(name, "/pam")} - IGNORED
-            doc_pubs = {f"/pam/{t}" for n, d, t, _, _ in docs.TOPICS if n == name and d == "pub"}
-            doc_subs = {f"/pam/{t}" for n, d, t, _, _ in docs.TOPICS if n == name and d == "sub"}
-            assert pubs == doc_pubs, (name, pubs ^ doc_pubs)
-            assert subs == doc_subs, (name, subs ^ doc_subs)
+
+        def mismatches():
+            out = {}
+            for name in docs.NODE_CLASSES:
+                pubs = {t for t, _ in node.get_publisher_names_and_types_by_node(name, "/pam")} - IGNORED
+                subs = {t for t, _ in node.get_subscriber_names_and_types_by_node(name, "/pam")} - IGNORED
+                doc_pubs = {f"/pam/{t}" for n, d, t, _, _ in docs.TOPICS if n == name and d == "pub"}
+                doc_subs = {f"/pam/{t}" for n, d, t, _, _ in docs.TOPICS if n == name and d == "sub"}
+                if pubs != doc_pubs or subs != doc_subs:
+                    out[name] = (pubs ^ doc_pubs, subs ^ doc_subs)
+            return out
+        # discovery of each endpoint takes its time on a loaded machine: wait (bounded) for it
+        deadline = time.monotonic() + 20
+        while mismatches() and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.1)
+        assert not mismatches(), f"(publishers, subscriptions) differing from docs.TOPICS: {mismatches()}"
     finally:
         graph.stop()
         node.destroy_node()

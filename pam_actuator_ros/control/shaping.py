@@ -2,6 +2,13 @@
 transition (an unshaped 30° step overshoots ~29 %, control-notes.md), while a streamed trajectory
 (small increments) passes through without lag.
 
+A pressure jump counts only while the angle stays put: when the angle moves, the feed-forward
+pressures move with it. A jump is judged against the stream's own trend: the new target minus where the last ones were
+heading. A streamed sine whose set-points come late (a 50 ms gap at 63°/s is 3°) is then still a
+stream, while a step stands out from any trend. Judged on the raw increment, such gaps made each
+late set-point a "jump" with a fresh 0.32 s transition, and the arm lurched (sine RMS 15–18°
+headless at a 20–33 Hz set-point rate, against 0.8° at 100 Hz).
+
 The shaped reference is target + offset(t): on a jump the offset starts at (current reference −
 new target) and decays to 0 along the minimum-jerk profile. Angle and feed-forward pressures are
 shaped together, so the pressures follow the angle; a pressure-only change (stiffness or method
@@ -31,11 +38,19 @@ class SetPointShaper:
         self.offset0 = np.zeros(3)
         self.t0 = 0.0
         self.duration = 0.0
+        self.t_last = None
+        self.rate = np.zeros(3)  # filtered rate of change of the streamed targets [unit/s]
+
+    #: a gap longer than this ends a stream (no extrapolation); rate filter time constant
+    STREAM_GAP_S = 0.2
+    RATE_SMOOTHING_S = 0.03
 
     def reset(self, x):
         self.target = np.asarray(x, float).copy()
         self.offset0 = np.zeros(3)
         self.duration = 0.0
+        self.t_last = None
+        self.rate = np.zeros(3)
 
     def _offset(self, t):
         if self.duration <= 0.0:
@@ -47,11 +62,14 @@ class SetPointShaper:
         if self.target is None:
             self.reset(x)
             return
-        ref = self.target + self._offset(t)
-        d = x - self.target
+        ref = self.sample(t)
+        dt = t - self.t_last if self.t_last is not None else None
+        streaming = dt is not None and 0.0 < dt < self.STREAM_GAP_S
+        d = x - (self.target + self.rate * dt) if streaming else x - self.target
         if abs(d[0]) > self.jump_angle and self.angle_time > 0:
             duration = self.angle_time
-        elif max(abs(d[1]), abs(d[2])) > self.jump_pressure and self.pressure_time > 0:
+        elif (x[0] == self.target[0] and max(abs(d[1]), abs(d[2])) > self.jump_pressure
+              and self.pressure_time > 0):  # pressure-only: stiffness or method change
             duration = self.pressure_time
         else:
             duration = None  # streamed increment: keep the running transition, if any
@@ -60,7 +78,14 @@ class SetPointShaper:
             self.offset0 = ref - x
             self.t0 = t
             self.duration = max(duration, remaining)
+            self.rate = np.zeros(3)
+        elif streaming:
+            a = dt / (dt + self.RATE_SMOOTHING_S)
+            self.rate += a * ((x - self.target) / dt - self.rate)
+        else:
+            self.rate = np.zeros(3)
         self.target = x
+        self.t_last = t
 
     def sample(self, t: float) -> np.ndarray:
         """The shaped (angle, p1, p2) at time t."""
