@@ -33,7 +33,7 @@ from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
 N_PER_TOPIC = 10_000
 BATCH = 100
 N_PACED = 300
-PACE_S = 0.004
+PACE_S = 0.01  # paced: ~100 msg/s, so only a stall > 100 ms could overflow a depth-10 queue
 MAX_ANGLE = 0.6109  # rig.yaml rig.max_angle_rad
 MAX_STIFFNESS = 200.0  # stiffness_manager max_stiffness default
 JOINT = "pam_joint"
