@@ -2,12 +2,12 @@
 transition (an unshaped 30° step overshoots ~29 %, control-notes.md), while a streamed trajectory
 (small increments) passes through without lag.
 
-A pressure jump counts only while the angle stays put: when the angle moves, the feed-forward
-pressures move with it. A jump is judged against the stream's own trend: the new target minus where the last ones were
-heading. A streamed sine whose set-points come late (a 50 ms gap at 63°/s is 3°) is then still a
-stream, while a step stands out from any trend. Judged on the raw increment, such gaps made each
-late set-point a "jump" with a fresh 0.32 s transition, and the arm lurched (sine RMS 15–18°
-headless at a 20–33 Hz set-point rate, against 0.8° at 100 Hz).
+A jump is judged against the stream's own trend (the new target minus where the last ones were
+heading), and a pressure jump counts only while the angle stays put (when the angle moves, the
+feed-forward pressures move with it). A streamed sine whose set-points come late (a 50 ms gap at
+63°/s is 3°) is then still a stream, while a step stands out from any trend. Judged on the raw
+increment, such gaps made each late set-point a "jump" with a fresh transition and the arm
+lurched (headless, set-points at 33 Hz: sine RMS 17.7° before, 0.9° now).
 
 The shaped reference is target + offset(t): on a jump the offset starts at (current reference −
 new target) and decays to 0 along the minimum-jerk profile. Angle and feed-forward pressures are
@@ -41,7 +41,7 @@ class SetPointShaper:
         self.t_last = None
         self.rate = np.zeros(3)  # filtered rate of change of the streamed targets [unit/s]
 
-    #: a gap longer than this ends a stream (no extrapolation); rate filter time constant
+    #: a gap longer than this ends a stream (its trend is forgotten); rate filter time constant
     STREAM_GAP_S = 0.2
     RATE_SMOOTHING_S = 0.03
 
