@@ -73,12 +73,13 @@ CONTROLLER_PARAMS = (
     Param("shaping.time", float, 0.32, "s", (0.0, 5.0),
           "minimum-jerk duration of an angle jump (0 = no shaping)"),
     Param("shaping.jump_angle", float, 0.035, "rad", (0.0, 1.0),
-          "a target change larger than this is a jump and is shaped; smaller ones (a streamed "
-          "trajectory) pass through unshaped"),
+          "a target that departs more than this from the trend of the streamed set-points is a jump "
+          "and is shaped; a streamed trajectory passes through unshaped, late set-points included"),
     Param("shaping.pressure_time", float, 0.5, "s", (0.0, 10.0),
           "blend time of a pressure-only set-point change (stiffness or method switch)"),
     Param("shaping.jump_pressure", float, 5e3, "Pa", (0.0, 1e6),
-          "a pressure set-point change larger than this is blended over shaping.pressure_time"),
+          "a pressure set-point change larger than this at an unchanged angle is blended over "
+          "shaping.pressure_time"),
     # PID on the angle -> antagonistic pressure difference dp (+dp muscle 1, -dp muscle 2)
     Param("pid.kp", float, 1.0e5, "Pa/rad", (0.0, 1e9),
           "proportional gain (2e5 was best with zero transport delay; 1e5 keeps the arm's ≈5.7 Hz "
