@@ -96,7 +96,8 @@ class PositionControllerNode(PamNode):
             self._go_stale(reason)
             return
         if self.stale:
-            self.get_logger().info("sensor data back: restarting from the measured state")
+            self.get_logger().info("sensor data back: restarting from the measured state" if self.n_stale_events
+                                   else "sensor data: starting from the measured state")
         self.stale = False
         max_age = self.p["max_sample_age"]
         if max_age > 0:
