@@ -101,22 +101,16 @@ def test_delay_spikes_degrade_gracefully():
     assert old["limit_cycle_pp_deg"] > 3 * r["limit_cycle_pp_deg"]
 
 
-def _sim_yaml_sections():
-    import yaml
-    from pam_actuator_ros.paths import config_file
-    doc = yaml.safe_load(open(config_file("sim.yaml")))
-    return doc["/**/position_controller"]["ros__parameters"], doc["/**/valve_driver"]["ros__parameters"]
-
-
 def test_sim_yaml_tuning_survives_a_loaded_machine():
     """config/sim.yaml's regulator settings against the "loaded" delays (10-40 ms spikes on 3 % of
     the messages, both paths) with the graph's stall guards: the hold stays within a few degrees
     where the core defaults keep the arm oscillating. Four seeds, simulated time."""
-    pc, vd = _sim_yaml_sections()
-    tuned = {k: v for k, v in pc.items() if k.startswith(("valve.", "pid.", "max_sample_age"))}
-    guards = {"max_sample_age": pc["max_sample_age"]}
+    from pam_actuator_ros.control.closed_loop import graph_tuning
+    from pam_actuator_ros.paths import config_file
+    tuned, max_open_time = graph_tuning(config_file("sim.yaml"))
+    guards = {"max_sample_age": tuned["max_sample_age"]}
     runs = {name: [step_and_sine(cp, delay="loaded", seed=s, hold_s=1.5, sine=False,
-                                 max_open_time=vd["max_open_time"]) for s in range(4)]
+                                 max_open_time=max_open_time) for s in range(4)]
             for name, cp in (("sim.yaml", tuned), ("defaults", guards))}
     worst = {n: max(r["max_abs_error_last_1s_deg"] for r in rs) for n, rs in runs.items()}
     cycle = {n: float(np.mean([r["limit_cycle_pp_deg"] for r in rs])) for n, rs in runs.items()}

@@ -1,4 +1,4 @@
-"""`pam-actuator bench [NAME] [--json]`: run one benchmark, or all (model, can, plant, loop)."""
+"""`pam-actuator bench [NAME] [--json]`: run one benchmark, or all (model, can, plant, control, loop)."""
 from __future__ import annotations
 
 import argparse
@@ -7,7 +7,7 @@ import json
 
 from ..benchmarks import NAMES
 
-DEFAULT_ALL = ("model", "can", "plant", "loop")  # soak takes minutes: only on request
+DEFAULT_ALL = ("model", "can", "plant", "control", "loop")  # soak takes minutes: only on request
 
 
 def add_arguments(p: argparse.ArgumentParser):

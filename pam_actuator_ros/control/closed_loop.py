@@ -363,3 +363,14 @@ def step_and_sine(controller_params=None, delay=None, rate_hz: float = 500.0, se
                                                           seed=seed, rate_hz=rate_hz,
                                                           delay=delay, max_open_time=max_open_time))[1]["rms_error_deg"]
     return out
+
+
+def graph_tuning(params_file) -> tuple[dict, float]:
+    """(controller parameters, valve driver max_open_time) that a graph params file sets, as
+    arguments for ``simulate``/``step_and_sine``: the headless loop then runs the graph's tuning."""
+    import yaml
+    doc = yaml.safe_load(open(params_file)) or {}
+    section = lambda name: (doc.get(f"/**/{name}") or {}).get("ros__parameters") or {}  # noqa: E731
+    names = {p.name for p in CONTROLLER_PARAMS}
+    cp = {k: v for k, v in section("position_controller").items() if k in names}
+    return cp, float(section("valve_driver").get("max_open_time", 0.0))
