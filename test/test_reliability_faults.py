@@ -98,7 +98,23 @@ def wait_running(probe, hold, timeout=40.0):
     return time.monotonic() - t0
 
 
+@pytest.fixture(autouse=True)
+def faults_cleared(graph):
+    """Whatever a test leaves behind (a failed assert midway), the next test and a rerun start
+    with no fault injected."""
+    yield
+    if INJECTED["on"]:  # the test did not get to its own clear()
+        try:
+            clear(graph[1])
+        except (AssertionError, TimeoutError) as e:
+            print(f"\n[faults] clearing after the test failed: {e}")
+
+
+INJECTED = {"on": False}
+
+
 def inject(probe, **faults):
+    INJECTED["on"] = True
     res = probe.set_params("simulated_plant", **{f"fault.{k}": v for k, v in faults.items()})
     assert all(ok for ok, _ in res), res
     return time.monotonic()
@@ -107,6 +123,7 @@ def inject(probe, **faults):
 def clear(probe):
     res = probe.set_params("simulated_plant", **FAULT_DEFAULTS)
     assert all(ok for ok, _ in res), res
+    INJECTED["on"] = False
     return time.monotonic()
 
 

@@ -99,6 +99,13 @@ SAFETY_PATH = ("valve_driver", "sensor_bridge", "position_controller", "can_brid
 def test_kill_9_closes_valves_and_restart_resumes(graph, name):
     g, probe = graph
     sine = Sine(probe)
+    if not probe.spin_until(loop_running(probe, time.monotonic()), 20, each=sine):
+        # a case before this one (or this test's previous try) left the graph broken: start this
+        # case from a fresh graph, so that one failure does not fail every later case as well
+        print(f"\n[process fault] graph not running before {name}, restarting it: "
+              f"{ {k: v[:2] for k, v in probe.diag.items()} }")
+        g.stop()
+        g.start()
     assert probe.spin_until(loop_running(probe, time.monotonic()), 40, each=sine), \
         f"loop not running before the kill: { {k: v[:2] for k, v in probe.diag.items()} }"
     probe.spin_for(1.0, each=sine)
