@@ -178,6 +178,14 @@ def first_closed_ms(probe, t_inj):
     return None if t is None else round((t - t_inj) * 1e3, 1)
 
 
+def driving_again(probe, hold, each, step=0.05, timeout=10.0) -> bool:
+    """After a recovery the loop must drive the valves again: a hold within the regulators'
+    band may need no valve at all, so move the target by ``step`` rad and wait for openings."""
+    t = time.monotonic()
+    hold.angle += step
+    return probe.spin_until(lambda: valve_activity(probe, t), timeout, each=each)
+
+
 def valve_activity(probe, since):
     return any(b for t, b in probe.valves if t > since)
 
@@ -203,9 +211,9 @@ def test_heartbeat_silence(graph, device):
     probe.spin_for(0.5, each=each)
     assert closed_since(probe, t_check), f"valves not closed: {probe.valves[-10:]}"
     msg = probe.diag["valve_driver"][1]
-    t_clr = clear(probe)
+    clear(probe)
     rec = wait_running(probe, hold)
-    assert probe.spin_until(lambda: valve_activity(probe, t_clr), 10, each=each), "no valve activity after recovery"
+    assert driving_again(probe, hold, each), "no valve activity after recovery"
     check_invariants(probe, t_inj, watch)
     RESULTS[f"heartbeat_silence={device}"] = {"all_closed_after_ms": first_closed_ms(probe, t_inj),
                                               "reported_after_s": round(t_det - t_inj, 2), "message": msg,
@@ -237,9 +245,9 @@ def test_malformed_pdo(graph, kind):
     assert closed_since(probe, t_check), f"valves not closed: {probe.valves[-10:]}"
     bad = diag_float(probe, "sensor_bridge", "bad_length") - bad0
     msgs = (probe.diag["sensor_bridge"][1], probe.diag["position_controller"][1])
-    t_clr = clear(probe)
+    clear(probe)
     rec = wait_running(probe, hold)
-    assert probe.spin_until(lambda: valve_activity(probe, t_clr), 10, each=each), "no valve activity after recovery"
+    assert driving_again(probe, hold, each), "no valve activity after recovery"
     check_invariants(probe, t_inj, watch)
     RESULTS[f"malformed_pdo={kind}"] = {"all_closed_after_ms": first_closed_ms(probe, t_inj),
                                         "reported_within_s": round(t_det - t_inj, 2), "bad_length": int(bad),
@@ -268,9 +276,9 @@ def test_encoder_loss(graph):
     probe.spin_for(0.5, each=each)
     assert closed_since(probe, t_check), f"valves not closed: {probe.valves[-10:]}"
     msgs = {n: probe.diag[n][1] for n in ("sensor_bridge", "position_controller", "valve_driver")}
-    t_clr = clear(probe)
+    clear(probe)
     rec = wait_running(probe, hold)
-    assert probe.spin_until(lambda: valve_activity(probe, t_clr), 10, each=each), "no valve activity after recovery"
+    assert driving_again(probe, hold, each), "no valve activity after recovery"
     check_invariants(probe, t_inj, watch)
     RESULTS["encoder_loss"] = {"all_closed_after_ms": first_closed_ms(probe, t_inj),
                                "reported_within_s": round(t_det - t_inj, 2), "messages": msgs,
@@ -334,9 +342,9 @@ def test_plant_fault(graph, name):
         assert muscle is None, f"{name} not detected: {msgs}"
         probe.spin_for(1.0, each=each)
     res["angle_deg_at_end"] = round(math.degrees(probe.angle[-1][1]), 2) if probe.angle else None
-    t_clr = clear(probe)
+    clear(probe)
     rec = wait_running(probe, hold, timeout=40)
-    assert probe.spin_until(lambda: valve_activity(probe, t_clr), 10, each=each), "no valve activity after recovery"
+    assert driving_again(probe, hold, each), "no valve activity after recovery"
     res["recovery_s"] = round(rec, 2)
     res["max_pressure_set_point_kpa"] = round(watch.max_kpa, 1)
     RESULTS[name] = res
