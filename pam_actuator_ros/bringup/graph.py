@@ -55,9 +55,9 @@ def check_sections(params_file: Path, nodes) -> None:
     doc = yaml.safe_load(Path(params_file).read_text()) or {}
     for key in doc:
         name = str(key).rstrip("/").rsplit("/", 1)[-1]
-        if key != "/**" and name not in nodes and name != "**":
+        if name not in nodes and name != "**":
             raise ParamsFileError(f"params file {params_file}: section '{key}' matches no node "
-                             f"(nodes: {', '.join(nodes)})")
+                                  f"(nodes: {', '.join(nodes)})")
 
 
 def read_bus_settings(params_file: Path) -> dict:
@@ -80,6 +80,7 @@ class NodeGraph:
         """``overlay``: parameters for every node; ``node_args``: {node name: {param: value}};
         ``niceness``: {node name: increment} for nodes that may yield the CPU to the loop."""
         self.params_file = Path(params_file)
+        check_sections(self.params_file, NODE_ORDER)  # before anything starts
         self.namespace = namespace
         self.nodes = tuple(nodes)
         self.log_dir = Path(log_dir) if log_dir else None
@@ -99,7 +100,6 @@ class NodeGraph:
 
     # --- start ------------------------------------------------------------------------------
     def start(self):
-        check_sections(self.params_file, NODE_ORDER)
         bus = read_bus_settings(self.params_file)
         if self.want_bridge and bus.get("can.interface") == "remote":
             from ..bus.bridge import start_bridge

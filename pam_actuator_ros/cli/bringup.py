@@ -61,8 +61,7 @@ def run(args) -> int:
     params_file = config_file(args.params or ("sim.yaml" if args.sim else "hardware.yaml"))
     if not params_file.is_file():
         raise UsageError(f"parameter file not found: {params_file}")
-    from ..bringup.graph import NODE_ORDER, GraphError, check_sections, read_bus_settings
-    check_sections(params_file, NODE_ORDER)
+    from ..bringup.graph import GraphError, read_bus_settings
     stop = {"now": False}
 
     def on_signal(signum, frame):

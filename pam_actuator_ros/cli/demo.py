@@ -7,8 +7,8 @@ truth (sim/ topics): metrics.json, four plots and, with --json, one JSON line at
 from __future__ import annotations
 
 import json
-import os
 import math
+import os
 import shutil
 import sys
 import time

@@ -9,16 +9,15 @@ import argparse
 import importlib
 import sys
 
+from ..bringup.graph import ParamsFileError
+
 SUBCOMMANDS = {
     "demo": "run the full node graph against the simulated plant, drive a scenario, report metrics",
     "calibrate": "fit the muscle model a1…a6 to a measured force map (CSV)",
     "characteristics": "plot the paper's characteristics (Fig. 3, 5, 6, 7) from the configured model",
     "bringup": "start the node graph (--sim or --hardware)",
-    "bench": "benchmarks: model, can, plant, loop, soak",
+    "bench": "benchmarks: model, can, plant, control, loop, soak",
 }
-
-
-from ..bringup.graph import ParamsFileError  # noqa: E402
 
 
 class UsageError(Exception):

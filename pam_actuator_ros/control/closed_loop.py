@@ -55,9 +55,6 @@ class DelayModel:
     sensor: PathDelay = field(default_factory=PathDelay)
     command: PathDelay = field(default_factory=PathDelay)
     seed: int = 0
-    #: the pressures' own path, or None: they arrive with the angle. In the graph they are other
-    #: PDOs and other topics than joint_states, so the controller acts on the latest that came.
-    pressure: PathDelay | None = None
 
     def total_stats(self, n: int = 20000) -> dict:
         """Median/p99/max [s] of sensor+command delay (Monte Carlo, for reports)."""
@@ -66,9 +63,9 @@ class DelayModel:
         return {"median_s": float(np.median(d)), "p99_s": float(np.percentile(d, 99)), "max_s": float(d.max())}
 
 
-def _paths(fixed, median, prob=0.0, lo=0.010, hi=0.020, pressure=False):
+def _paths(fixed, median, prob=0.0, lo=0.010, hi=0.020):
     p = PathDelay(fixed, median, 0.6, prob, lo, hi)
-    return {"sensor": p, "command": p, **({"pressure": p} if pressure else {})}
+    return {"sensor": p, "command": p}
 
 
 #: named delay scenarios (totals are sensor + command; see DelayModel.total_stats)
@@ -168,9 +165,6 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
     sps = max(1, int(round(period / h)))  # physics steps per sample
     step0 = int(round(plant.t / h))
     sensor_q: list = []  # (arrival step, (taken step, measurement)), FIFO
-    pressure_q: list = []  # (arrival step, (p1, p2) gauge), FIFO; only with dm.pressure
-    latest_p = [None]  # the last pressures that arrived (own path)
-    last_p = -1
     cmd_q: list = []  # (apply step, bits), FIFO
     last_s = last_c = -1
     bits = 0
@@ -192,22 +186,18 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
         if dm is not None:
             # deliver what arrives before this sample (controller acts on arrival, FIFO paths)
             while True:
-                nxt = min(sensor_q[0][0] if sensor_q else math.inf, cmd_q[0][0] if cmd_q else math.inf,
-                          pressure_q[0][0] if pressure_q else math.inf)
+                nxt = min(sensor_q[0][0] if sensor_q else math.inf, cmd_q[0][0] if cmd_q else math.inf)
                 if nxt >= s_step:
                     break
                 run_to(nxt)
                 while cmd_q and cmd_q[0][0] <= nxt:
                     apply(nxt, cmd_q.pop(0)[1])
-                while pressure_q and pressure_q[0][0] <= nxt:
-                    latest_p[0] = pressure_q.pop(0)[1]
                 while sensor_q and sensor_q[0][0] <= nxt:
                     taken, m = sensor_q.pop(0)[1]
-                    p1g, p2g = latest_p[0] or (m.p1_abs - atm, m.p2_abs - atm)
                     if nxt - taken > max_age_steps:
                         bits = 0  # the node's late-sample rule: hold, do not update
                     else:
-                        bits = ctl.update(nxt * h, m.angle, p1g, p2g)
+                        bits = ctl.update(nxt * h, m.angle, m.p1_abs - atm, m.p2_abs - atm)
                     last_c = max(nxt + int(round(dm.command.sample(rng) / h)), last_c)
                     cmd_q.append((last_c, bits))
                 while cmd_q and cmd_q[0][0] <= nxt:
@@ -238,19 +228,11 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
             bits = ctl.update(t, m.angle, m.p1_abs - atm, m.p2_abs - atm)
             plant.set_valves(bits)
         else:
-            if dm.pressure is not None:
-                last_p = max(s_step + int(round(dm.pressure.sample(rng) / h)), last_p)
-                pressure_q.append((last_p, (m.p1_abs - atm, m.p2_abs - atm)))
-                if latest_p[0] is None:
-                    latest_p[0] = pressure_q[-1][1]
-                while pressure_q and pressure_q[0][0] <= s_step:
-                    latest_p[0] = pressure_q.pop(0)[1]
             last_s = max(s_step + int(round(dm.sensor.sample(rng) / h)), last_s)
             sensor_q.append((last_s, (s_step, m)))
             if last_s == s_step:  # zero sensor delay: handle now (same order as the ideal loop)
                 sensor_q.pop()
-                p1g, p2g = latest_p[0] or (m.p1_abs - atm, m.p2_abs - atm)
-                bits = ctl.update(t, m.angle, p1g, p2g)
+                bits = ctl.update(t, m.angle, m.p1_abs - atm, m.p2_abs - atm)
                 last_c = max(s_step + int(round(dm.command.sample(rng) / h)), last_c)
                 cmd_q.append((last_c, bits))
                 while cmd_q and cmd_q[0][0] <= s_step:

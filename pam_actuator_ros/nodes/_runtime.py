@@ -22,7 +22,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # n
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult  # noqa: E402
 from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
 
 DEFAULT_NAMESPACE = "/pam"
 OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
@@ -46,9 +45,6 @@ def package_parameter_names() -> set[str]:
         names.update(p.name for p in getattr(importlib.import_module(mod), cls).PARAMS)
     return names
 
-
-_PTYPE = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER, float: Parameter.Type.DOUBLE,
-          str: Parameter.Type.STRING, list: Parameter.Type.DOUBLE_ARRAY}
 
 
 class PamNode(Node):
