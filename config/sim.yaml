@@ -20,19 +20,13 @@
 
 /**/valve_driver:
   ros__parameters:
-    command_timeout: 0.1              # no fresh valves/command for this long -> all valves closed [s]
+    mode: pressure                    # the pressure loop runs here, on each pressure PDO
+    command_timeout: 0.1              # no fresh pressure command for this long -> all valves closed [s]
     io_consumer_time: 0.1             # I/O module closes all valves this long after our heartbeat stops [s]
-    max_open_time: 0.012              # a late command stream (CPU stall) lets valves stay open at most this long [s]
+    max_open_time: 0.012              # a stalled stream of pressure samples lets valves stay open at most this long [s]
     watchdog_period: 0.01             # checks the timeouts this often [s]
 
 /**/position_controller:
   ros__parameters:
-    valve.law: three_state            # measured better than pwm (README, performance)
     feedforward.enabled: true
-    max_sample_age: 0.010             # do not act on joint_states samples older than this [s]
-    # Robust to the delay spikes of a loaded machine (README, performance): the regulators open
-    # only at 5 kPa error and wait 15 ms for what is in flight, so a late command does not set
-    # fill and exhaust chasing each other and pumping the lightly damped arm mode.
-    valve.on_threshold: 5000.0
-    valve.off_threshold: 2000.0
-    valve.transport_delay: 0.015
+    max_sample_age: 0.030             # do not act on joint_states samples older than this [s]

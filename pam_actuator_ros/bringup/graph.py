@@ -105,11 +105,7 @@ class NodeGraph:
             from ..bus.bridge import start_bridge
             self.bridge, self.channel = start_bridge()
             self.overlay["can.channel"] = self.channel
-        # Overrides go into a params file loaded after the user's: a later file wins, also over
-        # node-specific sections (a `-p node:name:=value` override does not, in this rcl).
-        doc = {f"/**/{n}": {"ros__parameters": dict(v)} for n, v in self.node_args.items() if v}
-        if self.overlay:
-            doc["/**"] = {"ros__parameters": self.overlay}
+        doc = self.overlay_doc()
         if doc:
             d = self.log_dir or Path(os.environ.get("TMPDIR", "/tmp"))
             d.mkdir(parents=True, exist_ok=True)
@@ -118,6 +114,16 @@ class NodeGraph:
         for n in self.nodes:
             self.start_node(n)
         return self
+
+    def overlay_doc(self) -> dict:
+        """The generated params file's content: ``overlay`` as ``/**``, each ``node_args`` entry as
+        ``/**/<node>``. A node section matches the node by name in whatever process hosts it (e.g.
+        simulated_plant inside composed_rig). The file is loaded after the user's: a later file
+        wins, also over node-specific sections (a `-p node:name:=value` override does not, in this rcl)."""
+        doc = {f"/**/{n}": {"ros__parameters": dict(v)} for n, v in self.node_args.items() if v}
+        if self.overlay:
+            doc["/**"] = {"ros__parameters": dict(self.overlay)}
+        return doc
 
     def command(self, name: str) -> list[str]:
         cmd = [_bin(name), "--ros-args", "-r", f"__ns:={self.namespace}", "--params-file", str(self.params_file)]

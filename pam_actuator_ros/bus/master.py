@@ -195,22 +195,28 @@ class SensorReceiver:
     """Decodes the pressure TPDO of the I/O module and the position TPDO of the encoder.
 
     Callbacks run in the CAN notifier thread: ``on_pressures(p1_abs_pa, p2_abs_pa, t)`` and
-    ``on_counts(counts, t)`` with t = time.monotonic() at receipt. Frames of the wrong length or
+    ``on_counts(counts, t)`` with t = time.monotonic() at receipt; ``last_frame_time`` is the bus
+    timestamp (time.time()) of the frame being handled. With ``network`` it decodes the PDOs of
+    an existing canopen network (every node on the bus sees every PDO) instead of opening one. Frames of the wrong length or
     with values out of range are dropped and counted in ``counters``.
     """
 
     def __init__(self, bus: can.BusABC, on_pressures, on_counts, io_node_id: int = 0x10,
                  encoder_node_id: int = 0x20, pressure_scale: PressureScale = PressureScale(),
                  encoder_scale: EncoderScale = EncoderScale(), io_eds: str | None = None,
-                 encoder_eds: str | None = None):
+                 encoder_eds: str | None = None, network: canopen.Network | None = None):
         self.bus = bus
-        self.network = _network(bus)
+        self._own_network = network is None  # the valve driver shares its master's network
+        self.network = _network(bus) if network is None else network
         self.pressure_scale, self.encoder_scale = pressure_scale, encoder_scale
         self.on_pressures, self.on_counts = on_pressures, on_counts
         self.counters = {"pressure_frames": 0, "encoder_frames": 0, "bad_length": 0, "out_of_range": 0}
         self._lock = threading.Lock()
-        io = self.network.add_node(io_node_id, str(io_eds or config_file("io_module.eds")))
-        enc = self.network.add_node(encoder_node_id, str(encoder_eds or config_file("encoder.eds")))
+        self.last_frame_time = None
+        net = self.network
+        io = net[io_node_id] if io_node_id in net else net.add_node(io_node_id, str(io_eds or config_file("io_module.eds")))
+        enc = (net[encoder_node_id] if encoder_node_id in net
+               else net.add_node(encoder_node_id, str(encoder_eds or config_file("encoder.eds"))))
         io.tpdo.read(from_od=True)
         enc.tpdo.read(from_od=True)
         self._pmap = next(m for m in io.tpdo.map.values() if m.enabled and len(m) and m[0].index == 0x6401)
@@ -226,6 +232,7 @@ class SensorReceiver:
 
     def _on_pressure_pdo(self, m):
         t = time.monotonic()
+        self.last_frame_time = m.timestamp
         if len(m.data) != self._plen:
             return self._count("bad_length")
         raw1, raw2 = m[0].raw, m[1].raw
@@ -249,4 +256,5 @@ class SensorReceiver:
         return None if exc is None else f"{type(exc).__name__}: {exc}"
 
     def close(self):
-        close_network(self.network, self.bus)
+        if self._own_network:
+            close_network(self.network, self.bus)

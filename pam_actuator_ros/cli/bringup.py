@@ -4,6 +4,7 @@
 --hardware: the five rig nodes on SocketCAN (config/hardware.yaml), no simulated plant.
 --composed: the hardware-facing nodes and the plant in one process on an in-process bus.
 --actuators N: N actuators side by side, namespaces /pam/arm_1 … /pam/arm_N, distinct node-IDs.
+--plant-file FILE: the simulated plant's parameter file (--sim only), e.g. plants/plant_slow_valves.yaml.
 Shutdown closes the valves first (valve driver), then stops the other nodes; exit code 0.
 """
 from __future__ import annotations
@@ -25,6 +26,9 @@ def add_arguments(p):
     p.add_argument("--composed", action="store_true",
                    help="plant + valve_driver + sensor_bridge in one process (low-CPU configuration; --sim only)")
     p.add_argument("--params", default=None, help="parameter file (default: sim.yaml or hardware.yaml)")
+    p.add_argument("--plant-file", default=None,
+                   help="plant parameter file for the simulated plant (a path, or a name in config/, e.g. "
+                        "plants/plant_slow_valves.yaml; --sim only; default: the params file's plant_file)")
     p.add_argument("--actuators", type=int, default=1, help="number of actuators side by side (namespaces /pam/arm_K)")
     p.add_argument("--log-dir", default="out/bringup/logs", help="one log file per node")
     p.add_argument("--foxglove", action="store_true",
@@ -33,8 +37,27 @@ def add_arguments(p):
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until Ctrl-C)")
 
 
-def graphs_for(args, params_file: Path):
-    """One NodeGraph per actuator; all share one CAN bus (and one bridge)."""
+def plant_file_arg(name: str | None) -> Path | None:
+    """``--plant-file``: None, or the resolved, validated file as an absolute path (the nodes may
+    resolve a relative one elsewhere). A missing or bad file is one UsageError line, like --params,
+    instead of a simulated_plant node dying in its log after the graph started."""
+    if name is None:
+        return None
+    from ..params import ParamError
+    from ..plant.params import load_plant_params
+    path = config_file(name)
+    if not path.is_file():
+        raise UsageError(f"plant file not found: {path}")
+    try:
+        load_plant_params(path)
+    except ParamError as e:
+        raise UsageError(f"plant file {path}: {e}")
+    return path.resolve()
+
+
+def graphs_for(args, params_file: Path, plant_file: Path | None = None):
+    """One NodeGraph per actuator; all share one CAN bus (and one bridge). ``plant_file`` goes to
+    every simulated_plant node (a ``/**/simulated_plant`` overlay section: also inside composed_rig)."""
     from ..bringup.graph import HARDWARE_NODES, NODE_ORDER, NodeGraph
     nodes = NODE_ORDER if args.sim else HARDWARE_NODES
     if args.composed:
@@ -48,6 +71,8 @@ def graphs_for(args, params_file: Path):
         master = {"can.master_node_id": MASTER_NODE_ID + k}
         node_args = {"valve_driver": {**ids, **master}, "simulated_plant": {**ids, **master},
                      "sensor_bridge": ids} if k else {}
+        if plant_file:
+            node_args.setdefault("simulated_plant", {})["plant_file"] = str(plant_file)
         out.append(NodeGraph(params_file, namespace=ns, nodes=nodes, log_dir=args.log_dir, bridge=False,
                              node_args=node_args))
     return out
@@ -58,9 +83,12 @@ def run(args) -> int:
         raise UsageError("--actuators must be >= 1")
     if args.composed and not args.sim:
         raise UsageError("--composed needs --sim (the composed process hosts the simulated plant)")
+    if args.plant_file and not args.sim:
+        raise UsageError("--plant-file needs --sim (the hardware has no simulated plant)")
     params_file = config_file(args.params or ("sim.yaml" if args.sim else "hardware.yaml"))
     if not params_file.is_file():
         raise UsageError(f"parameter file not found: {params_file}")
+    plant_file = plant_file_arg(args.plant_file)
     from ..bringup.graph import GraphError, read_bus_settings
     stop = {"now": False}
 
@@ -70,7 +98,7 @@ def run(args) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     bridge = live = None
-    graphs = graphs_for(args, params_file)
+    graphs = graphs_for(args, params_file, plant_file)
     try:
         bus = read_bus_settings(params_file)
         if bus.get("can.interface") == "remote" and not args.composed:

@@ -15,9 +15,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from ..benchmarks.hoststeal import StealMeter
 from ..paths import config_file
+from .bringup import plant_file_arg
 from .main import UsageError
 
 TRUTH_TOPICS = ("sim/joint_states", "sim/muscle_1/pressure", "sim/muscle_2/pressure", "sim/valve_outputs")
@@ -28,6 +30,9 @@ def add_arguments(p):
                    help="scenario YAML (a path, or a name in config/; default: scenarios/default.yaml)")
     p.add_argument("--out", default="out/demo", help="output directory for plots, metrics and the bag")
     p.add_argument("--params", default="sim.yaml", help="parameter file of the graph (default: config/sim.yaml)")
+    p.add_argument("--plant-file", default=None,
+                   help="plant parameter file for the simulated plant (a path, or a name in config/, e.g. "
+                        "plants/plant_slow_valves.yaml; default: the params file's plant_file)")
     p.add_argument("--namespace", default="/pam")
     p.add_argument("--json", action="store_true", help="last stdout line: the metrics as one JSON object")
     p.add_argument("--no-bag", action="store_true", help="do not write the rosbag2 recording")
@@ -56,6 +61,8 @@ class _Collector:
         self.meas_angle = None
         self.last_js_stamp_ns = None
         self.setpoints = []
+        self.inner_p99_ms = None  # the valve driver's own figure (diagnostics)
+        self.inner_samples = 0
 
     def rel(self, t_ns):
         return (t_ns - self.t0_ns) * 1e-9 if self.t0_ns is not None else None
@@ -84,13 +91,22 @@ class _Collector:
             self.setpoints.append((self.rel(t_ns), msg.data[1] - self.atm, msg.data[2] - self.atm))
 
     def on_cmd(self, msg, t_ns):
+        """A pressure command: the outer loop's latency is its arrival − the stamp of the
+        joint_states sample it answers (which it carries)."""
         if self.t0_ns is None:
             return
         self.cmd.append(self.rel(t_ns))
-        if self.last_js_stamp_ns is not None:
-            lat = (t_ns - self.last_js_stamp_ns) * 1e-9
-            if 0 <= lat < 0.05:
-                self.latency.append(lat)
+        lat = (t_ns - (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)) * 1e-9
+        if 0 <= lat < 1.0:
+            self.latency.append(lat)
+
+    def on_diagnostics(self, msg, t_ns):
+        for st in msg.status:
+            if st.name.endswith("/valve_driver"):
+                vals = {kv.key: kv.value for kv in st.values}
+                if "inner_latency_p99_ms" in vals:
+                    self.inner_p99_ms = float(vals["inner_latency_p99_ms"])
+                    self.inner_samples = int(vals.get("inner_latency_samples", 0))
 
 
 def _set_remote_parameter(node, target_node: str, name: str, value):
@@ -109,6 +125,32 @@ def _set_remote_parameter(node, target_node: str, name: str, value):
     return cli.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
 
 
+def model_files(params_file) -> tuple[Path, Path]:
+    """The (muscle, rig) files the simulated plant loads with ``params_file``: its ``/**`` section,
+    then a ``…/simulated_plant`` section, else the node defaults. The metrics (stiffness, feasible
+    range) and the angle-limit check must use the model the plant simulates, not config/'s files."""
+    doc = yaml.safe_load(Path(params_file).read_text()) or {}
+    files = {"muscle_file": "muscle_mas20.yaml", "rig_file": "rig.yaml"}  # as nodes/_runtime.MODEL_PARAMS
+    for key in ["/**"] + [k for k in doc if str(k).rstrip("/").rsplit("/", 1)[-1] == "simulated_plant"]:
+        section = (doc.get(key) or {}).get("ros__parameters") or {}
+        files.update({k: v for k, v in section.items() if k in files})
+    return config_file(files["muscle_file"]), config_file(files["rig_file"])
+
+
+def make_graph(args, params_file: Path, plant_file: Path | None):
+    """The demo's NodeGraph (not started); ``plant_file`` reaches the simulated_plant node through a
+    ``/**/simulated_plant`` section of the overlay, so also inside the composed_rig process."""
+    from ..bringup import NodeGraph
+    ns, out = args.namespace.rstrip("/"), Path(args.out)
+    node_args = {"simulated_plant": {"plant_file": str(plant_file)}} if plant_file else None
+    slow = {"stiffness_manager": 5, "feedforward": 5}
+    if args.config == "composed":
+        return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", bridge=False, node_args=node_args,
+                         nodes=("composed_rig", "stiffness_manager", "feedforward", "position_controller"),
+                         overlay={"can.interface": "virtual", "can.channel": "pam_demo"}, niceness=slow)
+    return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", niceness=slow, node_args=node_args)
+
+
 def run(args) -> int:
     from ..model import Muscle, RotaryActuator, load_load, load_muscle, load_rig
     from ..scenario import ScenarioError, load_scenario
@@ -125,9 +167,9 @@ def run(args) -> int:
             raise FileNotFoundError(params_file)
     except FileNotFoundError as e:
         raise UsageError(f"parameter file not found: {e}")
-    rig_path = config_file("rig.yaml")
-    actuator = RotaryActuator(Muscle(load_muscle(config_file("muscle_mas20.yaml"))), load_rig(rig_path),
-                              load_load(rig_path))
+    plant_file = plant_file_arg(args.plant_file)
+    muscle_path, rig_path = model_files(params_file)
+    actuator = RotaryActuator(Muscle(load_muscle(muscle_path)), load_rig(rig_path), load_load(rig_path))
     limit = math.degrees(actuator.rig.max_angle_rad)
     for i, seg in enumerate(scenario.segments):  # segment i is events[i]
         lo_hi = ([seg.angle_deg] if seg.sine is None else
@@ -135,7 +177,7 @@ def run(args) -> int:
         if any(a is not None and abs(a) > limit + 1e-9 for a in lo_hi):
             field = "angle_deg" if seg.sine is None else "sine"
             raise UsageError(f"scenario: events[{i}].{field}: beyond the rig's angle limit ±{limit:.1f}° "
-                             f"(rig.yaml max_angle_rad); the nodes would reject such a target")
+                             f"({rig_path.name} max_angle_rad); the nodes would reject such a target")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     bag = out / "recording"
@@ -147,20 +189,16 @@ def run(args) -> int:
     from rclpy.experimental import EventsExecutor
     from std_msgs.msg import Float64
 
-    from ..bringup import GraphError, NodeGraph
+    from ..bringup import GraphError
     from ..recording import TopicRecorder
 
     ns = args.namespace.rstrip("/")
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
     say(f"[demo] scenario {config_file(args.scenario)}: {scenario.duration:.1f} s, {len(scenario.segments)} segments; "
         f"outputs in {out}/")
-    slow = {"stiffness_manager": 5, "feedforward": 5}
-    if args.config == "composed":
-        graph = NodeGraph(params_file, namespace=ns, log_dir=out / "logs", bridge=False,
-                          nodes=("composed_rig", "stiffness_manager", "feedforward", "position_controller"),
-                          overlay={"can.interface": "virtual", "can.channel": "pam_demo"}, niceness=slow)
-    else:
-        graph = NodeGraph(params_file, namespace=ns, log_dir=out / "logs", niceness=slow)
+    if plant_file:
+        say(f"[demo] plant file {plant_file}")
+    graph = make_graph(args, params_file, plant_file)
     rclpy.init(args=["pam_demo"])
     node = rclpy.create_node("demo_driver", namespace=ns)
     executor = EventsExecutor()
@@ -181,14 +219,15 @@ def run(args) -> int:
         recorder.on(f"{ns}/sim/muscle_2/pressure", col.on_p(2))
         recorder.on(f"{ns}/sim/valve_outputs", col.on_valves)
         recorder.on(f"{ns}/joint_states", col.on_js)
-        recorder.on(f"{ns}/valves/command", col.on_cmd)
+        recorder.on(f"{ns}/muscle_1/pressure_command", col.on_cmd)
+        recorder.on("/diagnostics", col.on_diagnostics)
         recorder.on(f"{ns}/feedforward/set_point", col.on_set_point)
         pub_angle = node.create_publisher(Float64, "target_angle", 10)
         pub_k = node.create_publisher(Float64, "target_stiffness", 10)
 
         # wait for measured and ground-truth data to flow
         deadline = time.monotonic() + args.ready_timeout
-        need = [f"{ns}/sim/joint_states", f"{ns}/joint_states", f"{ns}/valves/command"]
+        need = [f"{ns}/sim/joint_states", f"{ns}/joint_states", f"{ns}/muscle_1/pressure_command"]
         while time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
             graph.check_alive()
@@ -264,6 +303,9 @@ def run(args) -> int:
     metrics = evaluate(scenario, tr, actuator)
     metrics["exit_codes"] = codes
     metrics["loop"]["host_cpu_steal_pct"] = steal.percent()  # hypervisor steal during the run: context
+    # the inner loop (pressure PDO on the bus → the driver's valve decision written), as the
+    # valve driver measures it over its last 30 000 samples (≈ 60 s at 500 Hz)
+    metrics["loop"]["inner_latency_p99_ms"] = col.inner_p99_ms
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     sp = arr(col.setpoints, 3)
     figs = plot_all(scenario, tr, actuator, out / "plots",
@@ -295,7 +337,8 @@ def _print_summary(m, say):
         "drift = angle_drift_deg; names as in metrics.json)")
     lp, sf = m["loop"], m["safety"]
     say(f"loop: {_fmt(lp.get('rate_hz'), '.0f')} Hz, period p99 error {_fmt(lp.get('period_p99_error_ms'))} ms, "
-        f"sensor→valve latency p99 {_fmt(lp.get('latency_p99_ms'))} ms, "
+        f"latency p99: inner (pressure PDO → valves) {_fmt(lp.get('inner_latency_p99_ms'))} ms, "
+        f"outer (joint_states → pressure command) {_fmt(lp.get('outer_latency_p99_ms'))} ms, "
         f"CPU stolen by the host {_fmt(lp.get('host_cpu_steal_pct'), '.0f')} %")
     opens = ", ".join(f"{k} {v:.1f}" for k, v in sf["valve_openings_per_s"].items())
     say(f"safety: inlet+outlet overlaps {sf['inlet_outlet_overlaps']}, max pressure {sf['max_pressure_kpa']:.0f} kPa, "

@@ -6,12 +6,12 @@ method, payload_kg, sine{amplitude_deg, frequency_hz, offset_deg, duration}) and
 time series; ``segment_metrics(result)`` evaluates each event's segment like the demo does
 (ground truth angle, stiffness from true pressures and angle via the model).
 
-``delay=`` (default None: the ideal loop, measure → update → set_valves in one step) adds the
-transport delays of the real node graph: each sensor sample reaches the controller after a
-sensor-path delay, each command reaches the plant after a command-path delay (both FIFO, so a
-spike also holds up what queues behind it, as a busy DDS/CAN path does). The controller runs on
-ARRIVAL with the arrival time, like the position_controller node. See ``DelayModel`` and
-``DELAY_SCENARIOS``.
+The loop is split as in the node graph: the valve driver's pressure loop (``PressureLoop``) acts
+on each pressure sample after the *inner* delay (one CAN hop: PDO to the driver, RPDO back); the
+position controller (``Controller``) acts on each sample after the *outer* sensor-path delay
+(sensor_bridge → ROS → position_controller), and its pressure set-points reach the driver after the
+outer command-path delay. ``delay=`` (default None: no delay anywhere) picks a ``DelayModel``; all
+paths are FIFO, so a spike also holds up what queues behind it, as a busy DDS/CAN path does.
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ import numpy as np
 from ..params import validate
 from .controller import Controller
 from .feedforward import FeedForward
-from .params import CONTROLLER_PARAMS, FEEDFORWARD_PARAMS, STIFFNESS_PARAMS
+from .params import CONTROLLER_PARAMS, FEEDFORWARD_PARAMS, REGULATOR_PARAMS, STIFFNESS_PARAMS
 from .stiffness import StiffnessManager
 
 
@@ -50,25 +50,28 @@ class PathDelay:
 
 @dataclass(frozen=True)
 class DelayModel:
-    """Sensor path (plant sample → controller) and command path (controller → plant valves);
+    """Outer loop: sensor path (plant sample → position controller) and command path (controller →
+    valve driver); inner loop: ``inner`` (pressure PDO → driver → valves, one CAN hop each way);
     ``seed`` makes the delays reproducible (independent of the plant's noise)."""
     sensor: PathDelay = field(default_factory=PathDelay)
     command: PathDelay = field(default_factory=PathDelay)
+    inner: PathDelay = field(default_factory=PathDelay)
     seed: int = 0
 
     def total_stats(self, n: int = 20000) -> dict:
-        """Median/p99/max [s] of sensor+command delay (Monte Carlo, for reports)."""
+        """Median/p99/max [s] of the outer loop's sensor+command delay (Monte Carlo, for reports)."""
         rng = random.Random(self.seed + 12345)
         d = np.array([self.sensor.sample(rng) + self.command.sample(rng) for _ in range(n)])
         return {"median_s": float(np.median(d)), "p99_s": float(np.percentile(d, 99)), "max_s": float(d.max())}
 
 
-def _paths(fixed, median, prob=0.0, lo=0.010, hi=0.020):
+def _paths(fixed, median, prob=0.0, lo=0.010, hi=0.020, inner=None):
     p = PathDelay(fixed, median, 0.6, prob, lo, hi)
-    return {"sensor": p, "command": p}
+    return {"sensor": p, "command": p, "inner": inner or PathDelay(0.0003, 0.0002)}
 
 
-#: named delay scenarios (totals are sensor + command; see DelayModel.total_stats)
+#: named delay scenarios (outer totals are sensor + command; see DelayModel.total_stats). The
+#: inner CAN hop: ~0.5 ms, with rare stalls of the driver's receive thread on a loaded host
 DELAY_SCENARIOS = {
     "none": {},
     # the measured node graph on the loaded 2-core machine: total median ≈ 3 ms, p99 ≈ 10-15 ms
@@ -78,8 +81,8 @@ DELAY_SCENARIOS = {
     # graceful degradation: target + 20-30 ms spikes on 1.5 % of the messages
     "spikes": _paths(0.0012, 0.0012, 0.015, 0.020, 0.030),
     # the demo's graph on the shared 2-core VM with host CPU steal (sensor→valve p99 15-40 ms):
-    # 10-40 ms spikes on 3 % of the messages of each path; reproduces the arm oscillation seen there
-    "loaded": _paths(0.0008, 0.0015, 0.03, 0.010, 0.040),
+    # 10-40 ms spikes on 3 % of the messages of each path, and 2-10 ms stalls of the CAN hop
+    "loaded": _paths(0.0008, 0.0015, 0.03, 0.010, 0.040, PathDelay(0.0003, 0.0003, 0.6, 0.005, 0.002, 0.010)),
 }
 
 
@@ -119,27 +122,31 @@ def _target_at(t, events):
 
 def simulate(events, duration: float, controller_params=None, stiffness_params=None, ff_params=None,
              plant_params=None, seed: int = 0, rate_hz: float = 500.0, target_rate_hz: float = 100.0,
-             actuator=None, initial=None, delay=None, max_open_time: float = 0.0):
+             actuator=None, initial=None, delay=None, regulator_params=None, max_open_time: float = 0.0):
     """Run the scenario; returns a dict of numpy arrays (t, phi, target, ref, p1, p2, sp1, sp2,
-    valves, command, k_cmd, k_expected, feasible) plus 'controller'/'plant' objects.
+    valves, command, k_cmd, k_expected, feasible) plus 'controller'/'pressure_loop'/'plant' objects.
 
     ``initial``: (phi, p1, p2) gauge Pa to start the plant from (default: at rest at the first
     target with the feed-forward pressures, as after a bumpless start).
-    ``delay``: None (ideal loop), a DelayModel or a DELAY_SCENARIOS name (seeded with ``seed``).
-    Samples are taken every 1/rate_hz; delays are rounded to the plant's physics step.
-    With a delay model the node graph's two stall guards apply too: the controller's
-    ``max_sample_age`` (a sample older than that on arrival → all valves hold, no update) and
-    the valve driver's ``max_open_time`` (an open valve with no fresh command for that long
-    closes; checked at each sample)."""
+    ``delay``: None (no delay), a DelayModel or a DELAY_SCENARIOS name (seeded with ``seed``).
+    ``regulator_params``: the valve driver's REGULATOR_PARAMS. Samples are taken every
+    1/rate_hz; delays are rounded to the plant's physics step. The graph's stall guards apply:
+    the controller's ``max_sample_age`` (an older sample is not acted on) and the driver's
+    ``max_open_time`` (no fresh pressure sample for that long: all valves closed)."""
+    import heapq
+
     from ..plant import Plant
+    from .pressure_loop import PressureLoop
     act = actuator or default_actuator()
     cp = validate(CONTROLLER_PARAMS, controller_params or {})
+    rp = validate(REGULATOR_PARAMS, regulator_params or {})
     sp = validate(STIFFNESS_PARAMS, stiffness_params or {})
     fp = validate(FEEDFORWARD_PARAMS, ff_params or {})
     events = sorted(events, key=lambda e: e["t"])
     sm = StiffnessManager(act, sp)
     ff = FeedForward(act, fp)
     ctl = Controller(act, cp)
+    loop = PressureLoop(act, rp)
     plant = Plant(act, plant_params, seed=seed)
     ev0 = events[0] if events else {}
     if "method" in ev0:
@@ -164,47 +171,54 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
     h = plant.h
     sps = max(1, int(round(period / h)))  # physics steps per sample
     step0 = int(round(plant.t / h))
-    sensor_q: list = []  # (arrival step, (taken step, measurement)), FIFO
-    cmd_q: list = []  # (apply step, bits), FIFO
-    last_s = last_c = -1
-    bits = 0
     max_age_steps = cp["max_sample_age"] / h if cp["max_sample_age"] > 0 else math.inf
     hold_steps = max_open_time / h if max_open_time > 0 else math.inf
-    applied = {"step": 0, "bits": 0}
+    decimation = cp["decimation"]
+    queue: list = []  # (step, order, kind, payload); FIFO per path through `last`
+    last = {"inner": -1, "sensor": -1, "command": -1}
+    order = [0]
+    state = {"inner_at": step0, "n": 0}
 
-    def apply(step, b):
-        plant.set_valves(b)
-        applied["step"], applied["bits"] = step, b
+    def send(path, step, kind, payload):
+        d = 0 if dm is None else int(round(getattr(dm, path).sample(rng) / h))
+        at = max(step + d, last[path])
+        last[path] = at
+        order[0] += 1
+        heapq.heappush(queue, (at, order[0], kind, payload))
 
     def run_to(step):
         k = step - int(round(plant.t / h))
         if k > 0:
             plant.advance(k * h)
 
+    def handle(step, kind, payload):
+        t = step * h
+        if kind == "pressure":  # the driver: regulate on the sample, write the valves at once
+            state["inner_at"] = step
+            m = payload
+            plant.set_valves(loop.update(t, m.p1_abs - atm, m.p2_abs - atm, m.angle))
+        elif kind == "joint":  # position_controller on arrival; time = the sample's stamp
+            taken, m = payload
+            state["n"] += 1
+            if step - taken > max_age_steps or (state["n"] - 1) % decimation:
+                return
+            s1, s2 = ctl.update(taken * h, m.angle, m.p1_abs - atm, m.p2_abs - atm, now=t)
+            send("command", step, "set_point", (s1, s2))
+        else:  # pressure command arrives at the driver
+            loop.set_point(*payload)
+
+    if loop.set_points is None:
+        loop.set_point(initial[1], initial[2])
     for i in range(n):
         s_step = step0 + i * sps
-        if dm is not None:
-            # deliver what arrives before this sample (controller acts on arrival, FIFO paths)
-            while True:
-                nxt = min(sensor_q[0][0] if sensor_q else math.inf, cmd_q[0][0] if cmd_q else math.inf)
-                if nxt >= s_step:
-                    break
-                run_to(nxt)
-                while cmd_q and cmd_q[0][0] <= nxt:
-                    apply(nxt, cmd_q.pop(0)[1])
-                while sensor_q and sensor_q[0][0] <= nxt:
-                    taken, m = sensor_q.pop(0)[1]
-                    if nxt - taken > max_age_steps:
-                        bits = 0  # the node's late-sample rule: hold, do not update
-                    else:
-                        bits = ctl.update(nxt * h, m.angle, m.p1_abs - atm, m.p2_abs - atm)
-                    last_c = max(nxt + int(round(dm.command.sample(rng) / h)), last_c)
-                    cmd_q.append((last_c, bits))
-                while cmd_q and cmd_q[0][0] <= nxt:
-                    apply(nxt, cmd_q.pop(0)[1])
-            run_to(s_step)
-            if applied["bits"] and s_step - applied["step"] > hold_steps:
-                apply(s_step, 0)  # the driver's max_open_time
+        while queue and queue[0][0] < s_step:
+            at, _, kind, payload = heapq.heappop(queue)
+            run_to(at)
+            handle(at, kind, payload)
+        run_to(s_step)
+        if loop.bits and s_step - state["inner_at"] > hold_steps:
+            loop.bits = 0
+            plant.set_valves(0)  # the driver's max_open_time: a stalled stream of pressure samples
         t = plant.t
         changed = False
         while ev_i < len(events) and events[ev_i]["t"] <= t + 1e-9:
@@ -224,31 +238,24 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
             ctl.set_point(t, target, f.p1, f.p2, f.passive_muscle)
             last_target = target
         m = plant.measure()
-        if dm is None:
-            bits = ctl.update(t, m.angle, m.p1_abs - atm, m.p2_abs - atm)
-            plant.set_valves(bits)
-        else:
-            last_s = max(s_step + int(round(dm.sensor.sample(rng) / h)), last_s)
-            sensor_q.append((last_s, (s_step, m)))
-            if last_s == s_step:  # zero sensor delay: handle now (same order as the ideal loop)
-                sensor_q.pop()
-                bits = ctl.update(t, m.angle, m.p1_abs - atm, m.p2_abs - atm)
-                last_c = max(s_step + int(round(dm.command.sample(rng) / h)), last_c)
-                cmd_q.append((last_c, bits))
-                while cmd_q and cmd_q[0][0] <= s_step:
-                    apply(s_step, cmd_q.pop(0)[1])
+        send("inner", s_step, "pressure", m)
+        send("sensor", s_step, "joint", (s_step, m))
+        while queue and queue[0][0] <= s_step:  # zero-delay paths act at once
+            at, _, kind, payload = heapq.heappop(queue)
+            handle(at, kind, payload)
         s = plant.state
-        row = (t, s.phi, target, ctl.ref, s.p1, s.p2, ctl.pressure_set_points[0], ctl.pressure_set_points[1],
-               s.valves, bits, cmd.k_requested, f.stiffness, not cmd.clamped, plant.payload_kg)
+        sp1, sp2 = loop.set_points
+        row = (t, s.phi, target, ctl.ref, s.p1, s.p2, sp1, sp2, s.valves, plant.command, cmd.k_requested,
+               f.stiffness, not cmd.clamped, plant.payload_kg)
         for k, v in zip(keys, row):
             out[k][i] = v
-        if dm is None:
-            plant.advance(period)
+    run_to(step0 + n * sps)
     out["valves"] = out["valves"].astype(np.int64)
     out["command"] = out["command"].astype(np.int64)
     out["events"] = events
     out["duration"] = duration
     out["controller"] = ctl
+    out["pressure_loop"] = loop
     out["plant"] = plant
     out["actuator"] = act
     return out

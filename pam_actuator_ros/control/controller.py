@@ -1,50 +1,60 @@
-"""The position controller: shaped set-point → PID (+ optional observer) → antagonistic Δp on
-the feed-forward pressures → per-muscle pressure regulators → valve bits.
+"""The outer loop of position_controller: shaped set-point → PID on the angle with observer damping
+→ antagonistic Δp on the feed-forward pressures → the two muscles' pressure set-points.
 
-Runs on arrival of each sensor sample: ``update(t, phi, p1, p2)`` (gauge Pa) returns the
-valves/command bits. ``stop()`` (watchdog) closes everything; the next ``update`` restarts
-bumplessly from the measured state and shapes its way back to the last set-point.
+The pressure loop itself runs in the valve driver (control/valves.py), next to the I/O. Runs on
+arrival of each sensor sample: ``update(t, phi, p1, p2)`` (gauge Pa) returns the two gauge
+pressure set-points. Velocity for the damping comes from an observer of (φ, ω, d) driven by the
+model torque of the measured pressures, so the encoder's quantisation is never differentiated;
+``d`` lumps model errors, friction and payload. ``stop()`` (watchdog) marks the loop stopped; the
+next ``update`` restarts bumplessly from the measured state (set-points = measured pressures) and
+shapes its way back to the last set-point.
 """
 from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from .pid import PID
-from .plausibility import PressurePlausibility
 from .shaping import SetPointShaper
-from .valves import bits_of, make_regulator, safe_bits
 
 
 class DisturbanceObserver:
-    """Luenberger observer of (φ, ω, d) for J·φ̈ = M_model + τ_gravity − b·ω + d; d lumps model
-    errors, friction and unknown payload. Triple pole at the bandwidth."""
+    """Luenberger observer of (φ, ω, d) for J·φ̈ = M_model + τ_gravity − b·ω + d; triple pole at
+    the bandwidth. Plain floats: it runs on every sample."""
 
     def __init__(self, inertia: float, damping: float, bandwidth_hz: float):
         self.J, self.b = inertia, damping
         w = 2 * math.pi * bandwidth_hz
         self.l1, self.l2, self.l3 = 3 * w, 3 * w * w, w ** 3 * inertia
-        self.x = None
+        self.phi = self.omega = self.d = 0.0
         self.t = None
 
     def reset(self, phi):
-        self.x = np.array([phi, 0.0, 0.0])
+        self.phi, self.omega, self.d = float(phi), 0.0, 0.0
         self.t = None
 
-    def update(self, t, phi, torque) -> float:
-        if self.x is None:
-            self.reset(phi)
+    def update(self, t, phi, torque):
         if self.t is not None and t > self.t:
             dt = min(t - self.t, 0.02)
-            ph, w, d = self.x
-            e = phi - ph
-            ph += dt * (w + self.l1 * e)
-            w += dt * ((torque - self.b * w + d) / self.J + self.l2 * e)
-            d += dt * self.l3 * e
-            self.x = np.array([ph, w, d])
+            e = phi - self.phi
+            ph, w, d = self.phi, self.omega, self.d
+            self.phi = ph + dt * (w + self.l1 * e)
+            self.omega = w + dt * ((torque - self.b * w + d) / self.J + self.l2 * e)
+            self.d = d + dt * self.l3 * e
         self.t = t
-        return float(self.x[2])
+
+    def predict(self, dt: float, torque: float, stiffness: float, step: float = 0.002) -> tuple[float, float]:
+        """(φ, ω) ``dt`` seconds ahead with the pressures held: torque(φ) ≈ torque − K·(φ − φ_now)
+        (torque includes gravity; K the muscles' and gravity's stiffness), disturbance constant."""
+        ph, w = self.phi, self.omega
+        if dt <= 0.0:
+            return ph, w
+        n = max(1, int(math.ceil(dt / step)))
+        h = dt / n
+        ph0 = ph
+        for _ in range(n):
+            w += h * (torque - stiffness * (ph - ph0) - self.b * w + self.d) / self.J
+            ph += h * w
+        return ph, w
 
 
 class Controller:
@@ -56,13 +66,10 @@ class Controller:
         self.p = dict(p)
         self.p_max = actuator.p_max
         self.shaper = SetPointShaper(p["shaping.time"], p["shaping.jump_angle"], p["shaping.pressure_time"],
-                                     p["shaping.jump_pressure"])
+                                     p["shaping.jump_pressure"], p["shaping.step_angle"])
         self.pid = PID(p["pid.kp"], p["pid.ki"], p["pid.kd"], p["pid.derivative_filter"],
                        p["pid.integral_limit"], p["pid.output_limit"], p["pid.integral_band"],
                        p["pid.deadband"])
-        self.regulators = [make_regulator(p, self.p_max), make_regulator(p, self.p_max)]
-        self.plausibility = PressurePlausibility(self.p_max, p["plausibility.timeout"], p["plausibility.min_change"],
-                                                 p["plausibility.margin"], p["plausibility.retry"])
         ld = actuator.load
         self.observer = DisturbanceObserver(ld.arm_inertia_kgm2 + ld.payload_kg * ld.arm_length_m ** 2,
                                             p["observer.damping"], p["observer.bandwidth"])
@@ -76,7 +83,6 @@ class Controller:
         self.pressure_set_points = (math.nan, math.nan)
         self.dp = 0.0
         self.disturbance = 0.0
-        self.bits = 0
 
     @property
     def feedforward_enabled(self) -> bool:
@@ -117,42 +123,54 @@ class Controller:
             return 0.0, 0.0
         return lead * self._sp_rate[0], lead * self._sp_rate[1]
 
-    def stop(self) -> int:
-        """All valves closed; the next update restarts bumplessly."""
+    def stop(self):
+        """The loop is stopped (stale data); the next update restarts bumplessly."""
         self.running = False
-        for r in self.regulators:
-            r.reset()
-        self.bits = 0
-        return 0
 
     def _start(self, t, phi, p1, p2):
         self.shaper.reset((phi, p1, p2))
         self.pid.reset(phi, t)
         self.observer.reset(phi)
-        for r in self.regulators:
-            r.reset()
-        self.plausibility.reset()
         self.running = True
         if self.set_point_value is not None:
             self.shaper.set_target(t, self.set_point_value)
 
-    def update(self, t: float, phi: float, p1: float, p2: float) -> int:
+    def update(self, t: float, phi: float, p1: float, p2: float, torque: float | None = None,
+               now: float | None = None) -> tuple[float, float]:
+        """Gauge pressure set-points [Pa] for a sensor sample taken at ``t`` and acted on at ``now``
+        (default ``t``); ``torque``: the model torque of the measured pressures (computed here when
+        None). The observer's state is predicted from the sample's time to ``now`` plus
+        ``prediction.horizon`` (the rest of the way to the valves), so a late sample is acted on
+        as it stands then, not as it was."""
         if not self.running:
             self._start(t, phi, p1, p2)
-        ref, f1, f2 = self.shaper.sample(t)
+        now = t if now is None else max(now, t)
+        ahead = now - t + self.p["prediction.horizon"]
+        ref, f1, f2 = self.shaper.sample(t + ahead)
         if not self.feedforward_enabled:
             f1 = f2 = 0.5 * (f1 + f2)
         else:
             l1, l2 = self._lead(t)
             f1, f2 = f1 + l1, f2 + l2
-        extra = 0.0
-        k1, k2 = self.act.contractions(phi)
-        gain = self.act.r * float(self.act.muscle.g(k1) + self.act.muscle.g(k2))  # N·m per Pa of dp
+        act = self.act
+        k1, k2 = act.contractions(phi)
+        gain = act.r * float(act.muscle.g(k1) + act.muscle.g(k2))  # N·m per Pa of dp
+        if torque is None:
+            torque = float(act.torque(p1, p2, phi))
+        ob = self.observer
+        ob.update(t, phi, torque + float(act.load_torque(phi)))
+        extra, velocity, phi_c = 0.0, None, phi
         if self.p["observer.enabled"]:
-            torque = float(self.act.torque(p1, p2, phi) + self.act.load_torque(phi))
-            self.disturbance = self.observer.update(t, phi, torque)
-            extra = -self.disturbance / gain
-        dp = self.pid.update(t, ref, phi, extra)
+            if ahead > 0.0:
+                ld = act.load
+                k_grav = (ld.payload_kg * ld.arm_length_m + ld.arm_mass_kg * ld.arm_com_m) * ld.gravity_m_s2 * math.cos(phi)
+                k = float(act.stiffness(p1, p2, phi)) + k_grav
+                phi_c, velocity = ob.predict(ahead, torque + float(act.load_torque(phi)), k)
+            else:
+                phi_c, velocity = ob.phi, ob.omega
+            self.disturbance = ob.d
+            extra = -self.p["observer.compensation"] * ob.d / gain
+        dp = self.pid.update(t + ahead, ref, phi_c, extra, velocity)
         if self.passive == 1:
             c1, c2 = 0.0, -2.0 * dp
         elif self.passive == 2:
@@ -180,20 +198,5 @@ class Controller:
             self.pid.hold_saturation(1)
         elif (s1c - s2c) > (f1 + c1) - (f2 + c2) + 1.0:
             self.pid.hold_saturation(-1)
-        a1 = self.regulators[0].update(t, s1c, p1)
-        a2 = self.regulators[1].update(t, s2c, p2)
-        # a muscle whose pressure does not follow its valves is no longer driven (over-pressure
-        # venting stays: the regulator vents above pressure_limit whatever the check says)
-        c1, c2 = self.plausibility.update(t, (a1, a2), (p1, p2))
-        for i, (a, c, p) in enumerate(((a1, c1, p1), (a2, c2, p2))):
-            if c != a and p <= self.p["pressure_limit"]:
-                self.regulators[i].reset()
-        a1 = a1 if p1 > self.p["pressure_limit"] else c1
-        a2 = a2 if p2 > self.p["pressure_limit"] else c2
         self.ref, self.pressure_set_points, self.dp = float(ref), (s1c, s2c), dp
-        self.bits = safe_bits(bits_of(a1, a2))
-        return self.bits
-
-    @property
-    def valve_openings(self) -> tuple[int, int]:
-        return tuple(r.openings for r in self.regulators)
+        return s1c, s2c

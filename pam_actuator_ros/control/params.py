@@ -54,27 +54,15 @@ CONTROLLER_PARAMS = (
     Param("max_sample_age", float, 0.0, "s", (0.0, 1.0),
           "a joint_states sample whose header stamp is older than this on arrival is not acted on: valves "
           "held closed for that sample (0: off). Same-host clocks only"),
-    Param("pressure_limit", float, 640e3, "Pa", (0.0, 1.5e6),
-          "measured gauge pressure above this vents that muscle"),
-    # pressure plausibility (control/plausibility.py)
-    Param("plausibility.timeout", float, 0.3, "s", (0.0, 10.0),
-          "a muscle whose inlet (outlet) was commanded open this long in total without its measured pressure "
-          "rising (falling) by plausibility.min_change: diagnostics ERROR 'pressure not following valves', its "
-          "valves closed (catches a transducer reading atmospheric, a lost supply, a stuck valve; 0: off)"),
-    Param("plausibility.min_change", float, 5e3, "Pa", (0.0, 1e6),
-          "pressure rise (fall) that counts as following the open inlet (outlet)"),
-    Param("plausibility.margin", float, 50e3, "Pa", (0.0, 1e6),
-          "fill not checked within this of p_max (the supply: filling slows to nothing), exhaust not "
-          "checked within this of atmospheric"),
-    Param("plausibility.retry", float, 2.0, "s", (0.0, 600.0),
-          "a muscle taken out by the check is driven again after this long, and re-checked (0: until the "
-          "controller restarts)"),
     # set-point shaping
     Param("shaping.time", float, 0.32, "s", (0.0, 5.0),
           "minimum-jerk duration of an angle jump (0 = no shaping)"),
     Param("shaping.jump_angle", float, 0.035, "rad", (0.0, 1.0),
           "a target that departs more than this from the trend of the streamed set-points is a jump "
           "and is shaped; a streamed trajectory passes through unshaped, late set-points included"),
+    Param("shaping.step_angle", float, 0.003, "rad", (0.0, 1.0),
+          "from a hold (target unchanged for 50 ms), a change larger than this is a step and is shaped "
+          "(0: shaping.jump_angle)"),
     Param("shaping.pressure_time", float, 0.5, "s", (0.0, 10.0),
           "blend time of a pressure-only set-point change (stiffness or method switch)"),
     Param("shaping.jump_pressure", float, 5e3, "Pa", (0.0, 1e6),
@@ -96,32 +84,69 @@ CONTROLLER_PARAMS = (
           "integrate only while |error| < this (conditional integration, anti-windup)"),
     Param("pid.deadband", float, 0.0, "rad", (0.0, 0.1),
           "angle errors within ± this count as zero (stops hunting for the last fraction of a pulse)"),
-    # optional disturbance-torque observer
-    Param("observer.enabled", bool, False, "", None,
-          "estimate a lumped disturbance torque from angle and pressures and compensate it"),
-    Param("observer.bandwidth", float, 20.0, "Hz", (0.1, 500.0), "observer bandwidth"),
-    Param("observer.damping", float, 0.05, "N·m·s/rad", (0.0, 10.0), "viscous damping assumed by the observer"),
-    # inner pressure regulators
-    Param("valve.law", str, "three_state", "", None, "pressure regulator: three_state | pwm",
-          ("three_state", "pwm")),
-    Param("valve.on_threshold", float, 2e3, "Pa", (0.0, 1e5), "three_state: open a valve at this |error|"),
-    Param("valve.off_threshold", float, 0.5e3, "Pa", (0.0, 1e5), "three_state: close it within this |error|"),
-    Param("valve.look_ahead", float, 0.003, "s", (0.0, 0.1),
-          "predict the pressure this far ahead (the valve delay) before deciding to close"),
-    Param("valve.transport_delay", float, 0.005, "s", (0.0, 0.1),
-          "three_state: expected sensor→controller→valve transport delay (median) added to the "
-          "look-ahead, so commands still travelling count as given"),
-    Param("valve.min_pulse", float, 0.002, "s", (0.0, 0.1),
-          "three_state: shortest opening and shortest hold between opposite openings (one 500 Hz "
-          "sample measured best; the simulated valve delays a pulse, it does not swallow it)"),
-    Param("pwm.min_pulse", float, 0.003, "s", (0.0, 0.1),
-          "pwm: shortest pulse (>= the valve switching time); shorter ones are dropped"),
-    Param("valve.rate_filter", float, 0.004, "s", (0.0, 0.1), "time constant of the pressure-rate estimate"),
-    Param("pwm.frequency", float, 100.0, "Hz", (1.0, 500.0), "pwm: carrier frequency"),
-    Param("pwm.full_duty_error", float, 20e3, "Pa", (1.0, 1e6), "pwm: |error| giving 100 % duty"),
-    Param("pwm.deadband", float, 1.5e3, "Pa", (0.0, 1e5), "pwm: no pulse below this |error|"),
+    # observer of angle, velocity and disturbance torque
+    Param("observer.enabled", bool, True, "", None,
+          "damp with the observer's velocity (model torque of the measured pressures) instead of the "
+          "filtered derivative of the encoder angle"),
+    Param("observer.bandwidth", float, 25.0, "Hz", (0.1, 500.0), "observer bandwidth (triple pole)"),
+    Param("observer.damping", float, 0.1, "N·m·s/rad", (0.0, 10.0), "viscous damping assumed by the observer"),
+    Param("observer.compensation", float, 0.0, "", (0.0, 1.0),
+          "share of the observed disturbance torque compensated directly (0: left to the integral)"),
+    Param("prediction.horizon", float, 0.002, "s", (0.0, 0.1),
+          "the observer predicts each sample's state to its arrival plus this much (the way on to the "
+          "valves); with observer.enabled"),
+    Param("decimation", int, 1, "", (1, 50),
+          "act on every n-th joint_states sample (pressure commands at the sensor rate / n)"),
 )
 
-#: the previous tuning, best with (almost) zero transport delay (headless loop, composed graph
-#: with < 1 ms sensor→valve); the defaults above are tuned for the node graph's delay
-ZERO_DELAY_TUNING = {"pid.kp": 2.0e5, "pid.ki": 1.0e6, "valve.transport_delay": 0.0}
+#: the valve driver's pressure loop (control/valves.py) and the physics it predicts with: the
+#: driver's own estimates (defaults = the default plant; on a rig from `pam-actuator identify`)
+REGULATOR_PARAMS = (
+    Param("mode", str, "pressure", "", None,
+          "pressure: regulate muscle_N/pressure_command on each pressure PDO; direct: write valves/command "
+          "as given (valve checks, identification, tests). Run-time changeable; a switch closes every valve first",
+          ("pressure", "direct")),
+    Param("pressure_limit", float, 640e3, "Pa", (0.0, 1.5e6),
+          "measured gauge pressure above this vents that muscle (pressure mode)"),
+    Param("regulator.on_threshold", float, 3e3, "Pa", (0.0, 1e5), "a valve opens at this |set-point − pressure|"),
+    Param("regulator.min_pulse", float, 0.002, "s", (0.0, 0.1), "shortest opening (>= the valve can make)"),
+    Param("regulator.average", int, 4, "", (1, 50),
+          "a closed muscle opens on the mean of up to this many samples (sensor noise)"),
+    Param("regulator.sample_age", float, 0.0005, "s", (0.0, 0.05),
+          "typical age of a pressure sample when it reaches the driver (PDO transmission), predicted over"),
+    Param("valve.inlet_conductance", float, 0.4e-8, "m³/(s·Pa)", (1e-11, 1e-5), "ISO 6358 sonic conductance C of an inlet"),
+    Param("valve.outlet_conductance", float, 0.4e-8, "m³/(s·Pa)", (1e-11, 1e-5), "ISO 6358 sonic conductance C of an outlet"),
+    Param("valve.critical_pressure_ratio", float, 0.3, "", (0.0, 0.99), "ISO 6358 critical pressure ratio b"),
+    Param("valve.switching_delay", float, 0.003, "s", (0.0, 0.1), "valve switching delay (pure delay)"),
+    Param("pneumatics.supply_pressure", float, 600e3, "Pa", (0.0, 1.5e6), "supply gauge pressure"),
+    Param("pneumatics.polytropic_index", float, 1.2, "", (1.0, 1.4), "polytropic index of the air in a muscle"),
+    Param("pneumatics.temperature", float, 293.15, "K", (200.0, 400.0), "supply air temperature"),
+    Param("pneumatics.rest_volume_per_length", float, 3.2e-4, "m²", (1e-6, 1e-2),
+          "muscle chamber volume at rest per metre of rest length"),
+    Param("pneumatics.braid_angle_rest", float, 30.0, "deg", (5.0, 54.0), "braid angle at rest (volume map)"),
+    Param("pneumatics.dead_volume", float, 10e-6, "m³", (0.0, 1e-3), "tubing and fittings per muscle"),
+    # pressure plausibility (control/plausibility.py)
+    Param("plausibility.timeout", float, 0.3, "s", (0.0, 10.0),
+          "a muscle whose inlet (outlet) was commanded open this long in total without its measured pressure "
+          "rising (falling) by plausibility.min_change: diagnostics ERROR 'pressure not following valves', its "
+          "valves closed (catches a transducer reading atmospheric, a lost supply, a stuck valve; 0: off)"),
+    Param("plausibility.min_change", float, 5e3, "Pa", (0.0, 1e6),
+          "pressure rise (fall) that counts as following the open inlet (outlet)"),
+    Param("plausibility.margin", float, 50e3, "Pa", (0.0, 1e6),
+          "fill not checked within this of p_max (the supply: filling slows to nothing), exhaust not "
+          "checked within this of atmospheric"),
+    Param("plausibility.retry", float, 2.0, "s", (0.0, 600.0),
+          "a muscle taken out by the check is driven again after this long, and re-checked (0: until the "
+          "controller restarts)"),
+)
+
+
+def chamber_model(p: dict, rest_length_m: float, atmospheric_pa: float):
+    """The regulator's ChamberModel from REGULATOR_PARAMS values."""
+    from ..pneumatics import ChamberModel
+    return ChamberModel(p["valve.inlet_conductance"], p["valve.outlet_conductance"], p["valve.critical_pressure_ratio"],
+                        p["pneumatics.supply_pressure"], atmospheric_pa, p["pneumatics.polytropic_index"],
+                        p["pneumatics.temperature"], p["pneumatics.rest_volume_per_length"] * rest_length_m,
+                        p["pneumatics.braid_angle_rest"], p["pneumatics.dead_volume"])
+
+

@@ -1,6 +1,6 @@
 """PID on the arm angle with the output in Pa (the antagonistic pressure difference).
 
-Derivative on the filtered velocity error: the reference (already shaped, so smooth) and the
+Derivative on the velocity error (an observer's velocity, or the filtered derivative): the reference (already shaped, so smooth) and the
 measurement go through the same first-order filter, so kd damps the arm's lightly damped
 mechanical mode (≈ 5.7 Hz at 20 N·m/rad) without braking the shaped motion the feed-forward
 drives, and encoder quantisation is smoothed; anti-windup by conditional integration (only near the target, and not further into
@@ -29,9 +29,10 @@ class PID:
         self.t = t
         self.saturated = 0  # +1 / -1 when the last output hit a limit (in that direction)
 
-    def update(self, t: float, ref: float, phi: float, extra: float = 0.0) -> float:
+    def update(self, t: float, ref: float, phi: float, extra: float = 0.0, velocity: float | None = None) -> float:
         """Output dp [Pa]; ``extra`` (e.g. the observer's compensation) is added before the
-        output limit so the anti-windup sees the total."""
+        output limit so the anti-windup sees the total; ``velocity`` (an observer's) replaces
+        the filtered derivative of the measured angle in the damping term."""
         dt = 0.0 if self.t is None else max(t - self.t, 0.0)
         self.t = t
         if self.ref_f is None:
@@ -44,6 +45,8 @@ class PID:
             ref_f_new = self.ref_f + a * (ref - self.ref_f)
             self.ref_vel = (ref_f_new - self.ref_f) / dt
             self.ref_f = ref_f_new
+        if velocity is not None:
+            self.vel = velocity
         e = ref - phi
         # within the dead band the error counts as zero: one valve pulse moves the arm by about
         # as much as the accuracy asked for, so chasing the last 0.1° only makes a limit cycle

@@ -14,6 +14,10 @@ new target) and decays to 0 along the minimum-jerk profile. Angle and feed-forwa
 shaped together, so the pressures follow the angle; a pressure-only change (stiffness or method
 switch) is blended the same way, which keeps the torque exactly (both ends lie on the same
 affine torque line), so the arm does not move.
+
+From a hold (the target unchanged for HOLD_S), a much smaller change already counts as a step
+(``step_angle``): an unshaped 2° step overshot by 30-50 % in the headless loop; inside a stream the
+larger ``jump_angle`` applies, so the stream's own increments are never taken for steps.
 """
 from __future__ import annotations
 
@@ -29,9 +33,12 @@ def min_jerk(s):
 class SetPointShaper:
     """Shapes the vector (angle, p1, p2). ``reset(x)`` starts at x with no pending transition."""
 
-    def __init__(self, angle_time: float, jump_angle: float, pressure_time: float, jump_pressure: float):
+    def __init__(self, angle_time: float, jump_angle: float, pressure_time: float, jump_pressure: float,
+                 step_angle: float = 0.0):
         self.angle_time = angle_time
         self.jump_angle = jump_angle
+        self.step_angle = step_angle or jump_angle
+        self.t_changed = -1e9
         self.pressure_time = pressure_time
         self.jump_pressure = jump_pressure
         self.target = None
@@ -44,6 +51,8 @@ class SetPointShaper:
     #: a gap longer than this ends a stream (its trend is forgotten); rate filter time constant
     STREAM_GAP_S = 0.2
     RATE_SMOOTHING_S = 0.03
+    #: a target unchanged for this long is a hold: the next change is judged against step_angle
+    HOLD_S = 0.05
 
     def reset(self, x):
         self.target = np.asarray(x, float).copy()
@@ -51,6 +60,7 @@ class SetPointShaper:
         self.duration = 0.0
         self.t_last = None
         self.rate = np.zeros(3)
+        self.t_changed = -1e9
 
     def _offset(self, t):
         if self.duration <= 0.0:
@@ -66,7 +76,10 @@ class SetPointShaper:
         dt = t - self.t_last if self.t_last is not None else None
         streaming = dt is not None and 0.0 < dt < self.STREAM_GAP_S
         d = x - (self.target + self.rate * dt) if streaming else x - self.target
-        if abs(d[0]) > self.jump_angle and self.angle_time > 0:
+        jump = self.step_angle if t - self.t_changed > self.HOLD_S else self.jump_angle
+        if x[0] != self.target[0]:
+            self.t_changed = t
+        if abs(d[0]) > jump and self.angle_time > 0:
             duration = self.angle_time
         elif (x[0] == self.target[0] and max(abs(d[1]), abs(d[2])) > self.jump_pressure
               and self.pressure_time > 0):  # pressure-only: stiffness or method change
@@ -91,6 +104,3 @@ class SetPointShaper:
         """The shaped (angle, p1, p2) at time t."""
         return self.target + self._offset(t)
 
-    @property
-    def busy_until(self) -> float:
-        return self.t0 + self.duration

@@ -1,18 +1,28 @@
-"""Inner pressure regulators: a muscle's pressure set-point → its inlet/outlet valve.
+"""The pressure loop that runs in the valve driver: a muscle's pressure set-point → its inlet/outlet.
 
-Two laws, both acting on each pressure sample (time is an argument):
-- ThreeStateRegulator: fill / hold / exhaust with hysteresis (open at ``on`` error, close within
-  ``off``), deciding on the pressure predicted ``look_ahead`` (the valve delay) ahead, with a
-  minimum pulse and a minimum hold between opposite openings (the valve switching time).
-- PwmRegulator: duty ∝ error on a fixed carrier; pulses shorter than the minimum pulse are
-  dropped (a valve cannot make them).
-A regulator returns -1 (exhaust), 0 (hold) or +1 (fill), so inlet and outlet can never be
-commanded together; a measured pressure above the limit forces exhaust.
+``PressureRegulator`` is a 3-state law (fill / hold / exhaust) that decides on each pressure
+sample on the pressure *predicted* from valve physics: the ISO 6358 flow of the valves into the
+muscle's volume at its current contraction (``pneumatics.ChamberModel``), integrated over what is
+still in flight — the commands of the last valve delay plus the sample's age. A pulse ends when the
+predicted pressure reaches the set-point (to within half a sample's rise, so the error is centred);
+a valve opens only if the smallest pulse it can make (min_pulse, in whole samples) lands nearer the
+set-point than the hold does. Never fill → exhaust directly; the reverse waits until what was in
+flight has been seen. A measured pressure above ``pressure_limit`` forces exhaust.
+
+Each short pulse teaches a flow correction per direction (measured rise / predicted rise once the
+pulse has settled, clamped to 0.5…2): the valve model need only be roughly right (±25 % conductance
+was otherwise enough for fill and exhaust to chase each other around a hold).
+
+A regulator returns -1 (exhaust), 0 (hold) or +1 (fill), so inlet and outlet cannot be commanded
+together; ``safe_bits`` is the last line of defence on the byte. Pure: time is an argument,
+pressures are gauge Pa.
 """
 from __future__ import annotations
 
 import math
 from collections import deque
+
+from ..pneumatics import ChamberModel
 
 M1_IN, M1_OUT, M2_IN, M2_OUT = 0x1, 0x2, 0x4, 0x8
 
@@ -33,204 +43,118 @@ def safe_bits(bits: int) -> int:
     return bits
 
 
-class _Regulator:
-    def __init__(self, p_max: float, pressure_limit: float, min_pulse: float, rate_filter: float):
-        self.p_max = p_max
-        self.limit = pressure_limit
-        self.min_pulse = min_pulse
-        self.rate_tau = rate_filter
+class PressureRegulator:
+    """``model``: the chamber's valve/volume physics (the driver's own estimates); ``valve_delay``:
+    switching delay [s]; ``sample_age``: typical age of a pressure sample on arrival [s];
+    ``on``: smallest |error| that opens a valve [Pa]; ``min_pulse``: shortest opening [s];
+    ``average``: at hold, a valve opens on the mean of up to this many samples (noise)."""
+
+    def __init__(self, model: ChamberModel, p_max: float, pressure_limit: float, valve_delay: float = 0.003,
+                 sample_age: float = 0.0005, on: float = 3e3, min_pulse: float = 0.002, average: int = 4):
+        self.model = model
+        self.p_max, self.limit = p_max, pressure_limit
+        self.in_flight = valve_delay + sample_age
+        self.on, self.min_pulse = on, min_pulse
+        self.average = max(1, int(average))
+        self.scale = {1: 1.0, -1: 1.0}  # learnt flow corrections (fill, exhaust)
         self.reset()
 
-    @property
-    def reverse_hold(self) -> float:
-        """Shortest hold between openings in opposite directions."""
-        return self.min_pulse
+    #: flow corrections are learnt from pulses up to this long (longer ones move the arm more)
+    LEARN_MAX_PULSE_S = 0.012
+    LEARN_MIN_RISE_PA = 2e3
+    LEARN_GAIN = 0.3
 
     def reset(self):
+        """All closed, history forgotten; the learnt flow corrections are kept (they describe the rig)."""
         self.action = 0
         self.t_change = -1e9
-        self.last_dir_t = -1e9  # when the last opening ended
-        self.t = None
-        self.p = None
-        self.rate = 0.0
+        self.history: deque = deque()  # (t, action) as commanded, newest last
         self.openings = 0
-        self._last_open = 0
         self._t_prev = None
+        self._last_open = 0
+        self.predicted = math.nan
+        self._quiet: list = []  # samples since the valves settled, for the opening decision
+        self._pulse = None  # (direction, t_open, pressure before) of the opening under way
+        self._learn = None  # (direction, pressure before, predicted rise) of the last short pulse
 
-    def _estimate_rate(self, t, p):
-        if self.t is not None and t > self.t:
-            dt = t - self.t
-            a = dt / (self.rate_tau + dt)
-            self.rate += a * ((p - self.p) / dt - self.rate)
-        self.t, self.p = t, p
+    def predict(self, t: float, p: float, kappa: float) -> float:
+        """Gauge pressure once everything commanded up to now has acted, if all closes now."""
+        h, w = self.history, self.in_flight
+        while len(h) > 1 and h[1][0] <= t - w:
+            h.popleft()
+        t_end, spans = t, []
+        for ti, ai in reversed(h):
+            t0 = max(ti, t - w)
+            if ai and t_end > t0:
+                spans.append((ai, t_end - t0))
+            t_end = t0
+            if ti <= t - w:
+                break
+        for ai, dt in reversed(spans):  # oldest first
+            p = self.model.advance(p, kappa, ai, dt, self.scale[ai])
+        return p
+
+    def update(self, t: float, set_point: float, p: float, kappa: float) -> int:
+        dt = min(max(t - self._t_prev, 1e-4), 0.05) if self._t_prev is not None else 0.002
+        self._t_prev = t
+        if p > self.limit:
+            return self._set(t, -1)  # over-pressure: vent
+        sp = min(max(set_point, 0.0), self.p_max)
+        pred = self.predicted = self.predict(t, p, kappa)
+        e = sp - pred
+        a = self.action
+        if a != 0:
+            # keep going while one more sample brings the prediction nearer the set-point
+            rise = abs(self.model.rate(pred, kappa, a)) * self.scale[a] * dt
+            want = a if a * e > 0.5 * rise else 0
+            if want != a and t - self.t_change < self.min_pulse - 1e-6:
+                want = a  # a valve cannot make a shorter pulse
+        else:
+            # a closed muscle's pressure is steady: decide on the mean of the samples since the
+            # last pulse had fully acted (sensor noise would otherwise open valves at hold)
+            q = self._quiet
+            if t - self.t_change >= self.in_flight:
+                q.append(p)
+                if len(q) > self.average:
+                    del q[0]
+                e = sp - sum(q) / len(q)
+                if self._learn is not None and len(q) >= min(3, self.average):
+                    self._learn_scale(sum(q) / len(q))
+            want = 0
+            quantum = math.ceil(self.min_pulse / dt - 1e-6) * dt if self.min_pulse > 0 else dt
+            for d in (1, -1):
+                if d * e > self.on and d * e > 0.5 * abs(self.model.rate(pred, kappa, d)) * self.scale[d] * quantum:
+                    want = d
+            if want and want != self._last_open and t - self.t_change < self.in_flight:
+                want = 0  # the reverse waits until what was in flight has been measured
+        if want != a:
+            if want:  # an opening starts from the settled pressure (or this sample)
+                q = self._quiet
+                self._pulse = (want, t, sum(q) / len(q) if q else p)
+            elif self._pulse is not None:
+                d, t0, p0 = self._pulse
+                self._pulse = None
+                rise = self.model.advance(p0, kappa, d, t - t0) - p0  # uncorrected model
+                if t - t0 <= self.LEARN_MAX_PULSE_S and abs(rise) >= self.LEARN_MIN_RISE_PA:
+                    self._learn = (d, p0, rise)
+        return self._set(t, want)
+
+    def _learn_scale(self, p_settled: float):
+        d, p0, rise = self._learn
+        self._learn = None
+        ratio = (p_settled - p0) / rise
+        if 0.25 < ratio < 4.0:
+            s = self.scale[d] + self.LEARN_GAIN * (ratio - self.scale[d])
+            self.scale[d] = min(max(s, 0.5), 2.0)
 
     def _set(self, t, action):
         if action != self.action:
             if action != 0:
                 self.openings += 1
+            else:
+                self._last_open = self.action
             self.action = action
             self.t_change = t
+            self.history.append((t, action))
+            self._quiet.clear()
         return action
-
-    def update(self, t: float, set_point: float, p: float) -> int:
-        self._estimate_rate(t, p)
-        if p > self.limit:
-            return self._set(t, -1)  # over-pressure: vent
-        sp = min(max(set_point, 0.0), self.p_max)
-        want = self._law(t, sp, p)
-        if self.action != 0 and want != self.action and t - self.t_change < self.min_pulse:
-            return self.action  # minimum pulse: the valve could not make a shorter one
-        if self.action != 0 and want == -self.action:
-            want = 0  # never straight from fill to exhaust: pass through hold
-        if (self.action == 0 and want != 0 and want != self._last_open
-                and t - self.t_change < self.reverse_hold):
-            want = 0  # minimum hold before an opening in the opposite direction
-        if self.action != 0 and want == 0:
-            self._last_open = self.action
-        return self._set(t, want)
-
-    _last_open = 0
-
-    def _law(self, t, sp, p) -> int:
-        raise NotImplementedError
-
-
-class ThreeStateRegulator(_Regulator):
-    """Decides on p_pred = p_filtered + what the commands of the last ``look_ahead`` seconds (the
-    valve delay) will still add, at fill/exhaust rates learned from the filtered slope while a
-    valve is open (the filter lag makes them low, which measured better than the raw slope)."""
-
-    def __init__(self, p_max, pressure_limit, on_threshold=3e3, off_threshold=0.5e3, look_ahead=0.003,
-                 min_pulse=0.003, rate_filter=0.004, fill_rate=1.5e6, exhaust_rate=1.2e6,
-                 transport_delay=0.0):
-        # a command reaches the valve after the command-path delay, acts after the valve delay,
-        # and its effect is seen after the sensor-path delay: all of it is "in flight"
-        self.on, self.off = on_threshold, off_threshold
-        self.look_ahead = look_ahead + transport_delay
-        self.fill_rate0, self.exhaust_rate0 = fill_rate, exhaust_rate
-        super().__init__(p_max, pressure_limit, min_pulse, rate_filter)
-
-    @property
-    def reverse_hold(self) -> float:
-        """Until everything in flight has shown up in the measured pressure, an apparent
-        overshoot may be the prediction's error (delay jitter, a wrong delay estimate): reversing
-        then makes fill and exhaust chase each other, so wait for the whole look-ahead."""
-        return max(self.min_pulse, self.look_ahead) if self.reverse_wait else self.min_pulse
-
-    reverse_wait = True
-
-    def reset(self):
-        super().reset()
-        self.history = deque()  # (t, action) commanded, newest last
-        self.p_f = None
-        self.fill_rate, self.exhaust_rate = self.fill_rate0, self.exhaust_rate0
-        self._learn = None  # (t, p_f) at the start of an effective opening
-        self._t_sample_prev = None
-
-    def _pending(self, t):
-        """Pressure change still to come from commands issued in (t − look_ahead, t]."""
-        h = self.history
-        window = self.look_ahead  # commands still in flight through the valve delay
-        while len(h) > 1 and h[1][0] <= t - window:
-            h.popleft()
-        total, t_end = 0.0, t
-        for i in range(len(h) - 1, -1, -1):
-            ti, ai = h[i]
-            t_start = max(ti, t - window)
-            if ai > 0:
-                total += self.fill_rate * (t_end - t_start)
-            elif ai < 0:
-                total -= self.exhaust_rate * (t_end - t_start)
-            t_end = t_start
-            if ti <= t - window:
-                break
-        return total
-
-    def _learn_rate(self, t, p):
-        """Slope of the filtered pressure while the (delayed) valve state is steadily open."""
-        eff = 0
-        for ti, ai in self.history:
-            if ti <= t - self.look_ahead:
-                eff = ai
-        if eff == 0:
-            self._learn = None
-            return
-        if self._learn is None or self._learn[2] != eff:
-            self._learn = (t, p, eff)
-            return
-        t0, p0, _ = self._learn
-        if t - t0 >= 0.004:
-            slope = (p - p0) / (t - t0)
-            if eff > 0 and slope > 0:
-                self.fill_rate += 0.2 * (slope - self.fill_rate)
-            elif eff < 0 and slope < 0:
-                self.exhaust_rate += 0.2 * (-slope - self.exhaust_rate)
-            self._learn = (t, p, eff)
-
-    def _law(self, t, sp, p):
-        if self.p_f is None or self.rate_tau <= 0:
-            self.p_f = p
-        else:
-            dt = t - self._t_prev if self._t_prev is not None else 0.0
-            self.p_f += dt / (self.rate_tau + dt) * (p - self.p_f) if dt > 0 else 0.0
-        self._t_prev = t
-        self._learn_rate(t, self.p_f)
-        e = sp - (self.p_f + self._pending(t))
-        if self.action > 0:
-            want = 1 if e > self.off else 0
-        elif self.action < 0:
-            want = -1 if e < -self.off else 0
-        else:
-            # open only if the smallest pulse the valve can make (min_pulse, rounded up to whole
-            # samples) overshoots by less than the error: otherwise fill and exhaust chase each other
-            dt = max(t - self._t_sample_prev, 1e-4) if self._t_sample_prev is not None else self.min_pulse
-            quantum = math.ceil(self.min_pulse / dt - 1e-6) * dt if self.min_pulse > 0 else dt
-            on_fill = max(self.on, 0.5 * self.fill_rate * quantum)
-            on_exhaust = max(self.on, 0.5 * self.exhaust_rate * quantum)
-            want = 1 if e > on_fill else (-1 if e < -on_exhaust else 0)
-        self._t_sample_prev = t
-        return want
-
-    _t_sample_prev = None
-
-    _t_prev = None
-
-    def _set(self, t, action):
-        a = super()._set(t, action)
-        if not self.history or self.history[-1][1] != a:
-            self.history.append((t, a))
-        return a
-
-
-class PwmRegulator(_Regulator):
-    def __init__(self, p_max, pressure_limit, frequency=50.0, full_duty_error=40e3, deadband=1.5e3,
-                 min_pulse=0.003, rate_filter=0.004):
-        self.period = 1.0 / frequency
-        self.full, self.deadband = full_duty_error, deadband
-        self._t_start = None
-        self._width = 0.0
-        self._dir = 0
-        super().__init__(p_max, pressure_limit, min_pulse, rate_filter)
-
-    def _law(self, t, sp, p):
-        if self._t_start is None or t - self._t_start >= self.period - 1e-9:
-            self._t_start = t if self._t_start is None else self._t_start + self.period * (
-                ((t - self._t_start + 1e-9) // self.period))
-            e = sp - p
-            duty = 0.0 if abs(e) < self.deadband else min(abs(e) / self.full, 1.0)
-            self._width = duty * self.period
-            if self._width < self.min_pulse:
-                self._width = 0.0
-            self._dir = 1 if e > 0 else -1
-        return self._dir if t - self._t_start < self._width - 1e-9 else 0
-
-
-def make_regulator(p: dict, p_max: float):
-    """A regulator from CONTROLLER_PARAMS values."""
-    common = dict(p_max=p_max, pressure_limit=p["pressure_limit"], rate_filter=p["valve.rate_filter"])
-    if p["valve.law"] == "pwm":
-        return PwmRegulator(frequency=p["pwm.frequency"], full_duty_error=p["pwm.full_duty_error"],
-                            deadband=p["pwm.deadband"], min_pulse=p["pwm.min_pulse"], **common)
-    return ThreeStateRegulator(on_threshold=p["valve.on_threshold"], off_threshold=p["valve.off_threshold"],
-                               look_ahead=p["valve.look_ahead"], min_pulse=p["valve.min_pulse"],
-                               transport_delay=p["valve.transport_delay"], **common)

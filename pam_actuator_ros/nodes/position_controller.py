@@ -1,11 +1,14 @@
-"""position_controller node: joint_states + muscle pressures + feedforward/set_point → valves/command.
+"""position_controller node, the outer loop: joint_states + muscle pressures + feedforward/set_point
+→ muscle_1/pressure_command, muscle_2/pressure_command (FluidPressure, absolute Pa).
 
-Computes on ARRIVAL of each joint_states sample (no free-running timer in the loop): the
-latest pressures and set-point go into control.Controller.update, the bits are published at
-once. Watchdog (timer at 4× the timeout): joint_states or either pressure older than
-watchdog_timeout → valves/command 0 (all closed), diagnostics ERROR; when data returns the
-controller restarts from the measured state (bumpless) and shapes back to the set-point.
-Without a feedforward/set_point it holds the measured state.
+Computes on ARRIVAL of each joint_states sample (every ``decimation``-th; no free-running timer
+in the loop): control.Controller.update gets the sample at its stamp's time and the arrival time,
+so the observer predicts over the sample's age. The commands carry the sample's stamp. The valve
+driver regulates the pressures. Watchdog (timer at 4× the timeout): joint_states or either
+pressure older than watchdog_timeout → no more commands (the driver closes every valve after its
+command_timeout), diagnostics ERROR; when data returns the controller restarts from the measured
+state (bumpless) and shapes back to the set-point. Without a feedforward/set_point it holds the
+measured state.
 """
 from __future__ import annotations
 
@@ -14,7 +17,7 @@ import time
 
 import numpy as np
 from sensor_msgs.msg import FluidPressure, JointState
-from std_msgs.msg import Float64MultiArray, UInt8
+from std_msgs.msg import Float64MultiArray
 
 from ..control.controller import Controller
 from ..control.inputs import InputError, finite, joint_position
@@ -37,10 +40,10 @@ class PositionControllerNode(PamNode):
         self.stale_reason = "no data yet"
         self.n_samples = 0
         self.n_stale_events = 0
-        self._trips_logged = 0
         self.loop = RateMeter()
         self.compute_ms = []
-        self.pub = self.create_publisher(UInt8, "valves/command", 10)
+        self.pub = [self.create_publisher(FluidPressure, f"muscle_{i}/pressure_command", 10) for i in (1, 2)]
+        self._cmd = [FluidPressure(), FluidPressure()]  # reused: built once, refilled per sample
         self.create_subscription(JointState, "joint_states", self._on_joint_states, 10)
         self.create_subscription(FluidPressure, "muscle_1/pressure", lambda m: self._on_pressure(0, m), 10)
         self.create_subscription(FluidPressure, "muscle_2/pressure", lambda m: self._on_pressure(1, m), 10)
@@ -99,18 +102,20 @@ class PositionControllerNode(PamNode):
             self.get_logger().info("sensor data back: restarting from the measured state" if self.n_stale_events
                                    else "sensor data: starting from the measured state")
         self.stale = False
+        if (self.n_samples - 1) % self.p["decimation"]:
+            return
+        stamp = msg.header.stamp
+        age = min(max(self.get_clock().now().nanoseconds * 1e-9 - (stamp.sec + stamp.nanosec * 1e-9), 0.0), 1.0)
         max_age = self.p["max_sample_age"]
-        if max_age > 0:
-            age = self.get_clock().now().nanoseconds * 1e-9 - (msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
-            if age > max_age:  # acting on old data is worse than holding the pressures for one sample
-                self.count("late_samples")
-                self.pub.publish(UInt8(data=0))
-                return
-        bits = self.core.update(now, phi, self.pressure[0][1], self.pressure[1][1])
-        self.pub.publish(UInt8(data=int(bits)))
-        if self.core.plausibility.trips != self._trips_logged:
-            self._trips_logged = self.core.plausibility.trips
-            self.get_logger().error("; ".join(self.core.plausibility.faults) + ": its valves closed")
+        if max_age > 0 and age > max_age:  # the driver holds the last pressures meanwhile
+            self.count("late_samples")
+            return
+        effort = msg.effort[0] if len(msg.effort) == 1 and math.isfinite(msg.effort[0]) else None
+        s1, s2 = self.core.update(now - age, phi, self.pressure[0][1], self.pressure[1][1], effort, now)
+        for pub, m, sp in zip(self.pub, self._cmd, (s1, s2)):
+            m.header.stamp = stamp
+            m.fluid_pressure = sp + self.atm
+            pub.publish(m)
         self.compute_ms.append((time.perf_counter() - t0) * 1e3)
         if len(self.compute_ms) > 2000:
             del self.compute_ms[:1000]
@@ -118,11 +123,10 @@ class PositionControllerNode(PamNode):
     def _go_stale(self, reason):
         if not self.stale:
             self.n_stale_events += 1
-            self.get_logger().error(f"{reason}: all valves closed")
+            self.get_logger().error(f"{reason}: no more pressure commands (the valve driver closes all valves)")
         self.stale = True
         self.stale_reason = reason
         self.core.stop()
-        self.pub.publish(UInt8(data=0))
 
     def _watchdog(self):
         now = time.monotonic()
@@ -132,25 +136,17 @@ class PositionControllerNode(PamNode):
 
     def on_shutdown(self):
         self.core.stop()
-        try:
-            self.pub.publish(UInt8(data=0))
-        except Exception:  # noqa: BLE001 - the context may already be gone
-            pass
 
     def diagnostics(self):
         c = self.core
         vals = {"rate_hz": self.loop.rate(), "samples": self.n_samples, "stale_events": self.n_stale_events,
-                "valve_law": self.p["valve.law"], "feedforward_enabled": c.feedforward_enabled,
+                "feedforward_enabled": c.feedforward_enabled, "observer_enabled": c.p["observer.enabled"],
                 "reference": c.ref, "p1_set_point_kpa_gauge": c.pressure_set_points[0] / 1e3,
                 "p2_set_point_kpa_gauge": c.pressure_set_points[1] / 1e3, "dp_kpa": c.dp / 1e3,
-                "valve_openings_m1": c.valve_openings[0], "valve_openings_m2": c.valve_openings[1],
-                "compute_p99_ms": float(np.percentile(self.compute_ms, 99)) if self.compute_ms else math.nan,
-                "plausibility_trips": c.plausibility.trips}
+                "disturbance_nm": c.disturbance,
+                "compute_p99_ms": float(np.percentile(self.compute_ms, 99)) if self.compute_ms else math.nan}
         if self.stale:
-            return ERROR, f"{self.stale_reason}: all valves closed", vals
-        faults = c.plausibility.faults
-        if faults:
-            return ERROR, "; ".join(faults) + ": its valves closed", vals
+            return ERROR, f"{self.stale_reason}: no pressure commands (the valve driver closes all valves)", vals
         if c.set_point_value is None:
             return WARN, "no feedforward/set_point: holding the measured state", vals
         return OK, "running", vals

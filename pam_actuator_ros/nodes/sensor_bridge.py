@@ -14,23 +14,17 @@ import time
 
 from sensor_msgs.msg import FluidPressure, JointState
 
-from ..bus.codec import AngleUnwrapper, EncoderScale, FilteredDerivative, PressureScale
+from ..bus.codec import AngleUnwrapper, FilteredDerivative
 from ..bus.master import SensorReceiver
+from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds, sensor_scales
 from ..params import Param
 from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run
-from .valve_driver import CAN_PARAMS, eds
 
 JOINT = "pam_joint"
 
 
 class SensorBridge(PamNode):
-    PARAMS = CAN_PARAMS + MODEL_PARAMS + (
-        Param("pressure.full_scale", float, 1.0e6, "Pa", (1.0e3, 1.0e8), "transducer full scale (gauge) at raw_full_scale"),
-        Param("pressure.raw_full_scale", int, 32767, "", (1, 32767), "raw INT16 value at full scale"),
-        Param("pressure.raw_min_valid", int, -328, "", (-32768, 0), "raw values below this are out of range (dropped)"),
-        Param("encoder.counts_per_rev", int, 4096, "counts", (2, 1 << 30), "encoder resolution (0x6001)"),
-        Param("encoder.zero_offset", int, 0, "counts", (0, 1 << 30), "counts at joint angle 0 (set-up position)"),
-        Param("encoder.direction", int, 1, "", (-1, 1), "+1 if counts increase with positive joint angle, -1 otherwise"),
+    PARAMS = CAN_PARAMS + MODEL_PARAMS + SENSOR_SCALE_PARAMS + (
         Param("velocity_time_constant", float, 0.005, "s", (0.0, 1.0), "low-pass time constant of the velocity derivative"),
         Param("stale_timeout", float, 0.05, "s", (0.005, 10.0), "no pressure or encoder PDO for this long: stale"),
         Param("watchdog_period", float, 0.01, "s", (0.001, 0.1), "period of the stale / bus check"),
@@ -39,14 +33,9 @@ class SensorBridge(PamNode):
     def __init__(self):
         super().__init__("sensor_bridge")
         p = self.p
-        if p["encoder.direction"] == 0:
-            from ..params import ParamError
-            raise ParamError("encoder.direction", "must be +1 or -1")
         self.actuator = load_actuator(self)
         self.atm = self.actuator.rig.atmospheric_pressure_pa  # gauge (transducer, model) + atm = absolute (topics)
-        self.pscale = PressureScale(p["pressure.full_scale"], p["pressure.raw_full_scale"], p["pressure.raw_min_valid"],
-                                    self.atm)
-        self.escale = EncoderScale(p["encoder.counts_per_rev"], p["encoder.zero_offset"], p["encoder.direction"])
+        self.pscale, self.escale = sensor_scales(p, self.atm)
         self.unwrap = AngleUnwrapper(self.escale)
         self.velocity = FilteredDerivative(p["velocity_time_constant"])
         from ..bus.master import Connector
@@ -116,7 +105,7 @@ class SensorBridge(PamNode):
             try:
                 self.rx = SensorReceiver(bus, self.on_pressures, self.on_counts, self.p["can.io_node_id"],
                                          self.p["can.encoder_node_id"], self.pscale, self.escale,
-                                         eds(self, "can.io_eds"), eds(self, "can.encoder_eds"))
+                                         eds(self.p, "can.io_eds"), eds(self.p, "can.encoder_eds"))
             except Exception as e:
                 try:
                     bus.shutdown()

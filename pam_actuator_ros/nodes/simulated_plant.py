@@ -26,7 +26,7 @@ from std_msgs.msg import UInt8
 
 from ..params import Param
 from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, load_actuator, run
-from .valve_driver import CAN_PARAMS, eds
+from ..bus.params import CAN_PARAMS, eds
 
 JOINT = "pam_joint"
 
@@ -126,8 +126,8 @@ class SimulatedPlant(PamNode):
             self.rig = EmulatedRig(p["can.channel"], io_node_id=p["can.io_node_id"],
                                    encoder_node_id=p["can.encoder_node_id"], master_node_id=p["can.master_node_id"],
                                    pressure_scale=self.pscale, encoder_scale=self.escale,
-                                   interface=p["can.interface"], io_eds=eds(self, "can.io_eds"),
-                                   encoder_eds=eds(self, "can.encoder_eds"))
+                                   interface=p["can.interface"], io_eds=eds(self.p, "can.io_eds"),
+                                   encoder_eds=eds(self.p, "can.encoder_eds"))
         except Exception as e:  # bus not there (yet): retry, never crash
             self.rig = None
             msg = f"cannot open {p['can.interface']} bus '{p['can.channel']}': {e}"

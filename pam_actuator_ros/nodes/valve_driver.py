@@ -1,56 +1,54 @@
-"""valve_driver: valves/command (std_msgs/UInt8) -> RPDO1 of the CANopen I/O module; NMT master.
+"""valve_driver: the NMT master of the CANopen I/O module and the muscles' pressure loop.
 
-Safety: an inlet+outlet pattern closes that muscle (counted as rejected); no fresh command within
-command_timeout, a silent device, or a lost bus -> all valves closed; SIGINT/SIGTERM writes "all
-closed" before exiting. The I/O module's own heartbeat consumer closes the valves if this process
-dies. A bus that cannot be opened is reported once and retried with back-off.
+Two modes (parameter ``mode``, run-time changeable; a switch closes every valve first):
+- ``pressure`` (default): ``muscle_N/pressure_command`` (FluidPressure, absolute Pa) are the
+  set-points; on each pressure TPDO read straight off the bus (the encoder TPDO gives the
+  contraction) the pressure loop (control/pressure_loop.py) decides and RPDO1 is written in the
+  same CAN callback: no ROS hop inside the pressure loop.
+- ``direct``: ``valves/command`` (std_msgs/UInt8) is written as given (valve checks, identification).
+
+Safety in both modes: never inlet+outlet (counted as rejected); no fresh command within
+command_timeout, a silent device, or a lost bus -> all valves closed; in pressure mode no pressure
+sample for max_open_time (a stalled stream) -> all closed, and a pressure above pressure_limit
+vents that muscle; SIGINT/SIGTERM writes "all closed" before exiting. The I/O module's own
+heartbeat consumer closes the valves if this process dies. A bus that cannot be opened is
+reported once and retried with back-off.
 """
 from __future__ import annotations
 
+import math
+import threading
 import time
+from collections import deque
 
-import can
+import numpy as np
+from sensor_msgs.msg import FluidPressure
 from std_msgs.msg import UInt8
 
 from ..bus.codec import make_safe
-from ..bus.master import Connector, NmtMaster
+from ..bus.master import Connector, NmtMaster, SensorReceiver
+from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds, sensor_scales
+from ..control.inputs import InputError, finite
+from ..control.params import REGULATOR_PARAMS
+from ..control.pressure_loop import PressureLoop
 from ..params import Param
-from ._runtime import ERROR, OK, WARN, PamNode, RateMeter, run
-
-CAN_PARAMS = (
-    Param("can.interface", str, "socketcan", "", None,
-          "python-can interface: socketcan on the rig, remote (python-can-remote bridge) or virtual in simulation",
-          choices=tuple(sorted(can.interfaces.VALID_INTERFACES))),
-    Param("can.channel", str, "can0", "", None, "channel: can0 / vcan0, or ws://127.0.0.1:PORT/ for remote"),
-    Param("can.bitrate", int, 500000, "bit/s", (10000, 1000000), "bus bit rate (ignored by virtual/remote)"),
-    Param("can.io_node_id", int, 0x10, "", (1, 127), "CANopen node-ID of the CiA 401 I/O module"),
-    Param("can.encoder_node_id", int, 0x20, "", (1, 127), "CANopen node-ID of the CiA 406 encoder"),
-    Param("can.io_eds", str, "io_module.eds", "", None, "EDS of the I/O module; name in config/ or a path"),
-    Param("can.encoder_eds", str, "encoder.eds", "", None, "EDS of the encoder; name in config/ or a path"),
-    Param("can.retry_initial", float, 0.5, "s", (0.01, 60.0), "first retry delay when the bus cannot be opened"),
-    Param("can.retry_max", float, 10.0, "s", (0.1, 600.0), "longest retry delay (exponential back-off)"),
-)
-
-
-def eds(node, key):
-    from ..paths import config_file
-    return str(config_file(node.p[key]))
-
+from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run
 
 class ValveDriver(PamNode):
-    PARAMS = CAN_PARAMS + (
+    PARAMS = CAN_PARAMS + MODEL_PARAMS + SENSOR_SCALE_PARAMS + REGULATOR_PARAMS + (
         Param("can.master_node_id", int, 0x01, "", (1, 127),
               "node-ID of this NMT master (its heartbeat COB-ID is 0x700 + id; the I/O module's 0x1016 watches it)"),
         Param("heartbeat_period", float, 0.02, "s", (0.005, 1.0),
               "master heartbeat period; must be well below the I/O module's consumer time (default 100 ms)"),
         Param("device_heartbeat_timeout", float, 0.15, "s", (0.01, 10.0),
               "a device whose heartbeat is older than this is silent: diagnostics ERROR, all valves closed"),
-        Param("command_timeout", float, 0.1, "s", (0.005, 10.0), "no fresh valves/command for this long: all valves closed"),
+        Param("command_timeout", float, 0.1, "s", (0.005, 10.0),
+              "no fresh valves/command (direct) or pressure command (pressure mode) for this long: all valves closed"),
         Param("refresh_period", float, 0.05, "s", (0.005, 1.0), "RPDO1 is re-sent at least this often"),
         Param("watchdog_period", float, 0.01, "s", (0.001, 0.1), "period of the timeout / device watch"),
         Param("max_open_time", float, 0.0, "s", (0.0, 10.0),
-              "open valves are closed when no fresh valves/command came for this long (0: off; only "
-              "command_timeout then): bounds the air a delayed or lost command stream lets through"),
+              "open valves are closed when no fresh valves/command (direct) or pressure sample (pressure mode) "
+              "came for this long (0: off; only command_timeout then): bounds the air a stalled stream lets through"),
         Param("configure_devices", bool, True, "",  None,
               "write the PDO period, device heartbeat period and the I/O module's heartbeat consumer time by SDO "
               "when a device is first heard (and after each boot-up)"),
@@ -61,9 +59,24 @@ class ValveDriver(PamNode):
         Param("nmt_start_retry", float, 0.5, "s", (0.05, 10.0), "NMT start re-sent to a non-OPERATIONAL device at most this often"),
     )
 
+    RUNTIME_PARAMS = frozenset({"mode"})
+
     def __init__(self):
         super().__init__("valve_driver")
         p = self.p
+        self.act = load_actuator(self)
+        self.atm = self.act.rig.atmospheric_pressure_pa
+        self.pscale, self.escale = sensor_scales(p, self.atm)
+        self.loop = PressureLoop(self.act, {q.name: p[q.name] for q in REGULATOR_PARAMS})
+        self.rx: SensorReceiver | None = None
+        self._lock = threading.Lock()  # the CAN callback and the executor both write outputs
+        self.pressure_command = [None, None]  # gauge Pa
+        self.phi = math.nan  # latest encoder angle
+        self.sample_at = None  # monotonic time of the last pressure sample
+        self.pressures = (math.nan, math.nan)
+        self.inner_latency = deque(maxlen=30000)  # PDO on the bus -> RPDO written [s]
+        self.sample_rate = RateMeter()
+        self.write_error = None
         self.connector = Connector(p["can.interface"], p["can.channel"], p["can.bitrate"],
                                    self.get_logger().error, self.get_logger().info,
                                    p["can.retry_initial"], p["can.retry_max"])
@@ -78,6 +91,9 @@ class ValveDriver(PamNode):
         self.fault = "bus not open"
         self.state_pub = self.create_publisher(UInt8, "valves/state", 10)
         self.create_subscription(UInt8, "valves/command", self.on_command, 10)
+        for i in (0, 1):
+            self.create_subscription(FluidPressure, f"muscle_{i + 1}/pressure_command",
+                                     lambda m, i=i: self.on_pressure_command(i, m), 10)
         self.create_timer(p["watchdog_period"], self.tick)
         self.tick()
 
@@ -89,7 +105,10 @@ class ValveDriver(PamNode):
         try:
             self.master = NmtMaster(bus, self.p["can.io_node_id"], self.p["can.encoder_node_id"],
                                     self.p["can.master_node_id"], self.p["heartbeat_period"],
-                                    eds(self, "can.io_eds"), eds(self, "can.encoder_eds"))
+                                    eds(self.p, "can.io_eds"), eds(self.p, "can.encoder_eds"))
+            self.rx = SensorReceiver(bus, self.on_pressures, self.on_counts, self.p["can.io_node_id"],
+                                     self.p["can.encoder_node_id"], self.pscale, self.escale,
+                                     network=self.master.network)
             self.master.write_outputs(0)
             self.master.start_heartbeat()
             self.master.ensure_operational(now, 0.0)
@@ -104,49 +123,126 @@ class ValveDriver(PamNode):
             except Exception:
                 pass
         self.master = None
+        self.rx = None
         self.written = None
         self.connector.lost(now, reason)
         self.count("bus_lost")
 
     # --- command path -----------------------------------------------------------------------
+    @property
+    def pressure_mode(self) -> bool:
+        return self.p["mode"] == "pressure"
+
+    def on_param_change(self, name, value):
+        if name == "mode":  # every valve closed first; the new mode starts from nothing
+            with self._lock:
+                self.loop.reset()
+                self.pressure_command = [None, None]
+                self.commanded = 0
+                self.last_command_at = None
+                self._apply(time.monotonic(), force=True)
+            self.get_logger().info(f"mode {value}: all valves closed, waiting for commands")
+
     def on_command(self, msg: UInt8):
+        if self.pressure_mode:
+            return self.reject("valves_command_in_pressure_mode",
+                               "valves/command ignored: mode is 'pressure' (set mode:=direct to drive valves directly)")
         safe, reasons = make_safe(int(msg.data))
         if reasons:
             self.reject("unsafe_command", f"valves/command 0x{msg.data:02X}: {'; '.join(reasons)} -> 0x{safe:02X}")
         self.count("commands")
         self.command_rate.tick()
-        self.commanded = safe
-        self.last_command_at = time.monotonic()
-        self.timed_out = False
-        self.held = False
-        self._apply(self.last_command_at)
+        with self._lock:
+            self.commanded = safe
+            self.last_command_at = time.monotonic()
+            self.timed_out = False
+            self.held = False
+            self._apply(self.last_command_at)
+
+    def on_pressure_command(self, i: int, msg: FluidPressure):
+        if not self.pressure_mode:
+            return self.reject("pressure_command_in_direct_mode", "pressure command ignored: mode is 'direct'")
+        key = f"muscle_{i + 1}_pressure_command"
+        try:
+            p_abs = finite(msg.fluid_pressure, key, 0.0, 1e7)
+        except InputError as e:
+            return self.reject(e.key, f"{e}; keeping the last set-point")
+        gauge = p_abs - self.atm
+        if not 0.0 <= gauge <= self.act.p_max:
+            self.reject(f"{key}_clamped", f"muscle_{i + 1}/pressure_command {gauge / 1e3:.0f} kPa (gauge) outside "
+                                          f"0…{self.act.p_max / 1e3:.0f} kPa: clamped")
+            gauge = min(max(gauge, 0.0), self.act.p_max)
+        self.count("commands")
+        self.command_rate.tick()
+        with self._lock:
+            self.pressure_command[i] = gauge
+            if None not in self.pressure_command:
+                if self.loop.set_points is None:
+                    self.get_logger().info("pressure commands: regulating")
+                self.loop.set_point(*self.pressure_command)
+                self.last_command_at = time.monotonic()
+                self.timed_out = False
+                self.held = False
+
+    # --- the pressure loop: runs in the CAN receive thread, on each pressure PDO ---------------
+    def on_counts(self, counts, t):
+        self.phi = self.escale.counts_to_angle(counts)
+
+    def on_pressures(self, p1_abs, p2_abs, t):
+        self.sample_rate.tick()
+        with self._lock:
+            self.sample_at = t
+            self.pressures = (p1_abs - self.atm, p2_abs - self.atm)
+            if not self.pressure_mode:
+                return
+            if self._command_fresh(t):
+                self.commanded = self.loop.update(t, self.pressures[0], self.pressures[1], self.phi)
+            self._apply(t)
+            sent = self.rx.last_frame_time if self.rx is not None else None
+            if sent is not None:  # this sample's decision is on the bus (or nothing needed changing)
+                self.inner_latency.append(time.time() - sent)
+
+    def _command_fresh(self, now) -> bool:
+        return self.last_command_at is not None and now - self.last_command_at <= self.p["command_timeout"]
+
+    def _vent(self, now) -> int:
+        """Outlets of the muscles measured above pressure_limit (pressure mode, fresh samples)."""
+        if not self.pressure_mode or self.sample_at is None or now - self.sample_at > self.p["command_timeout"]:
+            return 0
+        lim = self.p["pressure_limit"]
+        return (0x2 if self.pressures[0] > lim else 0) | (0x8 if self.pressures[1] > lim else 0)
 
     def _target(self, now) -> int:
-        if self.last_command_at is None or now - self.last_command_at > self.p["command_timeout"]:
+        if not self._command_fresh(now):
             if not self.timed_out:
                 self.timed_out = True
                 self.count("command_timeouts")
-            return 0
+                if self.pressure_mode:
+                    self.loop.reset()
+            return self._vent(now)
         hold = self.p["max_open_time"]
-        if hold > 0 and now - self.last_command_at > hold:
+        last = self.sample_at if self.pressure_mode else self.last_command_at
+        if hold > 0 and (last is None or now - last > hold):
             if self.commanded and not self.held:
                 self.held = True
-                self.count("held_for_late_commands")
+                self.count("held_for_late_samples" if self.pressure_mode else "held_for_late_commands")
             return 0
+        self.held = False
         if self.fault:
-            return 0
+            return self._vent(now)
         return self.commanded
 
-    def _apply(self, now):
+    def _apply(self, now, force=False):
+        """Write the target byte if it changed (or is due for a refresh); caller holds the lock."""
         if self.master is None:
             return
         bits = self._target(now)
-        if bits == self.written and now - self.written_at < self.p["refresh_period"]:
+        if not force and bits == self.written and now - self.written_at < self.p["refresh_period"]:
             return
         try:
             self.master.write_outputs(bits)
-        except Exception as e:
-            self._drop(now, f"write failed: {type(e).__name__}: {e}")
+        except Exception as e:  # dropped by tick(): the CAN thread cannot stop its own notifier
+            self.write_error = f"write failed: {type(e).__name__}: {e}"
             return
         self.written, self.written_at = bits, now
         self.state_pub.publish(UInt8(data=bits))
@@ -158,8 +254,9 @@ class ValveDriver(PamNode):
             self._connect(now)
             if self.master is None:
                 return
-        broken = self.master.healthy()
+        broken = self.master.healthy() or self.write_error
         if broken:
+            self.write_error = None
             self._drop(now, broken)
             return
         silent = [f"{n} (0x{self.master.nodes[n].id:02X})" for n in self.master.nodes
@@ -172,7 +269,8 @@ class ValveDriver(PamNode):
         except Exception as e:
             self._drop(now, f"NMT failed: {type(e).__name__}: {e}")
             return
-        self._apply(now)
+        with self._lock:
+            self._apply(now)
 
     def _configure(self):
         for name in self.master.nodes:
@@ -189,10 +287,20 @@ class ValveDriver(PamNode):
     # --- diagnostics / shutdown ---------------------------------------------------------------
     def diagnostics(self):
         now = time.monotonic()
-        vals = {"can.interface": self.p["can.interface"], "can.channel": self.p["can.channel"],
+        lat = np.array(self.inner_latency) if self.inner_latency else None
+        sp = self.loop.set_points
+        vals = {"mode": self.p["mode"], "can.interface": self.p["can.interface"], "can.channel": self.p["can.channel"],
                 "outputs": f"0x{(self.written or 0):02X}", "commanded": f"0x{self.commanded:02X}",
                 "commands": self.counters.get("commands", 0), "command_rate_hz": self.command_rate.rate(),
-                "command_timeouts": self.counters.get("command_timeouts", 0)}
+                "command_timeouts": self.counters.get("command_timeouts", 0),
+                "pressure_sample_rate_hz": self.sample_rate.rate(),
+                "p1_set_point_kpa_gauge": sp[0] / 1e3 if sp else math.nan,
+                "p2_set_point_kpa_gauge": sp[1] / 1e3 if sp else math.nan,
+                "valve_openings_m1": self.loop.valve_openings[0], "valve_openings_m2": self.loop.valve_openings[1],
+                "plausibility_trips": self.loop.plausibility.trips,
+                "inner_latency_p50_ms": float(np.percentile(lat, 50) * 1e3) if lat is not None else math.nan,
+                "inner_latency_p99_ms": float(np.percentile(lat, 99) * 1e3) if lat is not None else math.nan,
+                "inner_latency_samples": len(self.inner_latency)}
         if self.master is None:
             vals["last_error"] = self.connector.last_error
             return ERROR, f"CAN bus not open ({self.connector.last_error or 'connecting'}): all valves closed", vals
@@ -201,11 +309,15 @@ class ValveDriver(PamNode):
             vals[f"{n}.heartbeat_age_ms"] = round(1000 * min(self.master.heartbeat_age(n, now), 1e6), 1)
         if self.fault:
             return ERROR, f"{self.fault}: all valves closed", vals
+        faults = self.loop.plausibility.faults
+        if faults and self.pressure_mode:
+            return ERROR, "; ".join(faults) + ": its valves closed", vals
         if any(self.master.state(n) != "OPERATIONAL" for n in self.master.nodes):
             return WARN, "devices not OPERATIONAL yet", vals
+        what = "pressure command" if self.pressure_mode else "valves/command"
         if self.timed_out:
-            return OK, "idle: no fresh valves/command, all valves closed", vals
-        return OK, "driving valves", vals
+            return OK, f"idle ({self.p['mode']} mode): no fresh {what}, all valves closed", vals
+        return OK, "regulating pressures" if self.pressure_mode else "driving valves (direct mode)", vals
 
     def on_shutdown(self):
         if self.master is not None:

@@ -53,11 +53,8 @@ from typing import Callable, NamedTuple, Optional
 import numpy as np
 
 from ..model import RotaryActuator
+from ..pneumatics import R_AIR, RHO0, T0, braid_volume, iso6358_mass_flow  # noqa: F401  (one home, shared)
 from .params import PlantParams
-
-R_AIR = 287.05  # J/(kg·K)
-RHO0 = 1.185  # kg/m³, ANR reference density (ISO 8778) used by ISO 6358 conductances
-T0 = 293.15  # K
 
 
 class PlantState(NamedTuple):
@@ -110,28 +107,6 @@ class PlantFaults:
     leak_1_m3_s_pa: float = 0.0
     leak_2_m3_s_pa: float = 0.0
     supply_loss: bool = False
-
-
-def iso6358_mass_flow(conductance: float, b: float, p_up: float, p_down: float, t_up: float = T0) -> float:
-    """Mass flow [kg/s] from p_up to p_down (absolute Pa, p_up ≥ p_down) through conductance C."""
-    if p_up <= 0.0:
-        return 0.0
-    x = p_down / p_up
-    if x <= b:
-        psi = 1.0
-    elif x >= 1.0:
-        return 0.0
-    else:
-        y = (x - b) / (1.0 - b)
-        psi = math.sqrt(1.0 - y * y)
-    return conductance * RHO0 * p_up * math.sqrt(T0 / t_up) * psi
-
-
-def braid_volume(kappa, rest_volume_m3: float, braid_angle_rest_deg: float):
-    """Muscle chamber volume [m³] at contraction κ (fraction), ideal braid, V(0) = rest volume."""
-    beta2 = 1.0 / math.cos(math.radians(braid_angle_rest_deg)) ** 2
-    u = 1.0 - np.asarray(kappa, dtype=float)
-    return rest_volume_m3 * (beta2 - u * u) * u / (beta2 - 1.0)
 
 
 class Plant:

@@ -27,7 +27,7 @@ class Traces:
     t_valves: np.ndarray  # sim/valve_outputs samples
     valves: np.ndarray  # int bits
     t_cmd: np.ndarray = field(default_factory=lambda: np.zeros(0))  # valves/command arrivals
-    latency_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # sensor → valve command
+    latency_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # outer loop: joint_states → pressure command
     cmd_period_s: np.ndarray | None = None  # controller's own loop periods, if known
 
 
@@ -129,6 +129,7 @@ def evaluate(scenario: Scenario, tr: Traces, actuator, angle_offset_s: float = 0
     lat = np.asarray(tr.latency_s, float)
     loop["latency_p99_ms"] = float(np.percentile(lat, 99) * 1e3) if lat.size else None
     loop["latency_median_ms"] = float(np.median(lat) * 1e3) if lat.size else None
+    loop["outer_latency_p99_ms"] = loop["latency_p99_ms"]
     pmax = max(float(np.max(tr.p1_gauge)) if len(tr.p1_gauge) else 0.0,
                float(np.max(tr.p2_gauge)) if len(tr.p2_gauge) else 0.0)
     safety = {"inlet_outlet_overlaps": overlaps(tr.valves), "max_pressure_kpa": pmax / 1e3,
