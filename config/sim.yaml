@@ -30,3 +30,4 @@
   ros__parameters:
     feedforward.enabled: true
     max_sample_age: 0.030             # do not act on joint_states samples older than this [s]
+    decimation: 2                     # outer loop at 250 Hz: the pressure loop in the driver is the fast one

@@ -32,14 +32,22 @@ class DisturbanceObserver:
         self.phi, self.omega, self.d = float(phi), 0.0, 0.0
         self.t = None
 
+    #: longest explicit step: the gains times the step must stay well below 1 (3·ω·h at 25 Hz and
+    #: 2 ms is 0.94, and a 20 ms gap in the samples made the observer diverge in the graph)
+    MAX_STEP_S = 0.0005
+
     def update(self, t, phi, torque):
         if self.t is not None and t > self.t:
-            dt = min(t - self.t, 0.02)
-            e = phi - self.phi
+            dt = min(t - self.t, 0.05)
+            n = max(1, int(math.ceil(dt / self.MAX_STEP_S)))
+            h = dt / n
             ph, w, d = self.phi, self.omega, self.d
-            self.phi = ph + dt * (w + self.l1 * e)
-            self.omega = w + dt * ((torque - self.b * w + d) / self.J + self.l2 * e)
-            self.d = d + dt * self.l3 * e
+            for _ in range(n):
+                e = phi - ph
+                ph, w, d = (ph + h * (w + self.l1 * e),
+                            w + h * ((torque - self.b * w + d) / self.J + self.l2 * e),
+                            d + h * self.l3 * e)
+            self.phi, self.omega, self.d = ph, w, d
         self.t = t
 
     def predict(self, dt: float, torque: float, stiffness: float, step: float = 0.002) -> tuple[float, float]:

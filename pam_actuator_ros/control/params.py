@@ -74,9 +74,9 @@ CONTROLLER_PARAMS = (
           "mode from ringing with the node graph's 3-15 ms sensor→valve delay)"),
     Param("pid.ki", float, 4.0e5, "Pa/(rad·s)", (0.0, 1e10),
           "integral gain (lowered from 1e6: less phase lag at the mechanical mode under delay)"),
-    Param("pid.kd", float, 0.0, "Pa·s/rad", (0.0, 1e8),
-          "derivative gain on the filtered velocity error (ref − measured). 0: through the delayed "
-          "on/off pressure loop any kd tried (2e3-8e3) made the delayed loop worse"),
+    Param("pid.kd", float, 3.0e3, "Pa·s/rad", (0.0, 1e8),
+          "damping gain on the velocity error (shaped reference − the observer's velocity): damps the arm's "
+          "≈ 6 Hz mode now that the pressure loop sits next to the valves"),
     Param("pid.derivative_filter", float, 0.008, "s", (0.0, 1.0), "time constant of the velocity filter"),
     Param("pid.integral_limit", float, 150e3, "Pa", (0.0, 1e6), "|integral term| limit (anti-windup)"),
     Param("pid.output_limit", float, 300e3, "Pa", (0.0, 1e6), "|dp| limit"),
@@ -112,6 +112,8 @@ REGULATOR_PARAMS = (
     Param("regulator.min_pulse", float, 0.002, "s", (0.0, 0.1), "shortest opening (>= the valve can make)"),
     Param("regulator.average", int, 4, "", (1, 50),
           "a closed muscle opens on the mean of up to this many samples (sensor noise)"),
+    Param("regulator.learning", float, 0.3, "", (0.0, 1.0),
+          "gain of the flow correction learnt from each short pulse (measured / predicted rise; 0: off)"),
     Param("regulator.sample_age", float, 0.0005, "s", (0.0, 0.05),
           "typical age of a pressure sample when it reaches the driver (PDO transmission), predicted over"),
     Param("valve.inlet_conductance", float, 0.4e-8, "m³/(s·Pa)", (1e-11, 1e-5), "ISO 6358 sonic conductance C of an inlet"),

@@ -26,7 +26,8 @@ class PressureLoop:
         model = chamber_model(p, actuator.rig.rest_length_m, actuator.rig.atmospheric_pressure_pa)
         self.regulators = [PressureRegulator(model, self.p_max, p["pressure_limit"], p["valve.switching_delay"],
                                              p["regulator.sample_age"], p["regulator.on_threshold"],
-                                             p["regulator.min_pulse"], p["regulator.average"]) for _ in range(2)]
+                                             p["regulator.min_pulse"], p["regulator.average"],
+                                             p["regulator.learning"]) for _ in range(2)]
         self.plausibility = PressurePlausibility(self.p_max, p["plausibility.timeout"], p["plausibility.min_change"],
                                                  p["plausibility.margin"], p["plausibility.retry"])
         self.set_points = None  # (p1, p2) gauge Pa, or None: hold (all closed)
@@ -62,6 +63,11 @@ class PressureLoop:
         a2 = a2 if p2 > limit else c2
         self.bits = safe_bits(bits_of(a1, a2))
         return self.bits
+
+    @property
+    def flow_corrections(self) -> list[tuple[float, float]]:
+        """Learnt (fill, exhaust) flow corrections per muscle."""
+        return [(r.scale[1], r.scale[-1]) for r in self.regulators]
 
     @property
     def valve_openings(self) -> tuple[int, int]:

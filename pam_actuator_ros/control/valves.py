@@ -47,22 +47,25 @@ class PressureRegulator:
     """``model``: the chamber's valve/volume physics (the driver's own estimates); ``valve_delay``:
     switching delay [s]; ``sample_age``: typical age of a pressure sample on arrival [s];
     ``on``: smallest |error| that opens a valve [Pa]; ``min_pulse``: shortest opening [s];
-    ``average``: at hold, a valve opens on the mean of up to this many samples (noise)."""
+    ``average``: at hold, a valve opens on the mean of up to this many samples (noise);
+    ``learning``: gain of the learnt flow correction (0: off)."""
 
     def __init__(self, model: ChamberModel, p_max: float, pressure_limit: float, valve_delay: float = 0.003,
-                 sample_age: float = 0.0005, on: float = 3e3, min_pulse: float = 0.002, average: int = 4):
+                 sample_age: float = 0.0005, on: float = 3e3, min_pulse: float = 0.002, average: int = 4,
+                 learning: float = 0.3):
         self.model = model
         self.p_max, self.limit = p_max, pressure_limit
         self.in_flight = valve_delay + sample_age
         self.on, self.min_pulse = on, min_pulse
         self.average = max(1, int(average))
+        self.learning = learning
         self.scale = {1: 1.0, -1: 1.0}  # learnt flow corrections (fill, exhaust)
         self.reset()
 
     #: flow corrections are learnt from pulses up to this long (longer ones move the arm more)
     LEARN_MAX_PULSE_S = 0.012
     LEARN_MIN_RISE_PA = 2e3
-    LEARN_GAIN = 0.3
+    LEARN_MAX_CONTRACTION_CHANGE = 3e-4  # ≈ 0.17° of arm motion at the default pulley
 
     def reset(self):
         """All closed, history forgotten; the learnt flow corrections are kept (they describe the rig)."""
@@ -119,7 +122,7 @@ class PressureRegulator:
                     del q[0]
                 e = sp - sum(q) / len(q)
                 if self._learn is not None and len(q) >= min(3, self.average):
-                    self._learn_scale(sum(q) / len(q))
+                    self._learn_scale(sum(q) / len(q), kappa)
             want = 0
             quantum = math.ceil(self.min_pulse / dt - 1e-6) * dt if self.min_pulse > 0 else dt
             for d in (1, -1):
@@ -130,21 +133,23 @@ class PressureRegulator:
         if want != a:
             if want:  # an opening starts from the settled pressure (or this sample)
                 q = self._quiet
-                self._pulse = (want, t, sum(q) / len(q) if q else p)
+                self._pulse = (want, t, sum(q) / len(q) if q else p, kappa)
             elif self._pulse is not None:
-                d, t0, p0 = self._pulse
+                d, t0, p0, k0 = self._pulse
                 self._pulse = None
                 rise = self.model.advance(p0, kappa, d, t - t0) - p0  # uncorrected model
                 if t - t0 <= self.LEARN_MAX_PULSE_S and abs(rise) >= self.LEARN_MIN_RISE_PA:
-                    self._learn = (d, p0, rise)
+                    self._learn = (d, p0, rise, k0)
         return self._set(t, want)
 
-    def _learn_scale(self, p_settled: float):
-        d, p0, rise = self._learn
+    def _learn_scale(self, p_settled: float, kappa: float):
+        d, p0, rise, k0 = self._learn
         self._learn = None
+        if abs(kappa - k0) > self.LEARN_MAX_CONTRACTION_CHANGE:
+            return  # the arm moved: the volume, not the valve, changed the pressure
         ratio = (p_settled - p0) / rise
         if 0.25 < ratio < 4.0:
-            s = self.scale[d] + self.LEARN_GAIN * (ratio - self.scale[d])
+            s = self.scale[d] + self.learning * (ratio - self.scale[d])
             self.scale[d] = min(max(s, 0.5), 2.0)
 
     def _set(self, t, action):
