@@ -131,6 +131,10 @@ class EmulatedRig:
         self._thread.start()
 
     # --- plant side ----------------------------------------------------------------------
+    #: called in the device thread right before a sensor TPDO goes out (the simulated plant
+    #: advances its physics to now there, so a TPDO carries the state at its send time)
+    before_transmit: Callable[[], None] | None = None
+
     @property
     def outputs(self) -> int:
         return self._outputs
@@ -293,6 +297,8 @@ class EmulatedRig:
                 if self.auto_transmit:
                     for m in (self._pressure_pdo, self._encoder_pdo):
                         if now >= next_tx[id(m)]:
+                            if self.before_transmit is not None:
+                                self.before_transmit()  # the device samples its inputs now
                             self._transmit(m)
                             period = max(1, m.event_timer or 2) / 1000.0
                             # keep the cadence (a thread woken a little late catches up), but after a

@@ -193,10 +193,10 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
 
     def handle(step, kind, payload):
         t = step * h
-        if kind == "pressure":  # the driver: regulate on the sample, write the valves at once
+        if kind == "pressure":  # the driver: regulate on the sample (its age known), write the valves
             state["inner_at"] = step
-            m = payload
-            plant.set_valves(loop.update(t, m.p1_abs - atm, m.p2_abs - atm, m.angle))
+            taken, m = payload
+            plant.set_valves(loop.update(t, m.p1_abs - atm, m.p2_abs - atm, m.angle, (step - taken) * h))
         elif kind == "joint":  # position_controller on arrival; time = the sample's stamp
             taken, m = payload
             state["n"] += 1
@@ -238,7 +238,7 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
             ctl.set_point(t, target, f.p1, f.p2, f.passive_muscle)
             last_target = target
         m = plant.measure()
-        send("inner", s_step, "pressure", m)
+        send("inner", s_step, "pressure", (s_step, m))
         send("sensor", s_step, "joint", (s_step, m))
         while queue and queue[0][0] <= s_step:  # zero-delay paths act at once
             at, _, kind, payload = heapq.heappop(queue)

@@ -114,8 +114,9 @@ class Controller:
         """Low-passed rate of the feed-forward pressures; a jump (shaped separately) resets it."""
         last, prev = self._sp_last, self.set_point_value
         self._sp_last = (t, p1, p2)
-        if last is None or prev is None or abs(angle - prev[0]) > self.p["shaping.jump_angle"]:
-            self._sp_rate = (0.0, 0.0)
+        if (last is None or prev is None or abs(angle - prev[0]) > self.p["shaping.jump_angle"]
+                or max(abs(p1 - prev[1]), abs(p2 - prev[2])) > self.p["shaping.jump_pressure"]):
+            self._sp_rate = (0.0, 0.0)  # a jump is shaped, not led (a lead on it kicked the arm)
             return
         dt = t - last[0]
         if not 1e-4 < dt < 0.1:

@@ -47,13 +47,14 @@ class PressureLoop:
         self.set_points = None
         self.bits = 0
 
-    def update(self, t: float, p1: float, p2: float, phi: float) -> int:
+    def update(self, t: float, p1: float, p2: float, phi: float, age: float | None = None) -> int:
+        """Valve bits for a pressure sample arriving at ``t``, taken ``age`` seconds earlier."""
         if self.set_points is None or not (math.isfinite(p1) and math.isfinite(p2)):
             self.bits = 0
             return 0
         k1, k2 = self.act.contractions(phi if math.isfinite(phi) else 0.0)
-        a1 = self.regulators[0].update(t, self.set_points[0], p1, float(k1))
-        a2 = self.regulators[1].update(t, self.set_points[1], p2, float(k2))
+        a1 = self.regulators[0].update(t, self.set_points[0], p1, float(k1), age)
+        a2 = self.regulators[1].update(t, self.set_points[1], p2, float(k2), age)
         c1, c2 = self.plausibility.update(t, (a1, a2), (p1, p2))
         limit = self.p["pressure_limit"]
         for i, (a, c, p) in enumerate(((a1, c1, p1), (a2, c2, p2))):

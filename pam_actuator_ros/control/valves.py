@@ -55,6 +55,7 @@ class PressureRegulator:
                  learning: float = 0.3):
         self.model = model
         self.p_max, self.limit = p_max, pressure_limit
+        self.valve_delay, self.sample_age = valve_delay, sample_age
         self.in_flight = valve_delay + sample_age
         self.on, self.min_pulse = on, min_pulse
         self.average = max(1, int(average))
@@ -80,9 +81,12 @@ class PressureRegulator:
         self._pulse = None  # (direction, t_open, pressure before) of the opening under way
         self._learn = None  # (direction, pressure before, predicted rise) of the last short pulse
 
-    def predict(self, t: float, p: float, kappa: float) -> float:
-        """Gauge pressure once everything commanded up to now has acted, if all closes now."""
-        h, w = self.history, self.in_flight
+    def predict(self, t: float, p: float, kappa: float, age: float | None = None) -> float:
+        """Gauge pressure once everything commanded up to now has acted, if all closes now; the
+        sample is ``age`` old (default: the typical sample_age), so what was commanded since it
+        was taken is in flight too."""
+        h = self.history
+        w = self.valve_delay + (self.sample_age if age is None else age)
         while len(h) > 1 and h[1][0] <= t - w:
             h.popleft()
         t_end, spans = t, []
@@ -97,13 +101,14 @@ class PressureRegulator:
             p = self.model.advance(p, kappa, ai, dt, self.scale[ai])
         return p
 
-    def update(self, t: float, set_point: float, p: float, kappa: float) -> int:
+    def update(self, t: float, set_point: float, p: float, kappa: float, age: float | None = None) -> int:
+        """The action for a pressure sample that arrives at ``t`` and was taken ``age`` earlier."""
         dt = min(max(t - self._t_prev, 1e-4), 0.05) if self._t_prev is not None else 0.002
         self._t_prev = t
         if p > self.limit:
             return self._set(t, -1)  # over-pressure: vent
         sp = min(max(set_point, 0.0), self.p_max)
-        pred = self.predicted = self.predict(t, p, kappa)
+        pred = self.predicted = self.predict(t, p, kappa, age)
         e = sp - pred
         a = self.action
         if a != 0:

@@ -5,10 +5,14 @@ emulated I/O module really drives (0 after the master's heartbeat is lost) go in
 the plant's sensor readings (noise, ADC, encoder resolution) go out in the devices' TPDOs.
 Ground truth for evaluation is published on the sim/ topics (design.md).
 
-Real time without drift: every timer tick advances the plant by the *measured* elapsed time
-(not the nominal period), piecewise at the instants the I/O module switched its outputs (captured
-by the rig's output callback), so valve timing is resolved below the tick. A stall longer than
-``max_catch_up`` is not replayed: the plant skips it (counted in diagnostics as ``stalls``).
+Real time without drift: the plant is advanced by the *measured* elapsed time (not a nominal
+period), piecewise at the instants the I/O module switched its outputs (captured by the rig's
+output callback), so valve timing is resolved below the tick. It is advanced in the emulated
+devices' own thread right before each sensor TPDO (so a TPDO carries the state at its send time,
+as a real transducer's would; advanced from the ROS timer instead, a stalled executor let the
+devices send stale pressures while the valves stayed open) and on the ROS timer that publishes the
+sim/ topics. A stall longer than ``max_catch_up`` is not replayed: the plant skips it (counted in
+diagnostics as ``stalls``).
 
 Faults and payload change at run time through parameters (``ros2 param set`` or a
 SetParameters call); see RUNTIME_PARAMS. The transducer/encoder scaling parameters have the
@@ -18,6 +22,7 @@ override the plant file's sensors section.
 from __future__ import annotations
 
 import collections
+import threading
 import time
 from dataclasses import replace
 
@@ -109,6 +114,7 @@ class SimulatedPlant(PamNode):
         self._bus_retry_at = 0.0
         self._rig_lost_at = None
         self._events: collections.deque = collections.deque()  # (monotonic time, bits) from the CAN thread
+        self._plant_lock = threading.Lock()  # the device thread and the executor both advance it
         self._last_outputs = 0
         self.stalls = 0
         self.skipped_s = 0.0
@@ -140,6 +146,7 @@ class SimulatedPlant(PamNode):
             self.get_logger().info("bus open")
         self.bus_error = ""
         self.rig.add_output_callback(lambda bits: self._events.append((time.monotonic(), bits)))
+        self.rig.before_transmit = self._advance
         self._apply_rig_faults()
         self._push_sensors()
 
@@ -171,33 +178,39 @@ class SimulatedPlant(PamNode):
                 self._events.append((now, 0))  # a device whose consumer fired drives 0 (no-op then)
         if self.rig is None and now >= self._bus_retry_at:
             self._open_rig()
-        gap = now - self._last
-        if gap > self.p["max_catch_up"]:  # a stall: do not replay it all at once
-            self.stalls += 1
-            self.skipped_s += gap - self.p["max_catch_up"]
-            shift = gap - self.p["max_catch_up"]
-            self._last += shift
-            self._events = collections.deque((max(t, self._last), b) for t, b in self._events)
-        plant = self.plant
-        changed = False
-        while self._events:
-            t_ev, bits = self._events[0]
-            if t_ev > now:
-                break
-            self._events.popleft()
-            if t_ev > self._last:
-                plant.advance(t_ev - self._last)
-                self._last = t_ev
-            plant.set_valves(bits)
-            changed = True
-        if now > self._last:
-            plant.advance(now - self._last)
-            self._last = now
-        self._push_sensors()
-        if changed or plant.effective_valves() != self._last_outputs or now >= self._next_pub:
-            self._publish(now >= self._next_pub)
-            if now >= self._next_pub:
-                self._next_pub = max(self._next_pub + self._pub_period, now)
+        self._advance()
+        with self._plant_lock:
+            if self.plant.effective_valves() != self._last_outputs or now >= self._next_pub:
+                self._publish(now >= self._next_pub)
+                if now >= self._next_pub:
+                    self._next_pub = max(self._next_pub + self._pub_period, now)
+
+    def _advance(self):
+        """Plant to now (valve switches at their instants), sensors into the devices."""
+        with self._plant_lock:
+            now = time.monotonic()
+            gap = now - self._last
+            if gap > self.p["max_catch_up"]:  # a stall: do not replay it all at once
+                self.stalls += 1
+                self.skipped_s += gap - self.p["max_catch_up"]
+                self._last += gap - self.p["max_catch_up"]
+                events = self._events  # in place: the CAN thread appends to it meanwhile
+                for i, (t, b) in enumerate(list(events)):
+                    events[i] = (max(t, self._last), b)
+            plant, events = self.plant, self._events
+            while events:
+                t_ev, bits = events[0]
+                if t_ev > now:
+                    break
+                events.popleft()
+                if t_ev > self._last:
+                    plant.advance(t_ev - self._last)
+                    self._last = t_ev
+                plant.set_valves(bits)
+            if now > self._last:
+                plant.advance(now - self._last)
+                self._last = now
+            self._push_sensors()
 
     def _publish(self, all_topics: bool):
         s = self.plant.state

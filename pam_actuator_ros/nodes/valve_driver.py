@@ -199,14 +199,15 @@ class ValveDriver(PamNode):
             self.pressures = (p1_abs - self.atm, p2_abs - self.atm)
             if not self.pressure_mode:
                 return
+            sent = self.rx.last_frame_time if self.rx is not None else None
+            age = min(max(time.time() - sent, 0.0), 0.1) if sent is not None else None  # same-host clocks
             if self._command_fresh(t):
-                self.commanded = self.loop.update(t, self.pressures[0], self.pressures[1], self.phi)
+                self.commanded = self.loop.update(t, self.pressures[0], self.pressures[1], self.phi, age)
             self._apply(t)
             if _TRACE is not None:
                 sp = self.loop.set_points or (math.nan, math.nan)
                 _TRACE.append((t, time.time() - (self.rx.last_frame_time or 0), self.pressures[0], self.pressures[1],
                                sp[0], sp[1], self.phi, self.commanded, self.written if self.written is not None else -1))
-            sent = self.rx.last_frame_time if self.rx is not None else None
             if sent is not None:  # this sample's decision is on the bus (or nothing needed changing)
                 self.inner_latency.append(time.time() - sent)
 
