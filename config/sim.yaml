@@ -18,6 +18,10 @@
     publish_rate: 100.0               # sim/ ground-truth topics [Hz] (valve outputs also on every change)
     update_rate: 1000.0               # sensor PDO / ground-truth rate [Hz]; physics sub-steps inside
 
+/**/sensor_bridge:
+  ros__parameters:
+    decimation: 2                     # topics at 250 Hz: the pressure loop reads the PDOs itself (README, performance)
+
 /**/valve_driver:
   ros__parameters:
     mode: pressure                    # the pressure loop runs here, on each pressure PDO
@@ -30,4 +34,3 @@
   ros__parameters:
     feedforward.enabled: true
     max_sample_age: 0.030             # do not act on joint_states samples older than this [s]
-    decimation: 2                     # outer loop at 250 Hz: the pressure loop in the driver is the fast one

@@ -74,7 +74,7 @@ CONTROLLER_PARAMS = (
           "mode from ringing with the node graph's 3-15 ms sensor→valve delay)"),
     Param("pid.ki", float, 4.0e5, "Pa/(rad·s)", (0.0, 1e10),
           "integral gain (lowered from 1e6: less phase lag at the mechanical mode under delay)"),
-    Param("pid.kd", float, 3.0e3, "Pa·s/rad", (0.0, 1e8),
+    Param("pid.kd", float, 5.0e3, "Pa·s/rad", (0.0, 1e8),
           "damping gain on the velocity error (shaped reference − the observer's velocity): damps the arm's "
           "≈ 6 Hz mode now that the pressure loop sits next to the valves"),
     Param("pid.derivative_filter", float, 0.008, "s", (0.0, 1.0), "time constant of the velocity filter"),

@@ -26,6 +26,9 @@ JOINT = "pam_joint"
 class SensorBridge(PamNode):
     PARAMS = CAN_PARAMS + MODEL_PARAMS + SENSOR_SCALE_PARAMS + (
         Param("velocity_time_constant", float, 0.005, "s", (0.0, 1.0), "low-pass time constant of the velocity derivative"),
+        Param("decimation", int, 1, "", (1, 50),
+              "publish every n-th sensor sample (the velocity filter sees all; the valve driver reads the "
+              "PDOs itself, so the pressure loop is not slowed): n = 2 halves the topics' CPU"),
         Param("stale_timeout", float, 0.05, "s", (0.005, 10.0), "no pressure or encoder PDO for this long: stale"),
         Param("watchdog_period", float, 0.01, "s", (0.001, 0.1), "period of the stale / bus check"),
     )
@@ -49,6 +52,7 @@ class SensorBridge(PamNode):
         self.encoder_at = None
         self.stale = True
         self.published = 0
+        self._n_pressure = self._n_encoder = 0
         self.publish_rate = RateMeter()
         self.pub_p = [self.create_publisher(FluidPressure, f"muscle_{i}/pressure", 10) for i in (1, 2)]
         self.pub_js = self.create_publisher(JointState, "joint_states", 10)
@@ -63,7 +67,8 @@ class SensorBridge(PamNode):
     def on_pressures(self, p1, p2, t):
         with self._lock:
             self.pressures, self.pressure_at = (p1, p2), t
-            if self._is_stale(t):
+            self._n_pressure += 1
+            if self._is_stale(t) or (self._n_pressure - 1) % self.p["decimation"]:
                 return
             stamp = self._stamp(t)
             for pub, p in zip(self.pub_p, (p1, p2)):
@@ -80,7 +85,8 @@ class SensorBridge(PamNode):
             phi = self.unwrap.update(counts)
             vel = self.velocity.update(phi, t)
             self.encoder_at = t
-            if self._is_stale(t):
+            self._n_encoder += 1
+            if self._is_stale(t) or (self._n_encoder - 1) % self.p["decimation"]:
                 return
             p1, p2 = self.pressures
             effort = float(self.actuator.torque(p1 - self.atm, p2 - self.atm, phi))

@@ -34,10 +34,6 @@ from ..control.pressure_loop import PressureLoop
 from ..params import Param
 from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run
 
-import os as _os
-_TRACE = [] if _os.environ.get("PAM_DEBUG_TRACE") else None  # TEMPORARY diagnosis
-
-
 class ValveDriver(PamNode):
     PARAMS = CAN_PARAMS + MODEL_PARAMS + SENSOR_SCALE_PARAMS + REGULATOR_PARAMS + (
         Param("can.master_node_id", int, 0x01, "", (1, 127),
@@ -204,10 +200,6 @@ class ValveDriver(PamNode):
             if self._command_fresh(t):
                 self.commanded = self.loop.update(t, self.pressures[0], self.pressures[1], self.phi, age)
             self._apply(t)
-            if _TRACE is not None:
-                sp = self.loop.set_points or (math.nan, math.nan)
-                _TRACE.append((t, time.time() - (self.rx.last_frame_time or 0), self.pressures[0], self.pressures[1],
-                               sp[0], sp[1], self.phi, self.commanded, self.written if self.written is not None else -1))
             if sent is not None:  # this sample's decision is on the bus (or nothing needed changing)
                 self.inner_latency.append(time.time() - sent)
 
@@ -331,9 +323,6 @@ class ValveDriver(PamNode):
         return OK, "regulating pressures" if self.pressure_mode else "driving valves (direct mode)", vals
 
     def on_shutdown(self):
-        if _TRACE is not None:
-            import os
-            np.save(os.environ["PAM_DEBUG_TRACE"], np.array(_TRACE))
         if self.master is not None:
             try:
                 self.master.write_outputs(0)
