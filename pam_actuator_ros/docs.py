@@ -26,11 +26,16 @@ NODE_CLASSES = {
 
 # (node, direction, relative topic, type, meaning); every node also publishes /diagnostics
 TOPICS = [
+    ("valve_driver", "sub", "muscle_1/pressure_command", "sensor_msgs/msg/FluidPressure",
+     "pressure mode: muscle 1 set-point, absolute Pa (clamped to 0…p_max); stamp = the sensor sample it answers"),
+    ("valve_driver", "sub", "muscle_2/pressure_command", "sensor_msgs/msg/FluidPressure",
+     "pressure mode: muscle 2 set-point, absolute Pa"),
     ("valve_driver", "sub", "valves/command", "std_msgs/msg/UInt8",
-     "valve bits: 0 m1 inlet, 1 m1 outlet, 2 m2 inlet, 3 m2 outlet; inlet+outlet of one muscle → both closed, rejected"),
+     "direct mode: valve bits 0 m1 inlet, 1 m1 outlet, 2 m2 inlet, 3 m2 outlet; inlet+outlet of one muscle → "
+     "both closed, rejected; refused (counted) in pressure mode"),
     ("valve_driver", "pub", "valves/state", "std_msgs/msg/UInt8", "outputs as last written to the bus (RPDO1)"),
     ("sensor_bridge", "pub", "joint_states", "sensor_msgs/msg/JointState",
-     "`pam_joint`: position [rad], velocity [rad/s], effort = model torque [N·m]; one per encoder PDO"),
+     "`pam_joint`: position [rad], velocity [rad/s], effort = model torque [N·m]; one per `decimation` encoder PDOs"),
     ("sensor_bridge", "pub", "muscle_1/pressure", "sensor_msgs/msg/FluidPressure", "absolute pressure [Pa], stamped on receive"),
     ("sensor_bridge", "pub", "muscle_2/pressure", "sensor_msgs/msg/FluidPressure", "absolute pressure [Pa], stamped on receive"),
     ("stiffness_manager", "sub", "target_stiffness", "std_msgs/msg/Float64", "joint stiffness set-point [N·m/rad]"),
@@ -47,7 +52,10 @@ TOPICS = [
     ("position_controller", "sub", "muscle_1/pressure", "sensor_msgs/msg/FluidPressure", "measured pressure"),
     ("position_controller", "sub", "muscle_2/pressure", "sensor_msgs/msg/FluidPressure", "measured pressure"),
     ("position_controller", "sub", "feedforward/set_point", "std_msgs/msg/Float64MultiArray", "internal, from feedforward"),
-    ("position_controller", "pub", "valves/command", "std_msgs/msg/UInt8", "valve bits at the loop rate"),
+    ("position_controller", "pub", "muscle_1/pressure_command", "sensor_msgs/msg/FluidPressure",
+     "muscle 1 pressure set-point, absolute Pa, stamped with the joint_states sample it answers"),
+    ("position_controller", "pub", "muscle_2/pressure_command", "sensor_msgs/msg/FluidPressure",
+     "muscle 2 pressure set-point, absolute Pa"),
     ("simulated_plant", "pub", "sim/joint_states", "sensor_msgs/msg/JointState", "ground truth: angle, velocity, torque"),
     ("simulated_plant", "pub", "sim/muscle_1/pressure", "sensor_msgs/msg/FluidPressure", "ground truth, absolute Pa"),
     ("simulated_plant", "pub", "sim/muscle_2/pressure", "sensor_msgs/msg/FluidPressure", "ground truth, absolute Pa"),

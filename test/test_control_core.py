@@ -9,10 +9,9 @@ from hypothesis import given, settings, strategies as st
 
 from pam_actuator_ros.control import (CONTROLLER_PARAMS, FEEDFORWARD_PARAMS, STIFFNESS_PARAMS, Controller,
                                       FeedForward, PID, SetPointShaper, StiffnessCommand, StiffnessManager,
-                                      min_jerk, safe_bits)
+                                      min_jerk)
 from pam_actuator_ros.control.closed_loop import default_actuator
 from pam_actuator_ros.control.inputs import InputError, finite, joint_position
-from pam_actuator_ros.control.valves import PwmRegulator, ThreeStateRegulator, bits_of
 from pam_actuator_ros.params import validate
 
 ACT = default_actuator()
@@ -155,59 +154,38 @@ def test_derivative_acts_on_the_measurement_not_the_set_point():
     assert pid.update(0.004, 1.0, 0.01) < 0.0  # moving measurement: damping
 
 
-@settings(max_examples=60, deadline=None)
-@given(st.lists(st.tuples(st.floats(-1e5, 8e5), st.floats(-1e5, 8e5)), min_size=1, max_size=60),
-       st.sampled_from(["three_state", "pwm"]))
-def test_regulators_never_open_inlet_and_outlet_and_vent_over_pressure(samples, law):
-    p = validate(CONTROLLER_PARAMS, {"valve.law": law})
-    regs = [ThreeStateRegulator(600e3, p["pressure_limit"]), PwmRegulator(600e3, p["pressure_limit"])]
-    reg = regs[0] if law == "three_state" else regs[1]
-    for i, (sp, meas) in enumerate(samples):
-        a = reg.update(i * 0.002, sp, meas)
-        assert a in (-1, 0, 1)
-        if meas > p["pressure_limit"]:
-            assert a == -1
-        b = bits_of(a, -a)
-        assert safe_bits(b) == b and not (b & 1 and b & 2) and not (b & 4 and b & 8)
-
-
-def test_three_state_hysteresis_and_min_pulse():
-    reg = ThreeStateRegulator(600e3, 640e3, on_threshold=3e3, off_threshold=0.5e3, look_ahead=0.0,
-                              min_pulse=0.006, rate_filter=0.0)
-    assert reg.update(0.000, 302e3, 300e3) == 0  # inside the on-threshold: hold
-    assert reg.update(0.002, 305e3, 300e3) == 1  # fill
-    assert reg.update(0.004, 305e3, 306e3) == 1  # min pulse not yet over
-    assert reg.update(0.008, 305e3, 306e3) == 0  # closes, passes through hold
-    assert reg.update(0.010, 300e3, 306e3) == 0  # opposite opening waits for the min hold
-    assert reg.update(0.016, 300e3, 306e3) == -1
-    r2 = ThreeStateRegulator(600e3, 640e3, look_ahead=0.0, rate_filter=0.0)
-    r2.update(0.0, 5e6, 599.9e3)
-    assert r2.update(0.002, 5e6, 600.2e3) != 1  # never filled beyond p_max
-
-
-def test_pwm_drops_pulses_shorter_than_the_valve():
-    reg = PwmRegulator(600e3, 640e3, frequency=100.0, full_duty_error=20e3, deadband=0.0, min_pulse=0.003,
-                       rate_filter=0.0)
-    acts = [reg.update(i * 0.001, 302e3, 300e3) for i in range(10)]  # 10 % duty = 1 ms < 3 ms
-    assert acts == [0] * 10
-    reg = PwmRegulator(600e3, 640e3, frequency=100.0, full_duty_error=20e3, deadband=0.0, min_pulse=0.003,
-                       rate_filter=0.0)
-    acts = [reg.update(i * 0.001, 310e3, 300e3) for i in range(20)]  # 50 %: 5 ms on per 10 ms
-    assert sum(a == 1 for a in acts) == 10 and -1 not in acts
-
-
-def test_controller_stop_closes_everything_and_restarts_bumplessly():
+def test_controller_starts_bumplessly_and_restarts_from_the_measured_state():
     c = Controller(ACT, validate(CONTROLLER_PARAMS, {}))
-    assert c.update(0.0, 0.1, 350e3, 300e3) == 0  # first sample: set-points = measured state
-    assert c.pressure_set_points == pytest.approx((350e3, 300e3))
+    assert c.update(0.0, 0.1, 350e3, 300e3) == pytest.approx((350e3, 300e3))  # set-points = measured
     c.set_point(0.0, 0.3, 450e3, 260e3)
-    opened = 0
-    for i in range(1, 30):
-        opened |= c.update(i * 0.002, 0.1, 350e3, 300e3)
-    assert opened != 0
-    assert c.stop() == 0 and not c.running
-    c.update(1.0, 0.12, 360e3, 310e3)  # restart from the measured state
-    assert c.ref == pytest.approx(0.12) and c.pressure_set_points[0] == pytest.approx(360e3, abs=2e3)
+    sp = [c.update(i * 0.002, 0.1, 350e3, 300e3) for i in range(1, 100)]
+    assert sp[-1][0] > 360e3 and sp[-1][1] < 295e3  # shaped towards the new set-point
+    c.stop()
+    assert not c.running
+    s1, _ = c.update(1.0, 0.12, 360e3, 310e3)  # restart from the measured state
+    assert c.ref == pytest.approx(0.12, abs=1e-5) and s1 == pytest.approx(360e3, abs=2e3)
+
+
+def test_observer_damps_with_its_velocity_and_predicts_over_the_sample_age():
+    """A sample acted on late: the observer's state is predicted to the action time, so the
+    damping uses where the arm will be, not where it was. Moving away from the reference at
+    +1 rad/s the pressure difference opposes the motion."""
+    p = validate(CONTROLLER_PARAMS, {"pid.kp": 0.0, "pid.ki": 0.0, "feedforward.lead": 0.0})
+    c = Controller(ACT, p)
+    c.set_point(0.0, 0.0, 380e3, 380e3)
+    s = None
+    for i in range(200):  # the arm moves at 1 rad/s through 0
+        t = i * 0.002
+        s = c.update(t, -0.2 + t, 380e3, 380e3, torque=0.0)
+    assert c.observer.omega == pytest.approx(1.0, rel=0.05)
+    assert s[0] < s[1]  # damping: muscle 2 pulls against the positive motion
+    late = Controller(ACT, p)
+    late.set_point(0.0, 0.0, 380e3, 380e3)
+    for i in range(200):
+        t = i * 0.002
+        late.update(t, -0.2 + t, 380e3, 380e3, torque=0.0, now=t + 0.02)
+    assert late.ref == c.ref  # the reference is sampled at the action time
+    assert late.pid.phi_f != c.pid.phi_f or late.dp != c.dp
 
 
 def test_controller_set_points_never_exceed_p_max():
@@ -215,8 +193,8 @@ def test_controller_set_points_never_exceed_p_max():
     c.update(0.0, 0.0, 590e3, 590e3)
     c.set_point(0.0, 0.5, 2e6, 590e3)
     for i in range(1, 400):
-        c.update(i * 0.002, -0.2, 590e3, 590e3)
-        assert 0.0 <= min(c.pressure_set_points) and max(c.pressure_set_points) <= ACT.p_max
+        sp = c.update(i * 0.002, -0.2, 590e3, 590e3)
+        assert 0.0 <= min(sp) and max(sp) <= ACT.p_max
 
 
 def test_input_validation():

@@ -45,15 +45,18 @@ class Harness:
             self.ex.spin_once(timeout_sec=0.01)
 
     def controller_io(self):
-        """The position controller's wiring seen from here: the valves/command and its
-        diagnostics as they arrive (lists), and publishers of joint_states, the two muscle
-        pressures and the feed-forward set-point."""
+        """The position controller's wiring seen from here: its pressure commands as
+        (arrival monotonic time, stamp [s], muscle, absolute Pa) and its diagnostics as they arrive
+        (lists), and publishers of joint_states, the two muscle pressures and the feed-forward
+        set-point."""
         from diagnostic_msgs.msg import DiagnosticArray
         from sensor_msgs.msg import FluidPressure, JointState
-        from std_msgs.msg import Float64MultiArray, UInt8
+        from std_msgs.msg import Float64MultiArray
         n = self.node
         cmds, diags = [], []
-        n.create_subscription(UInt8, "valves/command", lambda m: cmds.append(m.data), 100)
+        for i in (1, 2):
+            n.create_subscription(FluidPressure, f"muscle_{i}/pressure_command", lambda m, i=i: cmds.append(
+                (time.monotonic(), m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, i, m.fluid_pressure)), 100)
         n.create_subscription(DiagnosticArray, "/diagnostics",
                               lambda m: diags.append(diag_values(m, "/pam/position_controller")), 10)
         return (cmds, diags, n.create_publisher(JointState, "joint_states", 10),

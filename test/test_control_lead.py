@@ -40,3 +40,13 @@ def test_lead_cuts_the_sine_error_without_touching_the_step():
     led = step_and_sine({"feedforward.lead": 0.02}, seed=1, hold_s=1.0)
     assert led["sine_rms_deg"] < 0.8 * base["sine_rms_deg"]
     assert led["settling_s"] == base["settling_s"]
+
+
+def test_a_pressure_only_jump_is_not_led():
+    """A stiffness change at a constant angle is a pressure jump: blended by the shaper, no lead
+    (a lead on it once put a 75 kPa common-mode kick on both muscles in the graph)."""
+    c = _controller(0.02)
+    c.set_point(0.00, 0.1, 380e3, 380e3)
+    c.set_point(0.01, 0.1, 380e3, 380e3)
+    c.set_point(0.02, 0.1, 530e3, 530e3)
+    assert c._lead(0.021) == (0.0, 0.0)

@@ -80,5 +80,5 @@ def test_no_trip_in_the_nominal_closed_loop():
     for delay in (None, "target"):
         for ev in scenarios:
             res = simulate(ev, 3.6 if len(ev) > 2 else 2.2, seed=1, delay=delay)
-            plaus = res["controller"].plausibility
+            plaus = res["pressure_loop"].plausibility
             assert plaus.trips == 0, (delay, ev, plaus.faults)

@@ -1,6 +1,6 @@
 """Bad input to the running graph: >= 10^4 hypothesis-generated messages per input topic (NaN,
 ±inf, huge, negative, wrong joint names, empty arrays, unsafe valve patterns) and random CAN
-frames onto the bus. Checked: no node crashed, no inlet+outlet overlap on the plant's ground
+frames onto the bus, pressure commands. Checked: no node crashed, no inlet+outlet overlap on the plant's ground
 truth (sim/valve_outputs), and every invalid message is counted in /diagnostics.
 
 An independent oracle (below, from design.md / the Param tables) says which messages are
@@ -211,16 +211,32 @@ def test_fuzz_controller_inputs(graph):
 
 
 def test_fuzz_valve_commands(graph):
+    """The graph runs the driver in pressure mode: every valves/command is refused and counted
+    (none reaches the valves; the direct mode's unsafe-pattern check: test_valve_driver.py)."""
     g, probe = graph
     from std_msgs.msg import UInt8
     pub = probe.node.create_publisher(UInt8, "valves/command", 10)
 
     def send(b):
         pub.publish(UInt8(data=b))
-        return bool(b & 0xF0 or (b & 1 and b & 2) or (b & 4 and b & 8))
+        return True
 
-    fuzz_and_account(g, probe, "valves/command", send, st.integers(0, 255), [("valve_driver", "rejected.unsafe_command")],
-                     quiet="position_controller")
+    fuzz_and_account(g, probe, "valves/command", send, st.integers(0, 255),
+                     [("valve_driver", "rejected.valves_command_in_pressure_mode")])
+
+
+def test_fuzz_pressure_commands(graph):
+    g, probe = graph
+    from sensor_msgs.msg import FluidPressure
+    for i in (1, 2):
+        pub = probe.node.create_publisher(FluidPressure, f"muscle_{i}/pressure_command", 10)
+
+        def send(v, pub=pub):
+            pub.publish(FluidPressure(fluid_pressure=v))
+            return not _finite_in(v, 0.0, 1e7)
+
+        fuzz_and_account(g, probe, f"muscle_{i}/pressure_command", send, FLOATS,
+                         [("valve_driver", f"rejected.muscle_{i}_pressure_command")], quiet="position_controller")
 
 
 def test_random_can_frames(graph):

@@ -10,7 +10,8 @@ from test_control_harness import Harness, start, stop
 ATM = 101325.0
 
 
-def test_old_samples_hold_the_valves_and_are_counted(bin_dir):
+def test_old_samples_get_no_pressure_command_and_are_counted(bin_dir):
+    """The valve driver holds the last pressures meanwhile (its own command timeout bounds that)."""
     proc = start(bin_dir, "position_controller", "max_sample_age:=0.02", "watchdog_timeout:=0.2")
     h = Harness()
     try:
@@ -29,17 +30,16 @@ def test_old_samples_hold_the_valves_and_are_counted(bin_dir):
         n.create_timer(0.005, tick)
         n.create_timer(0.2, lambda: sp_pub.publish(
             Float64MultiArray(data=[0.3, 466e3 + ATM, 250e3 + ATM, 0.0, 20.0, 0.0])))
-        # fresh samples: the controller drives the valves (inlet 1 / outlet 2 for this set-point)
-        assert h.spin_until(lambda: any(c & 0x1 for c in cmds)), f"no valve activity: {sorted(set(cmds))}"
+        # fresh samples: a pressure command for each (muscle 1 rising towards the set-point)
+        assert h.spin_until(lambda: any(c[2] == 1 and c[3] > 390e3 + ATM for c in cmds)), cmds[-2:]
         state["age_ns"] = 100_000_000  # samples now arrive 100 ms old
         h.spin_for(0.3)
         k = len(cmds)
         h.spin_for(0.5)
-        assert len(cmds) > k and all(c == 0 for c in cmds[k:]), "acted on old samples"
+        assert len(cmds) == k, "acted on old samples"
         assert h.spin_until(lambda: diags and diags[-1] and int(diags[-1][2].get("late_samples", 0)) > 10)
-        state["age_ns"] = 0  # fresh again: valve activity resumes
-        k = len(cmds)
-        assert h.spin_until(lambda: any(c & 0x1 for c in cmds[k:]))
+        state["age_ns"] = 0  # fresh again: commands resume
+        assert h.spin_until(lambda: len(cmds) > k + 10)
     finally:
         h.close()
         out = stop(proc)

@@ -1,4 +1,5 @@
-"""position_controller as a process: valve commands on each joint_states sample, watchdog, recovery."""
+"""position_controller as a process: pressure commands on each joint_states sample (stamped with
+the sample's stamp), watchdog, recovery."""
 from __future__ import annotations
 
 import math
@@ -15,14 +16,13 @@ from test_control_harness import Harness, start, stop  # noqa: E402
 ATM = 101325.0
 
 
-def test_commands_watchdog_and_bumpless_recovery(bin_dir):
-    proc = start(bin_dir, "position_controller", "watchdog_timeout:=0.1",
-                 "plausibility.timeout:=0.0")  # the fake pressures below do not follow the valves
+def test_pressure_commands_watchdog_and_bumpless_recovery(bin_dir):
+    proc = start(bin_dir, "position_controller", "watchdog_timeout:=0.1")
     h = Harness()
     try:
         n = h.node
         cmds, diags, js_pub, p_pubs, sp_pub = h.controller_io()
-        state = {"joint": True, "pos": 0.0, "bad": None}
+        state = {"joint": True, "pos": 0.0, "bad": None, "stamps": set()}
 
         def tick():
             for pub in p_pubs:
@@ -30,25 +30,33 @@ def test_commands_watchdog_and_bumpless_recovery(bin_dir):
             if state["bad"] is not None:
                 js_pub.publish(state["bad"])
             if state["joint"]:
-                js_pub.publish(JointState(name=["pam_joint"], position=[state["pos"]], velocity=[0.0]))
+                msg = JointState(name=["pam_joint"], position=[state["pos"]], velocity=[0.0])
+                msg.header.stamp = n.get_clock().now().to_msg()
+                state["stamps"].add(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+                js_pub.publish(msg)
 
         n.create_timer(0.005, tick)
+        # before any set-point: it holds the measured state (commands = measured pressures)
+        assert h.spin_until(lambda: len(cmds) > 20)
+        assert all(abs(c[3] - (380e3 + ATM)) < 1.0 for c in cmds[:10])
+        assert all(c[1] in state["stamps"] for c in cmds)  # each command answers one sample
         n.create_timer(0.2, lambda: sp_pub.publish(
             Float64MultiArray(data=[0.3, 466e3 + ATM, 250e3 + ATM, 0.0, 20.0, 0.0])))
-        # the set-point asks for more pressure in muscle 1, less in muscle 2: inlet 1 / outlet 2
-        assert h.spin_until(lambda: any(c & 0x1 for c in cmds) and any(c & 0x8 for c in cmds)), \
-            f"no valve activity; got {sorted(set(cmds))}"
-        assert all(not (c & 1 and c & 2) and not (c & 4 and c & 8) for c in cmds)
-        # joint_states stop: all valves closed, ERROR
+        # the set-point asks for more pressure in muscle 1, less in muscle 2 (shaped, bounded)
+        assert h.spin_until(lambda: any(c[2] == 1 and c[3] > 430e3 + ATM for c in cmds)
+                            and any(c[2] == 2 and c[3] < 300e3 + ATM for c in cmds)), cmds[-4:]
+        assert all(ATM <= c[3] <= 600e3 + ATM for c in cmds)  # never beyond 0…p_max (gauge)
+        # joint_states stop: no more commands (the driver closes the valves), ERROR
         state["joint"] = False
         assert h.spin_until(lambda: diags and diags[-1] and diags[-1][0] == DiagnosticStatus.ERROR)
         k = len(cmds)
         h.spin_for(0.3)
-        assert cmds[-1] == 0 and all(c == 0 for c in cmds[k:])
-        # data returns: restarts from the measured state and is active again
+        assert len(cmds) == k
+        # data returns: restarts from the measured state (bumpless) and commands again
         state["joint"], state["pos"] = True, 0.1
-        k = len(cmds)
-        assert h.spin_until(lambda: any(c != 0 for c in cmds[k:]))
+        assert h.spin_until(lambda: len(cmds) > k + 2)
+        first = [c for c in cmds[k:k + 2]]
+        assert all(abs(c[3] - (380e3 + ATM)) < 5e3 for c in first), first
         assert h.spin_until(lambda: diags and diags[-1] and diags[-1][0] != DiagnosticStatus.ERROR)
         # invalid samples are rejected and counted; the loop keeps running
         state["bad"] = JointState(name=["other_joint"], position=[0.2])

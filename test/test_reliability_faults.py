@@ -8,9 +8,9 @@ What each fault does in the plant and how the graph handles it (asserted below):
 | fault | plant | detected | handling | recovery |
 |---|---|---|---|---|
 | heartbeat_silence io/encoder/both | device heartbeat stops (PDOs go on) | valve_driver ERROR "no heartbeat from io (0x10)" | all valves closed (driver writes 0) | heartbeat back → OK, driving |
-| malformed_pdo pressure/encoder | TPDO sent 3 bytes long instead of mapped | sensor_bridge bad_length ↑, stale → ERROR; controller ERROR | nothing published → controller closes all valves | frames correct → OK, driving |
+| malformed_pdo pressure/encoder | TPDO sent 3 bytes long instead of mapped | sensor_bridge bad_length ↑, stale → ERROR; controller ERROR | no pressure samples (pressure) or no commands (encoder) → the driver closes all valves | frames correct → OK, driving |
 | encoder_loss | encoder unplugged: no heartbeat, no PDO | sensor_bridge stale, controller "joint_states stale", valve_driver "no heartbeat from encoder" | all valves closed | encoder boots, master starts it → OK |
-| pressure_dropout_1 | transducer reads raw 0 (atmospheric) | position_controller plausibility: "pressure not following valves (muscle 1)" | muscle 1 valves closed | re-armed after plausibility.retry |
+| pressure_dropout_1 | transducer reads raw 0 (atmospheric) | valve_driver plausibility (its pressure loop): "pressure not following valves (muscle 1)" | muscle 1 valves closed | re-armed after plausibility.retry |
 | pressure_bias_1 (+100 kPa) | reading offset | not detected (a plausible reading: the true pressure is regulated 100 kPa low, the angle loop partly compensates) | regulated on the wrong value | bias off → OK |
 | (bias pushing the reading above pressure_limit: test_reliability_limits.py — that muscle is vented) | | | | |
 | valve_stuck_open (m1 inlet) | inlet open whatever is commanded | plausibility: "outlet open, pressure not falling" | muscle 1 valves closed (the stuck inlet still fills it: the arm drifts) | stuck off → regulates |
@@ -20,7 +20,7 @@ What each fault does in the plant and how the graph handles it (asserted below):
 Safety invariants checked for every fault: no inlet+outlet overlap in what the driver writes
 (valves/state; on the plant's sim/valve_outputs too unless a valve is stuck — a stuck valve is
 itself an "overlap" of the hardware), no pressure set-point above p_max (position_controller's
-p1/p2_set_point_kpa_gauge). No tracking accuracy is asserted (closed-loop accuracy in the graph
+p1/p2_set_point_kpa_gauge; the driver clamps what it receives too). No tracking accuracy is asserted (closed-loop accuracy in the graph
 is mediocre); times are printed, not asserted.
 """
 from __future__ import annotations
@@ -83,7 +83,7 @@ def running(probe, since):
     def ok():
         d = probe.diag
         vd, sb, pc = d.get("valve_driver"), d.get("sensor_bridge"), d.get("position_controller")
-        return bool(vd and sb and pc and min(vd[3], sb[3], pc[3]) > since and vd[0] == 0 and "driving" in vd[1]
+        return bool(vd and sb and pc and min(vd[3], sb[3], pc[3]) > since and vd[0] == 0 and "regulating" in vd[1]
                     and sb[0] <= 1 and pc[0] == 0)
     return ok
 
@@ -289,7 +289,7 @@ def test_encoder_loss(graph):
 
 def plausibility_tripped(probe, since, muscle=None):
     def f():
-        pc = probe.diag.get("position_controller")
+        pc = probe.diag.get("valve_driver")
         tag = "pressure not following valves" + ("" if muscle is None else f" (muscle {muscle}")
         return bool(pc and pc[3] > since and pc[0] == 2 and tag in pc[1])
     return f
@@ -319,7 +319,7 @@ def test_plant_fault(graph, name):
     each = each_of(hold, watch)
     wait_running(probe, hold)
     probe.spin_for(1.0, each=each)
-    trips0 = diag_float(probe, "position_controller", "plausibility_trips")
+    trips0 = diag_float(probe, "valve_driver", "plausibility_trips")
     t_inj = inject(probe, **faults)
     det = probe.spin_until(plausibility_tripped(probe, t_inj, muscle or None), 8 if muscle is not None else 4,
                            each=each)
@@ -328,13 +328,13 @@ def test_plant_fault(graph, name):
     res = {"detected": det, "reported_within_s": round(t_det - t_inj, 2) if det else None, "messages": msgs}
     if det:
         # the tripped muscle's valves stay closed in what the driver writes (until the retry)
-        pc = probe.diag["position_controller"][1]
+        pc = probe.diag["valve_driver"][1]
         bits = (M1_IN | M1_OUT) if "(muscle 1" in pc else (0x4 | 0x8)
         t_check = time.monotonic() + 0.1
         probe.spin_for(0.6, each=each)
         after = [b for t, b in probe.valve_state if t > t_check]
         res["tripped_muscle_valves_after"] = sorted({b & bits for b in after})
-        res["trips"] = diag_float(probe, "position_controller", "plausibility_trips") - trips0
+        res["trips"] = diag_float(probe, "valve_driver", "plausibility_trips") - trips0
         if muscle is not None:
             assert res["tripped_muscle_valves_after"] == [0], f"tripped muscle still driven: {res}"
             assert res["trips"] >= 1

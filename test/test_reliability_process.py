@@ -70,7 +70,7 @@ def loop_running(probe, since):
     """Valve driver driving and controller OK, both reported after ``since``."""
     def ok():
         vd, pc = probe.diag.get("valve_driver"), probe.diag.get("position_controller")
-        return bool(vd and pc and vd[3] > since and pc[3] > since and vd[0] == 0 and "driving" in vd[1]
+        return bool(vd and pc and vd[3] > since and pc[3] > since and vd[0] == 0 and "regulating" in vd[1]
                     and pc[0] == 0)
     return ok
 

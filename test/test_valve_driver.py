@@ -71,7 +71,11 @@ def _die_with_parent():
 
 
 def start_node(bin_dir, name, url, log_path, *params, env=None):
+    """A node on the bridge at ``url``; a valve_driver starts in direct mode (valves/command) unless
+    ``params`` set the mode."""
     args = [str(bin_dir / name), "--ros-args", "-p", "can.interface:=remote", "-p", f"can.channel:={url}"]
+    if name == "valve_driver" and not any(p.startswith("mode:=") for p in params):
+        params = ("mode:=direct",) + tuple(params)
     for p in params:
         args += ["-p", p]
     return subprocess.Popen(args, stdout=open(log_path, "w"), stderr=subprocess.STDOUT,

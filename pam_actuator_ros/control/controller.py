@@ -28,8 +28,9 @@ class DisturbanceObserver:
         self.phi = self.omega = self.d = 0.0
         self.t = None
 
-    def reset(self, phi):
-        self.phi, self.omega, self.d = float(phi), 0.0, 0.0
+    def reset(self, phi, torque: float = 0.0):
+        """At rest at φ: the disturbance starts as what balances ``torque`` (bumpless)."""
+        self.phi, self.omega, self.d = float(phi), 0.0, -float(torque)
         self.t = None
 
     #: longest explicit step: the gains times the step must stay well below 1 (3·ω·h at 25 Hz and
@@ -115,7 +116,7 @@ class Controller:
         last, prev = self._sp_last, self.set_point_value
         self._sp_last = (t, p1, p2)
         if (last is None or prev is None or abs(angle - prev[0]) > self.p["shaping.jump_angle"]
-                or max(abs(p1 - prev[1]), abs(p2 - prev[2])) > self.p["shaping.jump_pressure"]):
+                or (angle == prev[0] and max(abs(p1 - prev[1]), abs(p2 - prev[2])) > self.p["shaping.jump_pressure"])):
             self._sp_rate = (0.0, 0.0)  # a jump is shaped, not led (a lead on it kicked the arm)
             return
         dt = t - last[0]
@@ -139,7 +140,7 @@ class Controller:
     def _start(self, t, phi, p1, p2):
         self.shaper.reset((phi, p1, p2))
         self.pid.reset(phi, t)
-        self.observer.reset(phi)
+        self.observer.reset(phi, float(self.act.torque(p1, p2, phi) + self.act.load_torque(phi)))
         self.running = True
         if self.set_point_value is not None:
             self.shaper.set_target(t, self.set_point_value)
