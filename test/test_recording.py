@@ -75,7 +75,8 @@ def test_recording_is_an_mcap_rosbag2_with_all_topics(demo_run):
         defs = {c.topic: c.msgdef for c in reader.connections}
         for topic, typ in {"/pam/joint_states": "sensor_msgs/msg/JointState",
                            "/pam/sim/joint_states": "sensor_msgs/msg/JointState",
-                           "/pam/valves/command": "std_msgs/msg/UInt8",
+                           "/pam/muscle_1/pressure_command": "sensor_msgs/msg/FluidPressure",
+                           "/pam/valves/state": "std_msgs/msg/UInt8",
                            "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray"}.items():
             assert counts.get(topic, 0) > 0, (topic, counts)
             assert types[topic] == typ

@@ -1,7 +1,8 @@
 """`pam-actuator bench control`: the headless closed loop (plant core, simulated time) under each
-delay scenario of ``control.closed_loop``, with the core defaults and with config/sim.yaml's
-tuning, both with sim.yaml's stall guards (``max_sample_age``, the driver's ``max_open_time``;
-none without delay). Four seeds each; median and worst of the 0→30° step's settling
+delay scenario of ``control.closed_loop`` (outer and inner loop delayed separately), with the core
+defaults and with config/sim.yaml's settings of position_controller and valve_driver (the shipped
+configuration, key ``sim_yaml``), both with sim.yaml's stall guards (``max_sample_age``, the
+driver's ``max_open_time``; none without delay). Four seeds each; median and worst of the 0→30° step's settling
 time, the worst error in the last second of the hold, and the ±20° 0.5 Hz sine RMS.
 
 Simulated time, so the numbers do not depend on the machine; they show what the tuning buys
@@ -20,15 +21,15 @@ SEEDS = range(4)
 
 
 def measure(scenarios=tuple(DELAY_SCENARIOS)) -> dict:
-    sim_cp, sim_hold = graph_tuning(config_file("sim.yaml"))
-    # both with the graph's stall guards (they do not depend on the regulator tuning)
-    tunings = {"defaults": ({"max_sample_age": sim_cp.get("max_sample_age", 0.0)}, sim_hold),
-               "sim_yaml": (sim_cp, sim_hold)}
+    sim_cp, sim_rp, sim_hold = graph_tuning(config_file("sim.yaml"))
+    # both with the graph's stall guards (they do not depend on the tuning)
+    tunings = {"defaults": ({"max_sample_age": sim_cp.get("max_sample_age", 0.0)}, {}, sim_hold),
+               "sim_yaml": (sim_cp, sim_rp, sim_hold)}
     out = {}
     for sc in scenarios:
-        for name, (cp, hold) in tunings.items():
-            rows = [step_and_sine(cp, delay=sc, seed=s, max_open_time=hold if sc != "none" else 0.0)
-                    for s in SEEDS]
+        for name, (cp, rp, hold) in tunings.items():
+            rows = [step_and_sine(cp, delay=sc, seed=s, max_open_time=hold if sc != "none" else 0.0,
+                                  regulator_params=rp) for s in SEEDS]
             settle = [math.inf if r["settling_s"] is None else r["settling_s"] for r in rows]
             key = f"{sc}.{name}"
             # None: did not settle (on more than half of the seeds, for the median)

@@ -1,9 +1,11 @@
 """`bench loop [--config processes|composed] [--rate HZ] [--seconds S]`: the closed loop's timing and CPU.
 
 Runs the graph against the simulated plant holding a set-point (with a slow sine so the valves
-work) and measures from a probe node: the controller's output rate and period jitter, the
-sensor-to-valve latency (valves/command arrival − the stamp of the joint_states sample it answers,
-stamped by sensor_bridge on CAN receive), message loss, and the CPU of every graph process.
+work) and measures from a probe node: the outer loop's output rate and period jitter, its latency
+(muscle_1/pressure_command arrival − the stamp of the joint_states sample it answers, which it
+carries; stamped by sensor_bridge on CAN receive), the inner loop's latency (the valve driver's
+own figure: pressure PDO on the bus → its valve decision written, from /diagnostics), message
+loss, and the CPU of every graph process.
 
 *processes*: every node its own process plus the python-can-remote bridge.
 *composed*: valve_driver + sensor_bridge + simulated_plant in one process on an in-process bus
@@ -52,8 +54,9 @@ def measure(config="processes", rate=500.0, seconds=10.0, warmup=4.0, log_dir=No
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.qos import QoSProfile
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64, UInt8
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import FluidPressure, JointState
+    from std_msgs.msg import Float64
 
     log_dir = Path(log_dir or tempfile.mkdtemp(prefix="pam-bench-loop-"))
     graph = _graph(config, rate, log_dir)
@@ -61,11 +64,10 @@ def measure(config="processes", rate=500.0, seconds=10.0, warmup=4.0, log_dir=No
     node = rclpy.create_node("bench_loop_probe", namespace="/pam")
     ex = EventsExecutor()
     ex.add_node(node)
-    state = {"js_stamp": None, "js": 0, "cmd": 0, "measuring": False}
+    state = {"js": 0, "cmd": 0, "measuring": False, "inner_p99_ms": None}
     cmd_t, lat = [], []
 
     def on_js(msg):
-        state["js_stamp"] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         if state["measuring"]:
             state["js"] += 1
 
@@ -75,12 +77,19 @@ def measure(config="processes", rate=500.0, seconds=10.0, warmup=4.0, log_dir=No
         now = node.get_clock().now().nanoseconds
         state["cmd"] += 1
         cmd_t.append(now * 1e-9)
-        if state["js_stamp"] is not None:
-            lat.append((now - state["js_stamp"]) * 1e-9)
+        lat.append((now - (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)) * 1e-9)
+
+    def on_diag(msg):
+        for st in msg.status:
+            if state["measuring"] and st.name.endswith("/valve_driver"):
+                v = {kv.key: kv.value for kv in st.values}
+                if "inner_latency_p99_ms" in v:
+                    state["inner_p99_ms"] = float(v["inner_latency_p99_ms"])
 
     qos = QoSProfile(depth=100)
     node.create_subscription(JointState, "joint_states", on_js, qos)
-    node.create_subscription(UInt8, "valves/command", on_cmd, qos)
+    node.create_subscription(FluidPressure, "muscle_1/pressure_command", on_cmd, qos)
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
     pub = node.create_publisher(Float64, "target_angle", 10)
     try:
         graph.start()
@@ -114,13 +123,15 @@ def measure(config="processes", rate=500.0, seconds=10.0, warmup=4.0, log_dir=No
     ct = np.array(cmd_t)
     periods = np.diff(ct) if ct.size > 2 else np.array([math.nan])
     achieved = (ct.size - 1) / (ct[-1] - ct[0]) if ct.size > 2 else 0.0
+    nominal = float(np.median(periods)) if ct.size > 2 else math.nan  # the PDO rate / the decimations
     lat_ms = np.array(lat) * 1e3
+    outer = float(np.percentile(lat_ms, 99)) if lat_ms.size else None
     return {"config": config, "rate_hz": float(achieved),
-            "period_p99_error_ms": float(np.percentile(np.abs(periods - 1.0 / rate), 99) * 1e3),
-            "latency_p99_ms": float(np.percentile(lat_ms, 99)) if lat_ms.size else None,
-            "latency_median_ms": float(np.median(lat_ms)) if lat_ms.size else None,
-            "cpu_cores": float(cpu), "cpu_by_process": per, "host_cpu_steal_pct": steal.percent(), "target_rate_hz": float(rate),
-            "joint_states_received": state["js"], "commands_received": state["cmd"],
+            "period_p99_error_ms": float(np.percentile(np.abs(periods - nominal), 99) * 1e3),
+            "inner_latency_p99_ms": state["inner_p99_ms"], "outer_latency_p99_ms": outer,
+            "latency_p99_ms": outer, "latency_median_ms": float(np.median(lat_ms)) if lat_ms.size else None,
+            "cpu_cores": float(cpu), "cpu_by_process": per, "host_cpu_steal_pct": steal.percent(),
+            "pdo_rate_hz": float(rate), "joint_states_received": state["js"], "commands_received": state["cmd"],
             "loss_pct": float(max(0.0, 1 - state["cmd"] / max(1, state["js"])) * 100)}
 
 

@@ -328,14 +328,15 @@ START_EVENT = {"t": 0.0, "angle_deg": 0.0, "stiffness": 20.0, "method": "stiffne
 
 
 def step_and_sine(controller_params=None, delay=None, rate_hz: float = 500.0, seed: int = 0,
-                  hold_s: float = 1.5, sine: bool = True, max_open_time: float = 0.0) -> dict:
+                  hold_s: float = 1.5, sine: bool = True, max_open_time: float = 0.0,
+                  regulator_params=None) -> dict:
     """The issue's step and sine targets in one call (for tuning tables and tests).
 
     0→30° step at 0.3 s held ``hold_s`` (metrics as the demo; ``hold_openings_per_s`` = max over
     the 4 valves of openings/s in the last second of the hold), then, if ``sine``, the ±20° 0.5 Hz
     sine for 2 s with and without feed-forward (same gains)."""
-    res = simulate([START_EVENT, {"t": 0.3, "angle_deg": 30.0}], 0.3 + hold_s, controller_params,
-                   seed=seed, rate_hz=rate_hz, delay=delay, max_open_time=max_open_time)
+    kw = dict(seed=seed, rate_hz=rate_hz, delay=delay, max_open_time=max_open_time, regulator_params=regulator_params)
+    res = simulate([START_EVENT, {"t": 0.3, "angle_deg": 30.0}], 0.3 + hold_s, controller_params, **kw)
     m = segment_metrics(res)[1]
     dt = 1.0 / rate_hz
     tail = res["t"] >= res["t"][-1] - 1.0
@@ -346,20 +347,20 @@ def step_and_sine(controller_params=None, delay=None, rate_hz: float = 500.0, se
     if sine:
         ev = [START_EVENT, {"t": 0.2, "sine": {"amplitude_deg": 20.0, "frequency_hz": 0.5, "duration": 2.0}}]
         cp = dict(controller_params or {})
-        out["sine_rms_deg"] = segment_metrics(simulate(ev, 2.2, cp, seed=seed, rate_hz=rate_hz,
-                                                       delay=delay, max_open_time=max_open_time))[1]["rms_error_deg"]
+        out["sine_rms_deg"] = segment_metrics(simulate(ev, 2.2, cp, **kw))[1]["rms_error_deg"]
         out["sine_rms_fb_deg"] = segment_metrics(simulate(ev, 2.2, {**cp, "feedforward.enabled": False},
-                                                          seed=seed, rate_hz=rate_hz,
-                                                          delay=delay, max_open_time=max_open_time))[1]["rms_error_deg"]
+                                                          **kw))[1]["rms_error_deg"]
     return out
 
 
-def graph_tuning(params_file) -> tuple[dict, float]:
-    """(controller parameters, valve driver max_open_time) that a graph params file sets, as
-    arguments for ``simulate``/``step_and_sine``: the headless loop then runs the graph's tuning."""
+def graph_tuning(params_file) -> tuple[dict, dict, float]:
+    """(controller parameters, regulator parameters, valve driver max_open_time) that a graph
+    params file sets, as arguments for ``simulate``/``step_and_sine``: the headless loop then runs
+    the graph's tuning."""
     import yaml
     doc = yaml.safe_load(open(params_file)) or {}
     section = lambda name: (doc.get(f"/**/{name}") or {}).get("ros__parameters") or {}  # noqa: E731
-    names = {p.name for p in CONTROLLER_PARAMS}
-    cp = {k: v for k, v in section("position_controller").items() if k in names}
-    return cp, float(section("valve_driver").get("max_open_time", 0.0))
+    pick = lambda sec, table: {k: v for k, v in sec.items() if k in {p.name for p in table}}  # noqa: E731
+    cp = pick(section("position_controller"), CONTROLLER_PARAMS)
+    rp = pick(section("valve_driver"), REGULATOR_PARAMS)
+    return cp, rp, float(section("valve_driver").get("max_open_time", 0.0))
