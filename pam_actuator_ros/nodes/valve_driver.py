@@ -77,6 +77,7 @@ class ValveDriver(PamNode):
         self.inner_latency = deque(maxlen=30000)  # PDO on the bus -> RPDO written [s]
         self.sample_rate = RateMeter()
         self.write_error = None
+        self.shutting_down = False
         self.connector = Connector(p["can.interface"], p["can.channel"], p["can.bitrate"],
                                    self.get_logger().error, self.get_logger().info,
                                    p["can.retry_initial"], p["can.retry_max"])
@@ -191,6 +192,8 @@ class ValveDriver(PamNode):
     def on_pressures(self, p1_abs, p2_abs, t):
         self.sample_rate.tick()
         with self._lock:
+            if self.shutting_down:
+                return
             self.sample_at = t
             self.pressures = (p1_abs - self.atm, p2_abs - self.atm)
             if not self.pressure_mode:
@@ -323,12 +326,15 @@ class ValveDriver(PamNode):
         return OK, "regulating pressures" if self.pressure_mode else "driving valves (direct mode)", vals
 
     def on_shutdown(self):
+        with self._lock:  # the pressure loop (CAN thread) writes nothing after this
+            self.shutting_down = True
+            if self.master is not None:
+                try:
+                    self.master.write_outputs(0)
+                    self.state_pub.publish(UInt8(data=0))
+                except Exception:
+                    pass
         if self.master is not None:
-            try:
-                self.master.write_outputs(0)
-                self.state_pub.publish(UInt8(data=0))
-            except Exception:
-                pass
             self.master.close(final_outputs=0)
             self.master = None
 
