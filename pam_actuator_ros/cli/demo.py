@@ -109,20 +109,24 @@ class _Collector:
                     self.inner_samples = int(vals.get("inner_latency_samples", 0))
 
 
+def _parameter_client(node, target_node: str):
+    """The (cached) SetParameters client of another node."""
+    from rcl_interfaces.srv import SetParameters
+    clients = node.__dict__.setdefault("_param_clients", {})
+    if target_node not in clients:
+        clients[target_node] = node.create_client(SetParameters, f"{target_node}/set_parameters")
+    return clients[target_node]
+
+
 def _set_remote_parameter(node, target_node: str, name: str, value):
-    """Set a parameter of another node through its set_parameters service (fire and forget)."""
+    """Set a parameter of another node through its set_parameters service (fire and forget; the
+    service was found before the timed loop, so this never waits)."""
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
-    key = (target_node, "client")
-    clients = node.__dict__.setdefault("_param_clients", {})
-    if key not in clients:
-        clients[key] = node.create_client(SetParameters, f"{target_node}/set_parameters")
-    cli = clients[key]
     if not isinstance(value, str):
         value = float(value)  # the run-time parameters set here are doubles or strings
-    if not cli.service_is_ready():
-        cli.wait_for_service(timeout_sec=2.0)
-    return cli.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
+    return _parameter_client(node, target_node).call_async(
+        SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
 
 
 def model_files(params_file) -> tuple[Path, Path]:
@@ -240,6 +244,10 @@ def run(args) -> int:
         # the recorder must not take the control loop's CPU on a small machine: this process and
         # the two slow set-point nodes yield to the loop (plant, sensors, controller, valves)
         os.nice(10)
+        # the parameter services the scenario will call, found now: discovering one inside the
+        # timed loop blocked it (and the recorder) for up to 2 s
+        for target in ("stiffness_manager", "feedforward", "position_controller", "simulated_plant"):
+            _parameter_client(node, target).wait_for_service(timeout_sec=5.0)
         say("[demo] graph up; running the scenario")
 
         first = scenario.segments[0]
@@ -259,7 +267,9 @@ def run(args) -> int:
                 if seg.method and (seg is first or seg.method != scenario.segment_at(seg.t_start - 1e-9).method):
                     _set_remote_parameter(node, "stiffness_manager", "method", seg.method)
                 if seg.payload_kg is not None:
-                    _set_remote_parameter(node, "simulated_plant", "payload_kg", seg.payload_kg)
+                    # the payload on the arm, and told to the control nodes as a user would
+                    for target in ("simulated_plant", "stiffness_manager", "feedforward", "position_controller"):
+                        _set_remote_parameter(node, target, "payload_kg", seg.payload_kg)
             if t >= next_pub:
                 next_pub = t + 0.01  # set-points at 100 Hz: the controller shapes between them
                 pub_angle.publish(Float64(data=math.radians(scenario.angle_deg(t))))

@@ -227,8 +227,11 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
                 sm.set_method(ev["method"])
             if "stiffness" in ev:
                 sm.stiffness = float(ev["stiffness"])
-            if "payload_kg" in ev:
+            if "payload_kg" in ev:  # on the arm, and told to the control nodes (as the demo does)
                 plant.payload_kg = float(ev["payload_kg"])
+                for core in (sm, ff):
+                    core.p["payload_kg"] = float(ev["payload_kg"])
+                ctl.set_param("payload_kg", float(ev["payload_kg"]))
             ev_i += 1
             changed = True
         target, in_sine = _target_at(t, events)

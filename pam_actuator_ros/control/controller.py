@@ -79,9 +79,8 @@ class Controller:
         self.pid = PID(p["pid.kp"], p["pid.ki"], p["pid.kd"], p["pid.derivative_filter"],
                        p["pid.integral_limit"], p["pid.output_limit"], p["pid.integral_band"],
                        p["pid.deadband"])
-        ld = actuator.load
-        self.observer = DisturbanceObserver(ld.arm_inertia_kgm2 + ld.payload_kg * ld.arm_length_m ** 2,
-                                            p["observer.damping"], p["observer.bandwidth"])
+        self.observer = None
+        self._set_payload(p["payload_kg"])
         self.set_point_value = None  # last valid (angle, p1, p2), gauge Pa
         self._sp_last = None  # (t, p1, p2) of the last set-point, for its rate of change
         self._sp_rate = (0.0, 0.0)  # filtered dp1/dt, dp2/dt of the set-points [Pa/s]
@@ -98,8 +97,25 @@ class Controller:
         return self.p["feedforward.enabled"]
 
     def set_param(self, name: str, value):
-        """Run-time change (only feedforward.enabled is meaningful while running)."""
+        """Run-time change (feedforward.enabled, payload_kg)."""
         self.p[name] = value
+        if name == "payload_kg":
+            self._set_payload(value)
+
+    def _set_payload(self, payload_kg: float):
+        """The assumed payload sets the observer's inertia and scales the damping gain with it:
+        ``pid.kd`` is the gain at the rig file's payload. The arm's mode is ≈ 13 Hz without payload
+        and ≈ 6 Hz with 0.2 kg: one kd for both made the light arm oscillate (headless, every plant
+        variant), kd ∝ inertia kept it stable from 0 to 0.5 kg."""
+        ld = self.act.load
+        self.payload = ld.payload_kg if payload_kg < 0 else payload_kg
+        inertia = ld.arm_inertia_kgm2 + self.payload * ld.arm_length_m ** 2
+        nominal = ld.arm_inertia_kgm2 + ld.payload_kg * ld.arm_length_m ** 2
+        self.pid.kd = self.p["pid.kd"] * inertia / nominal
+        ob = DisturbanceObserver(inertia, self.p["observer.damping"], self.p["observer.bandwidth"])
+        if self.observer is not None:  # keep the running estimate
+            ob.phi, ob.omega, ob.d, ob.t = self.observer.phi, self.observer.omega, self.observer.d, self.observer.t
+        self.observer = ob
 
     def set_point(self, t: float, angle: float, p1: float, p2: float, passive_muscle: int = 0):
         """A new (valid) set-point: target angle [rad] and feed-forward gauge pressures [Pa]."""
@@ -140,7 +156,7 @@ class Controller:
     def _start(self, t, phi, p1, p2):
         self.shaper.reset((phi, p1, p2))
         self.pid.reset(phi, t)
-        self.observer.reset(phi, float(self.act.torque(p1, p2, phi) + self.act.load_torque(phi)))
+        self.observer.reset(phi, float(self.act.torque(p1, p2, phi) + self.act.load_torque(phi, self.payload)))
         self.running = True
         if self.set_point_value is not None:
             self.shaper.set_target(t, self.set_point_value)
@@ -168,14 +184,15 @@ class Controller:
         if torque is None:
             torque = float(act.torque(p1, p2, phi))
         ob = self.observer
-        ob.update(t, phi, torque + float(act.load_torque(phi)))
+        gravity = float(act.load_torque(phi, self.payload))
+        ob.update(t, phi, torque + gravity)
         extra, velocity, phi_c = 0.0, None, phi
         if self.p["observer.enabled"]:
             if ahead > 0.0:
                 ld = act.load
-                k_grav = (ld.payload_kg * ld.arm_length_m + ld.arm_mass_kg * ld.arm_com_m) * ld.gravity_m_s2 * math.cos(phi)
+                k_grav = (self.payload * ld.arm_length_m + ld.arm_mass_kg * ld.arm_com_m) * ld.gravity_m_s2 * math.cos(phi)
                 k = float(act.stiffness(p1, p2, phi)) + k_grav
-                phi_c, velocity = ob.predict(ahead, torque + float(act.load_torque(phi)), k)
+                phi_c, velocity = ob.predict(ahead, torque + gravity, k)
             else:
                 phi_c, velocity = ob.phi, ob.omega
             self.disturbance = ob.d

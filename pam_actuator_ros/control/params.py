@@ -42,6 +42,7 @@ FEEDFORWARD_PARAMS = LOAD_PARAMS + (
 )
 
 CONTROLLER_PARAMS = (
+    LOAD_PARAMS[0],  # payload_kg: the same row as the inverse map's (one `/**` value sets both)
     Param("joint_name", str, "pam_joint", "", None, "joint name expected in joint_states"),
     Param("feedforward.enabled", bool, True, "", None,
           "use the feed-forward pressure difference; false = feedback alone around the mean "

@@ -27,7 +27,7 @@ from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_ac
 
 class PositionControllerNode(PamNode):
     PARAMS = MODEL_PARAMS + CONTROLLER_PARAMS
-    RUNTIME_PARAMS = frozenset({"feedforward.enabled"})
+    RUNTIME_PARAMS = frozenset({"feedforward.enabled", "payload_kg"})
 
     def __init__(self):
         super().__init__("position_controller")
