@@ -359,11 +359,13 @@ def step_and_sine(controller_params=None, delay=None, rate_hz: float = 500.0, se
 def graph_tuning(params_file) -> tuple[dict, dict, float]:
     """(controller parameters, regulator parameters, valve driver max_open_time) that a graph
     params file sets, as arguments for ``simulate``/``step_and_sine``: the headless loop then runs
-    the graph's tuning."""
+    the graph's configuration (its outer-loop rate included)."""
     import yaml
     doc = yaml.safe_load(open(params_file)) or {}
     section = lambda name: (doc.get(f"/**/{name}") or {}).get("ros__parameters") or {}  # noqa: E731
     pick = lambda sec, table: {k: v for k, v in sec.items() if k in {p.name for p in table}}  # noqa: E731
     cp = pick(section("position_controller"), CONTROLLER_PARAMS)
+    # the outer loop sees every n-th sample: sensor_bridge's decimation times the controller's
+    cp["decimation"] = int(section("sensor_bridge").get("decimation", 1)) * int(cp.get("decimation", 1))
     rp = pick(section("valve_driver"), REGULATOR_PARAMS)
     return cp, rp, float(section("valve_driver").get("max_open_time", 0.0))
