@@ -45,101 +45,89 @@ def safe(bits):
 
 
 @pytest.fixture
-def pressure_driver(bin_dir, bridge, tmp_path):
-    # the emulated pressures below do not follow the valves: the plausibility check is off here
+def pressure_driver(rig, bin_dir, bridge, tmp_path):
+    """The driver in pressure mode with its devices OPERATIONAL; yields (probe, commander, the
+    outputs the module drove since). The emulated pressures do not follow the valves: the
+    plausibility check is off here."""
     proc = start_node(bin_dir, "valve_driver", bridge, tmp_path / "vd.log", "mode:=pressure",
                       "plausibility.timeout:=0.0", "max_open_time:=0.03", "watchdog_period:=0.005")
-    yield proc
-    stop_node(proc)
+    probe = RosProbe()
+    try:
+        cmd, seen = PressureCommander(probe), outputs_seen(rig)
+        assert wait_for(lambda: rig.states == {"io": "OPERATIONAL", "encoder": "OPERATIONAL"}, 15)
+        yield probe, cmd, seen
+        assert all(safe(b) for b in seen), "inlet and outlet of one muscle open together"
+    finally:
+        probe.command = None
+        probe.close()
+        stop_node(proc)
 
 
 def test_pressure_loop_fills_exhausts_and_holds(rig, pressure_driver):
-    probe = RosProbe()
-    cmd = PressureCommander(probe)
-    seen = outputs_seen(rig)
-    try:
-        assert wait_for(lambda: rig.states == {"io": "OPERATIONAL", "encoder": "OPERATIONAL"}, 15)
-        rig.set_pressures(300e3 + ATM, 300e3 + ATM)
-        cmd.set_points = (400e3, 200e3)  # muscle 1 up, muscle 2 down
-        assert wait_for(lambda: rig.outputs == 0x09, 10), f"outputs 0x{rig.outputs:02X}"
-        rig.set_pressures(400e3 + ATM, 200e3 + ATM)  # reached: hold, every valve closed
-        assert wait_for(lambda: rig.outputs == 0x00, 3)
-        rig.set_pressures(420e3 + ATM, 180e3 + ATM)  # both beyond: muscle 1 out, muscle 2 in
-        assert wait_for(lambda: rig.outputs == 0x06, 3), f"outputs 0x{rig.outputs:02X}"
-        assert wait_for(lambda: probe.diag.get(DIAG, (0, "", {}))[2].get("mode") == "pressure", 5)
-        d = probe.diag[DIAG][2]
-        assert float(d["pressure_sample_rate_hz"]) > 100 and float(d["inner_latency_p99_ms"]) > 0
-        # valves/command is refused in pressure mode, and counted
-        probe.command = 0x0F
-        assert wait_for(lambda: int(probe.diag.get(DIAG, (0, "", {}))[2]
-                                    .get("rejected.valves_command_in_pressure_mode", 0)) > 0, 5)
-        probe.command = None
-        # a command above p_max is clamped to it and counted
-        cmd.set_points = (900e3, 200e3)
-        assert wait_for(lambda: int(probe.diag.get(DIAG, (0, "", {}))[2]
-                                    .get("rejected.muscle_1_pressure_command_clamped", 0)) > 0, 5)
-        assert wait_for(lambda: abs(float(probe.diag[DIAG][2]["p1_set_point_kpa_gauge"]) - 600.0) < 1e-6, 5)
-        # commands stop: the command timeout closes every valve
-        rig.set_pressures(300e3 + ATM, 300e3 + ATM)
-        assert wait_for(lambda: rig.outputs & 0x1, 3)
-        cmd.set_points = None
-        t0 = time.monotonic()
-        assert wait_for(lambda: rig.outputs == 0, 3)
-        print(f"pressure commands stopped -> all closed after {1000 * (time.monotonic() - t0):.0f} ms")
-        assert all(safe(b) for b in seen)
-    finally:
-        probe.close()
+    probe, cmd, _ = pressure_driver
+    rig.set_pressures(300e3 + ATM, 300e3 + ATM)
+    cmd.set_points = (400e3, 200e3)  # muscle 1 up, muscle 2 down
+    assert wait_for(lambda: rig.outputs == 0x09, 10), f"outputs 0x{rig.outputs:02X}"
+    rig.set_pressures(400e3 + ATM, 200e3 + ATM)  # reached: hold, every valve closed
+    assert wait_for(lambda: rig.outputs == 0x00, 3)
+    rig.set_pressures(420e3 + ATM, 180e3 + ATM)  # both beyond: muscle 1 out, muscle 2 in
+    assert wait_for(lambda: rig.outputs == 0x06, 3), f"outputs 0x{rig.outputs:02X}"
+    assert wait_for(lambda: probe.diag.get(DIAG, (0, "", {}))[2].get("mode") == "pressure", 5)
+    d = probe.diag[DIAG][2]
+    assert float(d["pressure_sample_rate_hz"]) > 100 and float(d["inner_latency_p99_ms"]) > 0
+    # valves/command is refused in pressure mode, and counted
+    probe.command = 0x0F
+    assert wait_for(lambda: int(probe.diag.get(DIAG, (0, "", {}))[2]
+                                .get("rejected.valves_command_in_pressure_mode", 0)) > 0, 5)
+    probe.command = None
+    # a command above p_max is clamped to it and counted
+    cmd.set_points = (900e3, 200e3)
+    assert wait_for(lambda: int(probe.diag.get(DIAG, (0, "", {}))[2]
+                                .get("rejected.muscle_1_pressure_command_clamped", 0)) > 0, 5)
+    assert wait_for(lambda: abs(float(probe.diag[DIAG][2]["p1_set_point_kpa_gauge"]) - 600.0) < 1e-6, 5)
+    # commands stop: the command timeout closes every valve
+    rig.set_pressures(300e3 + ATM, 300e3 + ATM)
+    assert wait_for(lambda: rig.outputs & 0x1, 3)
+    cmd.set_points = None
+    t0 = time.monotonic()
+    assert wait_for(lambda: rig.outputs == 0, 3)
+    print(f"pressure commands stopped -> all closed after {1000 * (time.monotonic() - t0):.0f} ms")
 
 
 def test_over_pressure_vents_and_a_stalled_sample_stream_closes(rig, pressure_driver):
-    probe = RosProbe()
-    cmd = PressureCommander(probe)
-    seen = outputs_seen(rig)
-    try:
-        assert wait_for(lambda: rig.states == {"io": "OPERATIONAL", "encoder": "OPERATIONAL"}, 15)
-        rig.set_pressures(660e3 + ATM, 300e3 + ATM)  # above pressure_limit (640 kPa)
-        cmd.set_points = (590e3, 300e3)  # asks for more than there is: vent wins
-        assert wait_for(lambda: rig.outputs == 0x02, 10), f"outputs 0x{rig.outputs:02X}"
-        time.sleep(0.3)
-        assert rig.outputs == 0x02
-        rig.set_pressures(400e3 + ATM, 300e3 + ATM)  # below the limit and the set-point: filled again
-        assert wait_for(lambda: rig.outputs == 0x01, 3)
-        rig.sensor_dropout(True)  # the pressure TPDO stops; pressure commands go on
-        t0 = time.monotonic()
-        assert wait_for(lambda: rig.outputs == 0, 2), "a valve stayed open without pressure samples"
-        print(f"pressure samples stopped -> all closed after {1000 * (time.monotonic() - t0):.0f} ms "
-              f"(max_open_time 30 ms)")
-        assert wait_for(lambda: int(probe.diag.get(DIAG, (0, "", {}))[2].get("held_for_late_samples", 0)) >= 1, 3)
-        rig.sensor_dropout(False)  # samples resume: regulated again
-        assert wait_for(lambda: rig.outputs == 0x01, 3)
-        assert all(safe(b) for b in seen)
-    finally:
-        probe.close()
+    probe, cmd, _ = pressure_driver
+    rig.set_pressures(660e3 + ATM, 300e3 + ATM)  # above pressure_limit (640 kPa)
+    cmd.set_points = (590e3, 300e3)  # asks for more than there is: vent wins
+    assert wait_for(lambda: rig.outputs == 0x02, 10), f"outputs 0x{rig.outputs:02X}"
+    time.sleep(0.3)
+    assert rig.outputs == 0x02
+    rig.set_pressures(400e3 + ATM, 300e3 + ATM)  # below the limit and the set-point: filled again
+    assert wait_for(lambda: rig.outputs == 0x01, 3)
+    rig.sensor_dropout(True)  # the pressure TPDO stops; pressure commands go on
+    t0 = time.monotonic()
+    assert wait_for(lambda: rig.outputs == 0, 2), "a valve stayed open without pressure samples"
+    print(f"pressure samples stopped -> all closed after {1000 * (time.monotonic() - t0):.0f} ms "
+          f"(max_open_time 30 ms)")
+    assert wait_for(lambda: int(probe.diag.get(DIAG, (0, "", {}))[2].get("held_for_late_samples", 0)) >= 1, 3)
+    rig.sensor_dropout(False)  # samples resume: regulated again
+    assert wait_for(lambda: rig.outputs == 0x01, 3)
 
 
 def test_switching_mode_closes_every_valve_first(rig, pressure_driver):
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
-    probe = RosProbe()
-    cmd = PressureCommander(probe)
-    seen = outputs_seen(rig)
-    try:
-        assert wait_for(lambda: rig.states == {"io": "OPERATIONAL", "encoder": "OPERATIONAL"}, 15)
-        rig.set_pressures(300e3 + ATM, 300e3 + ATM)
-        cmd.set_points = (400e3, 300e3)
-        assert wait_for(lambda: rig.outputs == 0x01, 10)
-        cli = probe.node.create_client(SetParameters, "valve_driver/set_parameters")
-        assert cli.wait_for_service(timeout_sec=10)
-        n = len(seen)
-        fut = cli.call_async(SetParameters.Request(parameters=[Parameter("mode", value="direct").to_parameter_msg()]))
-        assert wait_for(lambda: fut.done(), 10) and fut.result().results[0].successful
-        assert wait_for(lambda: 0 in seen[n:], 3)  # closed at the switch
-        assert rig.outputs == 0
-        time.sleep(0.3)  # pressure commands are now ignored
-        assert rig.outputs == 0
-        probe.command = 0x04  # direct mode drives the valves as given
-        assert wait_for(lambda: rig.outputs == 0x04, 5)
-        assert all(safe(b) for b in seen)
-    finally:
-        probe.command = None
-        probe.close()
+    probe, cmd, seen = pressure_driver
+    rig.set_pressures(300e3 + ATM, 300e3 + ATM)
+    cmd.set_points = (400e3, 300e3)
+    assert wait_for(lambda: rig.outputs == 0x01, 10)
+    cli = probe.node.create_client(SetParameters, "valve_driver/set_parameters")
+    assert cli.wait_for_service(timeout_sec=10)
+    n = len(seen)
+    fut = cli.call_async(SetParameters.Request(parameters=[Parameter("mode", value="direct").to_parameter_msg()]))
+    assert wait_for(lambda: fut.done(), 10) and fut.result().results[0].successful
+    assert wait_for(lambda: 0 in seen[n:], 3)  # closed at the switch
+    assert rig.outputs == 0
+    time.sleep(0.3)  # pressure commands are now ignored
+    assert rig.outputs == 0
+    probe.command = 0x04  # direct mode drives the valves as given
+    assert wait_for(lambda: rig.outputs == 0x04, 5)

@@ -31,7 +31,7 @@ from std_msgs.msg import UInt8
 
 from ..params import Param
 from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, load_actuator, run
-from ..bus.params import CAN_PARAMS, eds
+from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds, sensor_scales
 
 JOINT = "pam_joint"
 
@@ -57,15 +57,9 @@ FAULT_PARAMS = (
 
 
 class SimulatedPlant(PamNode):
-    PARAMS = CAN_PARAMS + MODEL_PARAMS + (
+    PARAMS = CAN_PARAMS + MODEL_PARAMS + SENSOR_SCALE_PARAMS + (
         Param("plant_file", str, "plant.yaml", "", None, "plant parameter file (valves, volumes, friction, sensors)"),
         Param("can.master_node_id", int, 0x01, "", (1, 127), "node-ID whose heartbeat the I/O module's 0x1016 watches"),
-        Param("pressure.full_scale", float, 1.0e6, "Pa", (1.0e3, 1.0e8), "transducer full scale (gauge) at raw_full_scale"),
-        Param("pressure.raw_full_scale", int, 32767, "", (1, 32767), "raw INT16 value at full scale"),
-        Param("pressure.raw_min_valid", int, -328, "", (-32768, 0), "raw values below this are out of range"),
-        Param("encoder.counts_per_rev", int, 4096, "counts", (2, 1 << 30), "encoder resolution"),
-        Param("encoder.zero_offset", int, 0, "counts", (0, 1 << 30), "counts at joint angle 0"),
-        Param("encoder.direction", int, 1, "", (-1, 1), "+1 if counts increase with positive joint angle"),
         Param("seed", int, -1, "", (-1, 2 ** 31 - 1), "sensor noise seed; -1: the plant file's seed"),
         Param("update_rate", float, 1000.0, "Hz", (50.0, 5000.0), "plant advance and sensor update rate"),
         Param("publish_rate", float, 500.0, "Hz", (1.0, 5000.0), "rate of the sim/ ground-truth topics"),
@@ -80,13 +74,9 @@ class SimulatedPlant(PamNode):
 
     def __init__(self, **kwargs):
         super().__init__("simulated_plant", **kwargs)
-        from ..bus.codec import EncoderScale, PressureScale
         from ..paths import config_file
         from ..plant import Plant, load_plant_params
         p = self.p
-        if p["encoder.direction"] == 0:
-            from ..params import ParamError
-            raise ParamError("encoder.direction", "must be +1 or -1")
         self.actuator = load_actuator(self)
         self.atm = self.actuator.rig.atmospheric_pressure_pa
         params = load_plant_params(config_file(p["plant_file"]))
@@ -97,9 +87,7 @@ class SimulatedPlant(PamNode):
                                                  encoder_zero_offset_counts=p["encoder.zero_offset"]))
         self.plant = Plant(self.actuator, params, seed=None if p["seed"] < 0 else p["seed"])
         self.plant.reset(phi=p["initial_angle"], p1=p["initial_pressure_1"], p2=p["initial_pressure_2"])
-        self.pscale = PressureScale(p["pressure.full_scale"], p["pressure.raw_full_scale"], p["pressure.raw_min_valid"],
-                                    self.atm)
-        self.escale = EncoderScale(p["encoder.counts_per_rev"], p["encoder.zero_offset"], p["encoder.direction"])
+        self.pscale, self.escale = sensor_scales(p, self.atm)  # checks encoder.direction
         for name in ("payload_kg", "external_torque"):
             self.on_param_change(name, p[name])
         self._apply_plant_faults()
