@@ -5,7 +5,6 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
 
 from pam_actuator_ros.control import (CONTROLLER_PARAMS, FEEDFORWARD_PARAMS, STIFFNESS_PARAMS, Controller,
                                       FeedForward, PID, SetPointShaper, StiffnessCommand, StiffnessManager,

@@ -6,8 +6,8 @@ The API is documented in core.py's docstring; parameters in config/plant.yaml.
 """
 from .params import (PlantParams, ValveParams, PneumaticParams, MechanicsParams, SensorParams,
                      load_plant_params)
-from .core import (Plant, PlantState, Measurement, PlantFaults, simulate, iso6358_mass_flow,
-                   braid_volume, R_AIR, RHO0, T0)
+from .core import Plant, PlantState, Measurement, PlantFaults, simulate
+from ..pneumatics import iso6358_mass_flow, braid_volume, R_AIR, RHO0, T0
 
 __all__ = ["PlantParams", "ValveParams", "PneumaticParams", "MechanicsParams", "SensorParams",
            "load_plant_params", "Plant", "PlantState", "Measurement", "PlantFaults", "simulate",

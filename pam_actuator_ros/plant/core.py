@@ -53,7 +53,7 @@ from typing import Callable, NamedTuple, Optional
 import numpy as np
 
 from ..model import RotaryActuator
-from ..pneumatics import R_AIR, RHO0, T0, braid_volume, iso6358_mass_flow  # noqa: F401  (one home, shared)
+from ..pneumatics import R_AIR, RHO0, T0  # the formulas' one home, shared with the regulator
 from .params import PlantParams
 
 
