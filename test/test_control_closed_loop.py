@@ -78,7 +78,7 @@ def test_zero_delay_model_equals_the_ideal_loop():
 def test_loaded_outer_loop_still_meets_the_loaded_targets():
     """The "loaded" delays (10-40 ms spikes on 3 % of the outer loop's messages, 2-10 ms stalls of
     the CAN hop) with the graph's stall guards, four seeds: every step settles within 0.8 s and the
-    ±20° 0.5 Hz sine stays within 1° RMS (issue targets for the headless model)."""
+    ±20° 0.5 Hz sine stays within 1° RMS (the goals for the headless model under load)."""
     runs = [step_and_sine(delay="loaded", seed=s, hold_s=1.5, max_open_time=0.012) for s in range(4)]
     for r in runs:
         print("loaded", r)

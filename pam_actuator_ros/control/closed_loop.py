@@ -333,7 +333,7 @@ START_EVENT = {"t": 0.0, "angle_deg": 0.0, "stiffness": 20.0, "method": "stiffne
 def step_and_sine(controller_params=None, delay=None, rate_hz: float = 500.0, seed: int = 0,
                   hold_s: float = 1.5, sine: bool = True, max_open_time: float = 0.0,
                   regulator_params=None) -> dict:
-    """The issue's step and sine targets in one call (for tuning tables and tests).
+    """The step and sine the control goals are stated for, in one call (for tuning tables and tests).
 
     0→30° step at 0.3 s held ``hold_s`` (metrics as the demo; ``hold_openings_per_s`` = max over
     the 4 valves of openings/s in the last second of the hold), then, if ``sine``, the ±20° 0.5 Hz
