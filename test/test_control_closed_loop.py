@@ -13,7 +13,7 @@ START = {"t": 0.0, "angle_deg": 0.0, "stiffness": 20.0, "method": "stiffness"}
 
 
 def test_step_0_to_30_deg_meets_the_targets():
-    """No delay anywhere, core defaults, four seeds: the issue's step targets."""
+    """No delay anywhere, core defaults, four seeds: the step goals."""
     for seed in range(4):
         res = simulate([START, {"t": 0.3, "angle_deg": 30.0}], 1.8, seed=seed)
         m = segment_metrics(res)[1]
