@@ -27,7 +27,7 @@ pip_install() { "$VENV/bin/python" -m pip install -q --disable-pip-version-check
 STAMP="$VENV/.pam_bootstrap_stamp"
 WANT="$(cat "$ROOT/requirements.txt" "$ROOT/setup.py" "$ROOT/setup.cfg" "$ROOT/package.xml" | sha256sum | cut -d' ' -f1)"
 if [ "$(cat "$STAMP" 2>/dev/null)" != "$WANT" ]; then
-    echo "[bootstrap] installing pinned requirements into .venv (first run: one to two minutes)" >&2
+    echo "[bootstrap] installing pinned requirements into .venv (first run: one to four minutes)" >&2
     pip_install -r "$ROOT/requirements.txt"
     # --use-pep517: an editable wheel puts the console scripts into .venv/bin (a legacy
     # `setup.py develop` would follow setup.cfg's ROS script_dir and hide them in lib/)
