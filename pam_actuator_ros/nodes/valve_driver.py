@@ -74,7 +74,7 @@ class ValveDriver(PamNode):
         self.phi = math.nan  # latest encoder angle
         self.sample_at = None  # monotonic time of the last pressure sample
         self.pressures = (math.nan, math.nan)
-        self.inner_latency = deque(maxlen=30000)  # PDO on the bus -> RPDO written [s]
+        self.inner_latency = deque(maxlen=30000)  # PDO on the bus -> its valve decision made (and written) [s]
         self.sample_rate = RateMeter()
         self.write_error = None
         self.shutting_down = False
