@@ -15,6 +15,7 @@ from test_valve_driver import RosProbe, start_node, stop_node
 
 ATM = 101325.0
 DIAG = "/pam/sensor_bridge"
+_MASTER = {}  # the module's stand-in NMT master (setup), for healthy() to restart the devices
 
 
 @pytest.fixture(scope="module")
@@ -32,6 +33,7 @@ def setup(tmp_path_factory):
     master = NmtMaster(open_bus("remote", url))  # stands in for the valve_driver: starts the devices
     master.start_heartbeat()
     master.ensure_operational(time.monotonic(), 0.0)
+    _MASTER["m"] = master
     node = start_node(Path(sys.executable).parent, "sensor_bridge", url, tmp_path_factory.mktemp("sb") / "sb.log",
                       env=env)
     probe = RosProbe(domain_id=domain)
@@ -54,8 +56,18 @@ def diag(probe):
 
 @pytest.fixture(autouse=True)
 def healthy(setup):
-    """Every test starts from fresh, plausible sensor data."""
+    """Every test starts from fresh, plausible sensor data, with the devices OPERATIONAL: a master
+    heartbeat starved past the I/O module's consumer time (CPU load in a full run) sends the module
+    to PRE-OPERATIONAL, where it sends no PDOs; the real valve driver then starts it again, the
+    stand-in master here did not, and every later test of the module failed with no data (seen in
+    a fresh-clone CI run: 4 reruns, 2 failures)."""
     rig, probe, topics = setup
+    master = _MASTER["m"]
+
+    def operational():
+        master.ensure_operational(time.monotonic(), 0.2)
+        return rig.states == {"io": "OPERATIONAL", "encoder": "OPERATIONAL"}
+    assert wait_for(operational, 10), rig.states
     rig.sensor_dropout(False)
     rig.set_pressures(ATM + 1.0e5, ATM + 1.0e5)
     rig.set_angle(0.0)
