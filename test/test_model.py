@@ -196,3 +196,10 @@ def test_stiffness_range_ordered_and_nan_when_unholdable(act):
     assert ok.all() and np.all(kmax >= kmin)
     kmin, kmax = act.stiffness_range(0.0, load_torque=1e3)
     assert np.isnan(kmin) and np.isnan(kmax)
+
+
+def test_load_stiffness_is_minus_the_derivative_of_the_load_torque(act):
+    phi = np.linspace(-0.6, 0.6, 7)
+    h = 1e-6
+    numeric = -(act.load_torque(phi + h, 0.3) - act.load_torque(phi - h, 0.3)) / (2 * h)
+    assert np.allclose(act.load_stiffness(phi, 0.3), numeric, rtol=1e-6, atol=1e-9)

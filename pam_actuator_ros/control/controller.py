@@ -22,11 +22,17 @@ class DisturbanceObserver:
     the bandwidth. Plain floats: it runs on every sample."""
 
     def __init__(self, inertia: float, damping: float, bandwidth_hz: float):
-        self.J, self.b = inertia, damping
-        w = 2 * math.pi * bandwidth_hz
-        self.l1, self.l2, self.l3 = 3 * w, 3 * w * w, w ** 3 * inertia
+        self.b = damping
+        self.w = 2 * math.pi * bandwidth_hz
+        self.set_inertia(inertia)
         self.phi = self.omega = self.d = 0.0
         self.t = None
+
+    def set_inertia(self, inertia: float):
+        """The modelled inertia (and the disturbance gain that scales with it); the state stays."""
+        w = self.w
+        self.J = inertia
+        self.l1, self.l2, self.l3 = 3 * w, 3 * w * w, w ** 3 * inertia
 
     def reset(self, phi, torque: float = 0.0):
         """At rest at φ: the disturbance starts as what balances ``torque`` (bumpless)."""
@@ -112,10 +118,10 @@ class Controller:
         inertia = ld.arm_inertia_kgm2 + self.payload * ld.arm_length_m ** 2
         nominal = ld.arm_inertia_kgm2 + ld.payload_kg * ld.arm_length_m ** 2
         self.pid.kd = self.p["pid.kd"] * inertia / nominal
-        ob = DisturbanceObserver(inertia, self.p["observer.damping"], self.p["observer.bandwidth"])
-        if self.observer is not None:  # keep the running estimate
-            ob.phi, ob.omega, ob.d, ob.t = self.observer.phi, self.observer.omega, self.observer.d, self.observer.t
-        self.observer = ob
+        if self.observer is None:
+            self.observer = DisturbanceObserver(inertia, self.p["observer.damping"], self.p["observer.bandwidth"])
+        else:  # the running estimate stays
+            self.observer.set_inertia(inertia)
 
     def set_point(self, t: float, angle: float, p1: float, p2: float, passive_muscle: int = 0):
         """A new (valid) set-point: target angle [rad] and feed-forward gauge pressures [Pa]."""
@@ -189,9 +195,7 @@ class Controller:
         extra, velocity, phi_c = 0.0, None, phi
         if self.p["observer.enabled"]:
             if ahead > 0.0:
-                ld = act.load
-                k_grav = (self.payload * ld.arm_length_m + ld.arm_mass_kg * ld.arm_com_m) * ld.gravity_m_s2 * math.cos(phi)
-                k = float(act.stiffness(p1, p2, phi)) + k_grav
+                k = float(act.stiffness(p1, p2, phi) + act.load_stiffness(phi, self.payload))
                 phi_c, velocity = ob.predict(ahead, torque + gravity, k)
             else:
                 phi_c, velocity = ob.phi, ob.omega

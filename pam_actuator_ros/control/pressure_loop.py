@@ -33,11 +33,9 @@ class PressureLoop:
         self.set_points = None  # (p1, p2) gauge Pa, or None: hold (all closed)
         self.bits = 0
 
-    def set_point(self, p1: float, p2: float) -> bool:
-        """New gauge set-points; clamped to 0…p_max (returns True if clamping was needed)."""
-        c1, c2 = min(max(p1, 0.0), self.p_max), min(max(p2, 0.0), self.p_max)
-        self.set_points = (c1, c2)
-        return (c1, c2) != (p1, p2)
+    def set_point(self, p1: float, p2: float):
+        """New gauge set-points, clamped to 0…p_max."""
+        self.set_points = (min(max(p1, 0.0), self.p_max), min(max(p2, 0.0), self.p_max))
 
     def reset(self):
         """All closed, no set-point: the next set-point starts from the measured pressures."""

@@ -48,11 +48,19 @@ class RotaryActuator:
         k1, k2 = self.contractions(phi)
         return -(self.r ** 2 / self.l0) * (self.muscle.dforce_dkappa(p1, k1) + self.muscle.dforce_dkappa(p2, k2))
 
-    def load_torque(self, phi, payload_kg=None):
-        """Gravity torque of arm and payload on the shaft [N·m] (restoring towards φ = 0)."""
+    def _gravity_moment(self, payload_kg):
+        """m·g·l of arm and payload about the shaft [N·m]."""
         ld = self.load
         m = ld.payload_kg if payload_kg is None else payload_kg
-        return -(np.asarray(m) * ld.arm_length_m + ld.arm_mass_kg * ld.arm_com_m) * ld.gravity_m_s2 * np.sin(phi)
+        return (np.asarray(m) * ld.arm_length_m + ld.arm_mass_kg * ld.arm_com_m) * ld.gravity_m_s2
+
+    def load_torque(self, phi, payload_kg=None):
+        """Gravity torque of arm and payload on the shaft [N·m] (restoring towards φ = 0)."""
+        return -self._gravity_moment(payload_kg) * np.sin(phi)
+
+    def load_stiffness(self, phi, payload_kg=None):
+        """−d(load_torque)/dφ [N·m/rad]: the stiffness gravity adds around φ."""
+        return self._gravity_moment(payload_kg) * np.cos(phi)
 
     def equilibrium(self, p1, p2, load_torque=0.0, payload_kg=None, iterations=60):
         """Angle where M(φ) + τ_ext + τ_gravity(φ) = 0, by vectorised bisection on the stroke.

@@ -198,8 +198,8 @@ class ValveDriver(PamNode):
             self.pressures = (p1_abs - self.atm, p2_abs - self.atm)
             if not self.pressure_mode:
                 return
-            sent = self.rx.last_frame_time if self.rx is not None else None
-            age = min(max(time.time() - sent, 0.0), 0.1) if sent is not None else None  # same-host clocks
+            sent = self.rx.last_frame_time if self.rx is not None else None  # bus time (same host)
+            age = min(max(time.time() - sent, 0.0), 0.1) if sent is not None else None
             if self._command_fresh(t):
                 self.commanded = self.loop.update(t, self.pressures[0], self.pressures[1], self.phi, age)
             self._apply(t)
