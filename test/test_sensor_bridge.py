@@ -87,7 +87,9 @@ def test_pressures_and_joint_state_reach_topics(setup):
     lsb = 1.0e6 / 32767
     assert p1.fluid_pressure == pytest.approx(ATM + 4.0e5, abs=lsb) and p2.fluid_pressure == pytest.approx(ATM + 2.0e5, abs=lsb)
     assert js.name == ["pam_joint"] and js.position[0] == pytest.approx(0.2, abs=2 * math.pi / 4096)
-    assert js.velocity[0] == pytest.approx(0.0, abs=1e-6)
+    # the step itself is a (filtered) velocity spike that decays by tau/(tau + dt) per sample: a
+    # still arm reads 0 once it has decayed (~50 samples), not at once
+    assert wait_for(lambda: abs(topics["joint_states"][-1].velocity[0]) < 1e-6, 3), topics["joint_states"][-1]
     rp = config_file("rig.yaml")
     act = RotaryActuator(Muscle(load_muscle(config_file("muscle_mas20.yaml"))), load_rig(rp), load_load(rp))
     expected = float(act.torque(p1.fluid_pressure - ATM, p2.fluid_pressure - ATM, js.position[0]))
