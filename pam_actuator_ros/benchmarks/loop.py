@@ -1,4 +1,5 @@
-"""`bench loop [--config processes|composed] [--rate HZ] [--seconds S]`: the closed loop's timing and CPU.
+"""`bench loop [--config processes|composed] [--rate HZ] [--seconds S]`: the closed loop's timing and CPU,
+with the valve driver's real-time options and without them (ratios).
 
 Runs the graph against the simulated plant holding a set-point (with a slow sine so the valves
 work) and measures from a probe node: the outer loop's output rate and period jitter, its latency
@@ -24,10 +25,10 @@ from ..paths import config_file
 from .hoststeal import StealMeter
 
 
-def _graph(config: str, rate: float, log_dir: Path):
+def _graph(config: str, rate: float, log_dir: Path, realtime: bool):
     from ..bringup import NODE_ORDER, NodeGraph
     period = 1.0 / rate
-    rates = {"valve_driver": {"pdo_period": period},
+    rates = {"valve_driver": {"pdo_period": period, **({} if realtime else {"thread_priority": 0})},
              "simulated_plant": {"update_rate": max(rate, 500.0), "publish_rate": 50.0}}
     if config == "composed":
         nodes = ("composed_rig", "stiffness_manager", "feedforward", "position_controller")
@@ -49,7 +50,7 @@ def _cpu_seconds(pids) -> float:
     return total
 
 
-def measure(config="processes", rate=500.0, seconds=10.0, warmup=4.0, log_dir=None) -> dict:
+def measure(config="processes", rate=500.0, seconds=10.0, warmup=4.0, log_dir=None, realtime=True) -> dict:
     from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy)
     import rclpy
     from rclpy.experimental import EventsExecutor
@@ -59,12 +60,12 @@ def measure(config="processes", rate=500.0, seconds=10.0, warmup=4.0, log_dir=No
     from std_msgs.msg import Float64
 
     log_dir = Path(log_dir or tempfile.mkdtemp(prefix="pam-bench-loop-"))
-    graph = _graph(config, rate, log_dir)
+    graph = _graph(config, rate, log_dir, realtime)
     rclpy.init(args=["pam_bench_loop"])
     node = rclpy.create_node("bench_loop_probe", namespace="/pam")
     ex = EventsExecutor()
     ex.add_node(node)
-    state = {"js": 0, "cmd": 0, "measuring": False, "inner_p99_ms": None}
+    state = {"js": 0, "cmd": 0, "measuring": False, "inner_p99_ms": None, "rt": {}}
     cmd_t, lat = [], []
 
     def on_js(msg):
@@ -85,6 +86,7 @@ def measure(config="processes", rate=500.0, seconds=10.0, warmup=4.0, log_dir=No
                 v = {kv.key: kv.value for kv in st.values}
                 if "inner_latency_p99_ms" in v:
                     state["inner_p99_ms"] = float(v["inner_latency_p99_ms"])
+                state["rt"] = {k[3:]: val for k, val in v.items() if k.startswith("rt.")}
 
     qos = QoSProfile(depth=100)
     node.create_subscription(JointState, "joint_states", on_js, qos)
@@ -130,10 +132,19 @@ def measure(config="processes", rate=500.0, seconds=10.0, warmup=4.0, log_dir=No
             "period_p99_error_ms": float(np.percentile(np.abs(periods - nominal), 99) * 1e3),
             "inner_latency_p99_ms": state["inner_p99_ms"], "outer_latency_p99_ms": outer,
             "latency_p99_ms": outer, "latency_median_ms": float(np.median(lat_ms)) if lat_ms.size else None,
-            "cpu_cores": float(cpu), "cpu_by_process": per, "host_cpu_steal_pct": steal.percent(),
+            "cpu_cores": float(cpu), "cpu_by_process": per, "host_cpu_steal_pct": steal.percent(), "rt": state["rt"],
             "pdo_rate_hz": float(rate), "joint_states_received": state["js"], "commands_received": state["cmd"],
             "loss_pct": float(max(0.0, 1 - state["cmd"] / max(1, state["js"])) * 100)}
 
 
 def run(args) -> dict:
-    return measure(config=args.config, rate=args.rate, seconds=args.seconds or 10.0)
+    """The graph with the valve driver's real-time options, then without (thread_priority 0): the
+    first run's figures, plus the second's latencies and their ratios (with / without)."""
+    seconds = args.seconds or 10.0
+    on = measure(config=args.config, rate=args.rate, seconds=seconds)
+    off = measure(config=args.config, rate=args.rate, seconds=seconds, realtime=False)
+    for key in ("inner_latency_p99_ms", "outer_latency_p99_ms", "period_p99_error_ms"):
+        on[f"without_rt_{key}"] = off[key]
+        on[f"rt_ratio_{key}"] = on[key] / off[key] if on[key] and off[key] else None
+    on["without_rt_host_cpu_steal_pct"] = off["host_cpu_steal_pct"]
+    return on

@@ -167,6 +167,13 @@ class EmulatedRig:
             self._counts = int(counts) & 0xFFFFFFFF
             self._write_sensors()
 
+    def set_raw_inputs(self, raw1: int, raw2: int, counts: int):
+        """Both pressures and the encoder count in one write (the plant's per-sample path)."""
+        with self._lock:
+            self._raw = [int(raw1), int(raw2)]
+            self._counts = int(counts) & 0xFFFFFFFF
+            self._write_sensors()
+
     def transmit(self):
         """Send both sensor TPDOs now (if the devices are OPERATIONAL and not faulted)."""
         self._transmit(self._pressure_pdo)
@@ -295,16 +302,16 @@ class EmulatedRig:
                     self._error_behaviour()
                 self._was_operational = op
                 if self.auto_transmit:
-                    for m in (self._pressure_pdo, self._encoder_pdo):
-                        if now >= next_tx[id(m)]:
-                            if self.before_transmit is not None:
-                                self.before_transmit()  # the device samples its inputs now
-                            self._transmit(m)
-                            period = max(1, m.event_timer or 2) / 1000.0
-                            # keep the cadence (a thread woken a little late catches up), but after a
-                            # long stall (> 5 periods) restart it instead of bursting
-                            nxt = next_tx[id(m)] + period
-                            next_tx[id(m)] = nxt if nxt > now - 5 * period else now + period
+                    due = [m for m in (self._pressure_pdo, self._encoder_pdo) if now >= next_tx[id(m)]]
+                    if due and self.before_transmit is not None:
+                        self.before_transmit()  # the devices sample their inputs now (once for both)
+                    for m in due:
+                        self._transmit(m)
+                        period = max(1, m.event_timer or 2) / 1000.0
+                        # keep the cadence (a thread woken a little late catches up), but after a
+                        # long stall (> 5 periods) restart it instead of bursting
+                        nxt = next_tx[id(m)] + period
+                        next_tx[id(m)] = nxt if nxt > now - 5 * period else now + period
             except Exception:
                 pass
             wake = min(next_tx.values()) if self.auto_transmit else now + 0.002

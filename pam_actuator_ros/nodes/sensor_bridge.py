@@ -56,6 +56,9 @@ class SensorBridge(PamNode):
         self.publish_rate = RateMeter()
         self.pub_p = [self.create_publisher(FluidPressure, f"muscle_{i}/pressure", 10) for i in (1, 2)]
         self.pub_js = self.create_publisher(JointState, "joint_states", 10)
+        # built once and refilled per sample (construction costs more than filling)
+        self._msg_p = [FluidPressure(variance=0.0), FluidPressure(variance=0.0)]
+        self._msg_js = JointState(name=[JOINT], position=[0.0], velocity=[0.0], effort=[0.0])
         self.create_timer(p["watchdog_period"], self.tick)
         self.tick()
 
@@ -71,8 +74,8 @@ class SensorBridge(PamNode):
             if self._is_stale(t) or (self._n_pressure - 1) % self.p["decimation"]:
                 return
             stamp = self._stamp(t)
-            for pub, p in zip(self.pub_p, (p1, p2)):
-                msg = FluidPressure(fluid_pressure=p, variance=0.0)
+            for pub, msg, p in zip(self.pub_p, self._msg_p, (p1, p2)):
+                msg.fluid_pressure = p
                 msg.header.stamp = stamp
                 pub.publish(msg)
 
@@ -90,8 +93,9 @@ class SensorBridge(PamNode):
                 return
             p1, p2 = self.pressures
             effort = float(self.actuator.torque(p1 - self.atm, p2 - self.atm, phi))
-            msg = JointState(name=[JOINT], position=[phi], velocity=[vel],
-                             effort=[effort if math.isfinite(effort) else 0.0])
+            msg = self._msg_js
+            msg.position[0], msg.velocity[0] = phi, vel
+            msg.effort[0] = effort if math.isfinite(effort) else 0.0
             msg.header.stamp = self._stamp(t)
             self.pub_js.publish(msg)
             self.published += 1

@@ -139,10 +139,9 @@ class SimulatedPlant(PamNode):
         self._push_sensors()
 
     def _push_sensors(self):
-        m = self.plant.measure()
         if self.rig is not None:
-            self.rig.set_raw_pressures(m.p1_raw, m.p2_raw)
-            self.rig.set_angle(m.angle)
+            m = self.plant.measure()
+            self.rig.set_raw_inputs(m.p1_raw, m.p2_raw, self.rig.encoder_scale.angle_to_counts(m.angle))
 
     # --- real-time loop ----------------------------------------------------------------------
     def _tick(self):
@@ -166,15 +165,15 @@ class SimulatedPlant(PamNode):
                 self._events.append((now, 0))  # a device whose consumer fired drives 0 (no-op then)
         if self.rig is None and now >= self._bus_retry_at:
             self._open_rig()
-        self._advance()
+        self._advance(sample=False)  # the devices sample the plant themselves before each TPDO
         with self._plant_lock:
             if self.plant.effective_valves() != self._last_outputs or now >= self._next_pub:
                 self._publish(now >= self._next_pub)
                 if now >= self._next_pub:
                     self._next_pub = max(self._next_pub + self._pub_period, now)
 
-    def _advance(self):
-        """Plant to now (valve switches at their instants), sensors into the devices."""
+    def _advance(self, sample: bool = True):
+        """Plant to now (valve switches at their instants); with ``sample``, sensors into the devices."""
         with self._plant_lock:
             now = time.monotonic()
             gap = now - self._last
@@ -198,7 +197,8 @@ class SimulatedPlant(PamNode):
             if now > self._last:
                 plant.advance(now - self._last)
                 self._last = now
-            self._push_sensors()
+            if sample:
+                self._push_sensors()
 
     def _publish(self, all_topics: bool):
         s = self.plant.state

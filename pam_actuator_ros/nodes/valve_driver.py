@@ -32,7 +32,20 @@ from ..control.inputs import InputError, finite
 from ..control.params import REGULATOR_PARAMS
 from ..control.pressure_loop import PressureLoop
 from ..params import Param
+from .. import realtime
 from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run
+
+# as ros2_control's controller_manager (Jazzy) names them; they apply to the CAN receive thread that
+# runs the pressure loop (thread_priority) and to the whole process (lock_memory, cpu_affinity)
+REALTIME_PARAMS = (
+    Param("thread_priority", int, 50, "", (0, 99),
+          "SCHED_FIFO priority of the thread that runs the pressure loop (0: normal scheduling); "
+          "refused without the right: one warning, normal priority"),
+    Param("lock_memory", bool, False, "", None,
+          "mlockall the process at start (no page faults in the loop); ros2_control turns it on for PREEMPT_RT kernels"),
+    Param("cpu_affinity", list, [], "", None, "CPUs the process is bound to (empty: all)"),
+)
+
 
 class ValveDriver(PamNode):
     PARAMS = CAN_PARAMS + MODEL_PARAMS + SENSOR_SCALE_PARAMS + REGULATOR_PARAMS + (
@@ -57,7 +70,7 @@ class ValveDriver(PamNode):
         Param("io_consumer_time", float, 0.1, "s", (0.0, 10.0),
               "I/O module heartbeat consumer time for this master: outputs 0 after this much silence (0: keep theirs)"),
         Param("nmt_start_retry", float, 0.5, "s", (0.05, 10.0), "NMT start re-sent to a non-OPERATIONAL device at most this often"),
-    )
+    ) + REALTIME_PARAMS
 
     RUNTIME_PARAMS = frozenset({"mode"})
 
@@ -96,7 +109,35 @@ class ValveDriver(PamNode):
             self.create_subscription(FluidPressure, f"muscle_{i + 1}/pressure_command",
                                      lambda m, i=i: self.on_pressure_command(i, m), 10)
         self.create_timer(p["watchdog_period"], self.tick)
+        self.rt = {}  # option -> what took effect
+        self._rt_thread = None
+        self._apply_process_realtime()
         self.tick()
+
+    # --- real-time options --------------------------------------------------------------------
+    def _apply_process_realtime(self):
+        p = self.p
+        for key, wanted, apply in (("lock_memory", p["lock_memory"], realtime.lock_memory),
+                                   ("cpu_affinity", bool(p["cpu_affinity"]),
+                                    lambda: realtime.set_cpu_affinity(int(c) for c in p["cpu_affinity"]))):
+            ok, text = apply() if wanted else (False, "off")
+            self.rt[key] = text if ok or not wanted else "refused"
+            if wanted and not ok:
+                self.get_logger().warning(f"{key}: {text}")
+            elif ok:
+                self.get_logger().info(f"{key}: {text}")
+
+    def _realtime_thread(self):
+        """On the first pressure PDO in a (new) CAN receive thread: its scheduling priority."""
+        self._rt_thread = threading.get_ident()
+        prio = self.p["thread_priority"]
+        ok, text = realtime.set_thread_priority(prio)
+        first = "thread_priority" not in self.rt
+        self.rt["thread_priority"] = text if ok or prio == 0 else "refused"
+        if prio and not ok and first:
+            self.get_logger().warning(f"thread_priority: {text}; the pressure loop runs at normal priority")
+        elif ok and first:
+            self.get_logger().info(f"thread_priority: pressure loop thread at {text}")
 
     # --- bus lifecycle ----------------------------------------------------------------------
     def _connect(self, now):
@@ -190,6 +231,8 @@ class ValveDriver(PamNode):
         self.phi = self.escale.counts_to_angle(counts)
 
     def on_pressures(self, p1_abs, p2_abs, t):
+        if self._rt_thread != threading.get_ident():
+            self._realtime_thread()
         self.sample_rate.tick()
         with self._lock:
             if self.shutting_down:
@@ -298,6 +341,7 @@ class ValveDriver(PamNode):
                 "commands": self.counters.get("commands", 0), "command_rate_hz": self.command_rate.rate(),
                 "command_timeouts": self.counters.get("command_timeouts", 0),
                 "pressure_sample_rate_hz": self.sample_rate.rate(),
+                **{f"rt.{k}": v for k, v in self.rt.items()},
                 "p1_set_point_kpa_gauge": sp[0] / 1e3 if sp else math.nan,
                 "p2_set_point_kpa_gauge": sp[1] / 1e3 if sp else math.nan,
                 "valve_openings_m1": self.loop.valve_openings[0], "valve_openings_m2": self.loop.valve_openings[1],

@@ -1,0 +1,62 @@
+"""Real-time options for the hardware-facing loop, named and behaving as ros2_control's
+controller_manager (Jazzy): ``thread_priority`` (SCHED_FIFO for the thread that runs the loop),
+``lock_memory`` (mlockall), ``cpu_affinity`` (a list of CPUs).
+
+Each call returns a short report and never raises: a process without the right (EPERM: no
+``rtprio``/``memlock`` limit, not root) goes on at normal priority, and the caller logs one
+warning. Pure Python (os, ctypes): no ROS here.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+from pathlib import Path
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+HOWTO = ("grant it with limits.conf 'rtprio 99' and 'memlock unlimited' for the user's group, "
+         "docker --cap-add=sys_nice --ulimit rtprio=99 --ulimit memlock=-1, or run as root")
+
+
+def realtime_kernel() -> bool:
+    """True on a PREEMPT_RT kernel (/sys/kernel/realtime = 1), where lock_memory defaults to on."""
+    try:
+        return Path("/sys/kernel/realtime").read_text().strip() == "1"
+    except OSError:
+        return False
+
+
+def set_thread_priority(priority: int) -> tuple[bool, str]:
+    """SCHED_FIFO at ``priority`` (1–99) for the calling thread; 0 leaves it at normal priority."""
+    if priority <= 0:
+        return False, "off"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))  # 0 = the calling thread
+        return True, f"SCHED_FIFO {priority}"
+    except (PermissionError, OSError) as e:
+        return False, f"SCHED_FIFO {priority} refused ({e.strerror or e}); {HOWTO}"
+
+
+def lock_memory() -> tuple[bool, str]:
+    """mlockall(MCL_CURRENT | MCL_FUTURE): no page faults or swapping in the loop."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+            err = ctypes.get_errno()
+            return False, f"mlockall refused ({os.strerror(err)}); {HOWTO}"
+        return True, "memory locked"
+    except (OSError, AttributeError) as e:
+        return False, f"mlockall unavailable ({e})"
+
+
+def set_cpu_affinity(cpus) -> tuple[bool, str]:
+    """Bind every thread of the process to ``cpus`` (empty: leave as is)."""
+    cpus = sorted({int(c) for c in cpus})
+    if not cpus:
+        return False, "off"
+    try:
+        for tid in (int(t) for t in os.listdir("/proc/self/task")):
+            os.sched_setaffinity(tid, cpus)  # per thread on Linux: the ones running already too
+        return True, f"CPUs {cpus}"
+    except (OSError, ValueError) as e:
+        return False, f"CPU affinity {cpus} refused ({e})"
