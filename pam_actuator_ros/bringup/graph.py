@@ -76,11 +76,16 @@ class NodeGraph:
 
     def __init__(self, params_file, *, namespace="/pam", nodes=NODE_ORDER, log_dir=None, env=None,
                  overlay: dict | None = None, bridge=True, node_args: dict | None = None,
-                 niceness: dict | None = None):
+                 niceness: dict | None = None, overlays=()):
         """``overlay``: parameters for every node; ``node_args``: {node name: {param: value}};
-        ``niceness``: {node name: increment} for nodes that may yield the CPU to the loop."""
+        ``niceness``: {node name: increment} for nodes that may yield the CPU to the loop;
+        ``overlays``: params files loaded after ``params_file`` (e.g. `identify --out`)."""
         self.params_file = Path(params_file)
-        check_sections(self.params_file, NODE_ORDER)  # before anything starts
+        self.overlays = [Path(f) for f in overlays]
+        for f in [self.params_file, *self.overlays]:  # before anything starts
+            if not f.is_file():
+                raise ParamsFileError(f"params file not found: {f}")
+            check_sections(f, NODE_ORDER)
         self.namespace = namespace
         self.nodes = tuple(nodes)
         self.log_dir = Path(log_dir) if log_dir else None
@@ -127,6 +132,8 @@ class NodeGraph:
 
     def command(self, name: str) -> list[str]:
         cmd = [_bin(name), "--ros-args", "-r", f"__ns:={self.namespace}", "--params-file", str(self.params_file)]
+        for f in self.overlays:
+            cmd += ["--params-file", str(f)]
         if self._overlay_file:
             cmd += ["--params-file", str(self._overlay_file)]
         return cmd

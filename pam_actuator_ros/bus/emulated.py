@@ -22,6 +22,7 @@ API for the simulated plant (thread-safe; the rig runs its own threads):
                       auto_transmit=True, interface="remote")
     rig.outputs -> int                  valve bits actually driven (0 after heartbeat loss)
     rig.add_output_callback(fn)         fn(bits: int) on every change of the driven outputs
+    rig.output_time -> float            time.monotonic() of that change (the RPDO's bus time)
     rig.set_pressures(p1_abs_pa, p2_abs_pa)   absolute Pa -> transducer raw (saturating)
     rig.set_angle(angle_rad)            joint angle -> encoder counts (wraps)
     rig.transmit()                      send the sensor TPDOs now (use with auto_transmit=False)
@@ -85,6 +86,7 @@ class EmulatedRig:
         self._was_operational = False
         self._master_hb_at = None  # consumer armed after the first heartbeat (CiA 301)
         self.heartbeat_lost_count = 0
+        self.output_time = time.monotonic()
         self.heartbeat_lost_at = None
         self.counters = {"rpdo_bad_length": 0, "rpdo_ignored_not_operational": 0, "master_heartbeats": 0}
         self._silent = {"io": False, "encoder": False}
@@ -244,10 +246,12 @@ class EmulatedRig:
         self.io.data_store.setdefault(0x6401, {}).update({1: struct.pack("<h", raw1), 2: struct.pack("<h", raw2)})
         self.encoder.data_store.setdefault(0x6004, {})[0] = struct.pack("<I", self._counts)
 
-    def _drive(self, bits: int):
+    def _drive(self, bits: int, at: float | None = None):
         with self._lock:
             changed = bits != self._outputs
             self._outputs = bits
+            if changed:
+                self.output_time = time.monotonic() if at is None else at
             self.io.data_store.setdefault(0x6200, {})[1] = bytes([bits])
         if changed:
             for fn in self._callbacks:
@@ -267,7 +271,11 @@ class EmulatedRig:
         if self.io.nmt.state != OPERATIONAL:
             self.counters["rpdo_ignored_not_operational"] += 1
             return
-        self._drive(pdo_map.data[0])
+        # the outputs switch when the frame is on the bus (its timestamp, time.time()), not when
+        # this emulation's thread gets to it: a real module reacts within microseconds
+        ts = pdo_map.timestamp
+        now = time.monotonic()
+        self._drive(pdo_map.data[0], now - min(max(time.time() - ts, 0.0), 0.01) if ts else now)
 
     def _on_master_heartbeat(self, can_id, data, timestamp):
         self.counters["master_heartbeats"] += 1

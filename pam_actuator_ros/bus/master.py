@@ -122,6 +122,7 @@ class NmtMaster:
         for name, node in self.nodes.items():
             node.nmt.add_heartbeat_callback(self._heartbeat_cb(name))
         self._hb_task = None
+        self.write_listeners: list = []  # called with each valve byte written to the bus
 
     def _heartbeat_cb(self, name):
         def cb(state):
@@ -175,6 +176,8 @@ class NmtMaster:
     def write_outputs(self, bits: int):
         self._rpdo[0].raw = bits & 0xFF
         self._rpdo.transmit()
+        for fn in self.write_listeners:  # e.g. identification records what really went out
+            fn(bits & 0xFF)
 
     def healthy(self) -> str | None:
         """None, or why the bus connection is broken (notifier thread died)."""
@@ -196,7 +199,7 @@ class SensorReceiver:
 
     Callbacks run in the CAN notifier thread: ``on_pressures(p1_abs_pa, p2_abs_pa, t)`` and
     ``on_counts(counts, t)`` with t = time.monotonic() at receipt; ``last_frame_time`` is the bus
-    timestamp (time.time()) of the frame being handled. With ``network`` it decodes the PDOs of
+    timestamp (time.time()) of the frame being handled (either PDO). With ``network`` it decodes the PDOs of
     an existing canopen network (every node on the bus sees every PDO) instead of opening one. Frames of the wrong length or
     with values out of range are dropped and counted in ``counters``.
     """
@@ -243,6 +246,7 @@ class SensorReceiver:
 
     def _on_encoder_pdo(self, m):
         t = time.monotonic()
+        self.last_frame_time = m.timestamp
         if len(m.data) != self._elen:
             return self._count("bad_length")
         counts = m[0].raw

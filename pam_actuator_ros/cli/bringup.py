@@ -26,6 +26,8 @@ def add_arguments(p):
     p.add_argument("--composed", action="store_true",
                    help="plant + valve_driver + sensor_bridge in one process (low-CPU configuration; --sim only)")
     p.add_argument("--params", default=None, help="parameter file (default: sim.yaml or hardware.yaml)")
+    p.add_argument("--overlay", action="append", default=[], metavar="FILE",
+                   help="parameter file loaded after --params (repeatable), e.g. the output of `identify --out`")
     p.add_argument("--plant-file", default=None,
                    help="plant parameter file for the simulated plant (a path, or a name in config/, e.g. "
                         "plants/plant_slow_valves.yaml; --sim only; default: the params file's plant_file)")
@@ -74,7 +76,7 @@ def graphs_for(args, params_file: Path, plant_file: Path | None = None):
         if plant_file:
             node_args.setdefault("simulated_plant", {})["plant_file"] = str(plant_file)
         out.append(NodeGraph(params_file, namespace=ns, nodes=nodes, log_dir=args.log_dir, bridge=False,
-                             node_args=node_args))
+                             node_args=node_args, overlays=[config_file(f) for f in args.overlay]))
     return out
 
 

@@ -30,6 +30,8 @@ def add_arguments(p):
                    help="scenario YAML (a path, or a name in config/; default: scenarios/default.yaml)")
     p.add_argument("--out", default="out/demo", help="output directory for plots, metrics and the bag")
     p.add_argument("--params", default="sim.yaml", help="parameter file of the graph (default: config/sim.yaml)")
+    p.add_argument("--overlay", action="append", default=[], metavar="FILE",
+                   help="parameter file loaded after --params (repeatable), e.g. the output of `identify --out`")
     p.add_argument("--plant-file", default=None,
                    help="plant parameter file for the simulated plant (a path, or a name in config/, e.g. "
                         "plants/plant_slow_valves.yaml; default: the params file's plant_file)")
@@ -148,11 +150,14 @@ def make_graph(args, params_file: Path, plant_file: Path | None):
     ns, out = args.namespace.rstrip("/"), Path(args.out)
     node_args = {"simulated_plant": {"plant_file": str(plant_file)}} if plant_file else None
     slow = {"stiffness_manager": 5, "feedforward": 5}
+    overlays = [config_file(f) for f in getattr(args, "overlay", [])]
     if args.config == "composed":
         return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", bridge=False, node_args=node_args,
                          nodes=("composed_rig", "stiffness_manager", "feedforward", "position_controller"),
-                         overlay={"can.interface": "virtual", "can.channel": "pam_demo"}, niceness=slow)
-    return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", niceness=slow, node_args=node_args)
+                         overlay={"can.interface": "virtual", "can.channel": "pam_demo"}, niceness=slow,
+                         overlays=overlays)
+    return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", niceness=slow, node_args=node_args,
+                     overlays=overlays)
 
 
 def run(args) -> int:

@@ -1,4 +1,4 @@
-"""`pam-actuator <subcommand>`: demo, calibrate, characteristics, bringup, bench.
+"""`pam-actuator <subcommand>`: demo, calibrate, characteristics, bringup, identify, bench.
 
 Each subcommand lives in its own module with ``add_arguments(parser)`` and ``run(args) -> int``;
 they are imported lazily so `pam-actuator calibrate` does not pay for rclpy.
@@ -16,6 +16,7 @@ SUBCOMMANDS = {
     "calibrate": "fit the muscle model a1…a6 to a measured force map (CSV)",
     "characteristics": "plot the paper's characteristics (Fig. 3, 5, 6, 7) from the configured model",
     "bringup": "start the node graph (--sim or --hardware)",
+    "identify": "measure the rig's valves, volumes and arm; write them as a parameter overlay",
     "bench": "benchmarks: model, can, plant, control, loop, soak",
 }
 

@@ -110,9 +110,12 @@ def identify(trace: Trace, actuator, regulator: dict, payload_kg: float, progres
     def free_pressures(idx):
         # from the first sample after the window's last opening has closed (+ delay, + 10 ms)
         t = trace.t[idx]
-        closes = [tw for tw, bits in trace.writes if t[0] <= tw <= t[-1] and not bits]
-        t_free = (max(closes) if closes else t[0]) + delay + 0.01
-        k = int(np.searchsorted(t, t_free))
+        inside = [(tw, bits) for tw, bits in trace.writes if t[0] <= tw < t[-1]]  # the next step starts at t[-1]
+        last_open = max((tw for tw, bits in inside if bits), default=t[0])
+        closed = min((tw for tw, bits in inside if not bits and tw > last_open), default=last_open)
+        k = int(np.searchsorted(t, closed + delay + 0.01))
+        if k > len(idx) - 10:  # no free motion to speak of: measured pressures throughout
+            return len(idx), None
         return k, closed_pressures(trace, idx[k:], geom, actuator.contractions, vd)
     mech, rmse = fit_mechanics(trace, names, torque, STICTION_VELOCITY,
                                {"inertia": j0, "viscous_friction": regulator.get("observer.damping", 0.1),

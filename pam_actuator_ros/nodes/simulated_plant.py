@@ -133,7 +133,8 @@ class SimulatedPlant(PamNode):
         if self.bus_error:
             self.get_logger().info("bus open")
         self.bus_error = ""
-        self.rig.add_output_callback(lambda bits: self._events.append((time.monotonic(), bits)))
+        rig = self.rig
+        rig.add_output_callback(lambda bits: self._events.append((rig.output_time, bits)))
         self.rig.before_transmit = self._advance
         self._apply_rig_faults()
         self._push_sensors()

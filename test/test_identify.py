@@ -1,0 +1,172 @@
+"""identify: every fit recovers known values from synthetic data (the plant core driven by the
+excitation, a plant file the defaults do not match), the excitation is safe, and the command
+works against the simulated plant through the valve driver, with clear errors on bad input."""
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+from pam_actuator_ros.bus.codec import make_safe
+from pam_actuator_ros.control.params import CONTROLLER_PARAMS, REGULATOR_PARAMS
+from pam_actuator_ros.identify.excitation import Excitation
+from pam_actuator_ros.identify.fits import fit_leak
+from pam_actuator_ros.identify.identification import geometry, identify, run_headless
+from pam_actuator_ros.model import Muscle, RotaryActuator, load_load, load_muscle, load_rig
+from pam_actuator_ros.paths import config_file
+from pam_actuator_ros.plant import Plant, PlantFaults, load_plant_params
+from pam_actuator_ros.pneumatics import R_AIR, iso6358_mass_flow
+
+TOP = 570e3
+KEYS = {"valves.inlet_conductance_m3_s_pa", "valves.outlet_conductance_m3_s_pa", "valves.critical_pressure_ratio",
+        "valves.switching_delay_s", "pneumatics.supply_pressure_pa", "pneumatics.dead_volume_m3",
+        "mechanics.viscous_friction_nms_rad", "mechanics.coulomb_friction_nm", "load.arm_inertia_kgm2", "leak_rate_pa_s"}
+
+
+def actuator():
+    rp = config_file("rig.yaml")
+    return RotaryActuator(Muscle(load_muscle(config_file("muscle_mas20.yaml"))), load_rig(rp), load_load(rp))
+
+
+def truth(params, act) -> dict:
+    v, pn, mech = params.valves, params.pneumatics, params.mechanics
+    return {"valves.inlet_conductance_m3_s_pa": v.inlet_conductance_m3_s_pa,
+            "valves.outlet_conductance_m3_s_pa": v.outlet_conductance_m3_s_pa,
+            "valves.critical_pressure_ratio": v.critical_pressure_ratio, "valves.switching_delay_s": v.switching_delay_s,
+            "pneumatics.supply_pressure_pa": pn.supply_pressure_pa, "pneumatics.dead_volume_m3": pn.dead_volume_m3,
+            "mechanics.viscous_friction_nms_rad": mech.viscous_friction_nms_rad,
+            "mechanics.coulomb_friction_nm": mech.coulomb_friction_nm, "load.arm_inertia_kgm2": act.load.arm_inertia_kgm2}
+
+
+# the project's goals for identification: relative error per key
+TOLERANCE = {"valves.inlet_conductance_m3_s_pa": 0.05, "valves.outlet_conductance_m3_s_pa": 0.05,
+             "pneumatics.supply_pressure_pa": 0.05, "pneumatics.dead_volume_m3": 0.05,
+             "valves.critical_pressure_ratio": 0.10, "valves.switching_delay_s": 0.10,
+             "mechanics.viscous_friction_nms_rad": 0.10, "mechanics.coulomb_friction_nm": 0.25}
+
+
+def defaults() -> dict:
+    return {**{p.name: p.default for p in REGULATOR_PARAMS}, **{p.name: p.default for p in CONTROLLER_PARAMS}}
+
+
+def check(identified: dict, true: dict, act):
+    for key, tol in TOLERANCE.items():
+        assert identified[key] == pytest.approx(true[key], rel=tol), key
+    # inertia with the payload (what the arm's motion shows) within 10 %
+    extra = act.load.payload_kg * act.load.arm_length_m ** 2
+    assert identified["load.arm_inertia_kgm2"] + extra == pytest.approx(true["load.arm_inertia_kgm2"] + extra, rel=0.10)
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    """Unequal inlet/outlet valves, 4 ms delay, b 0.38, 15 cm³, friction ×2, 620 kPa: far from
+    the defaults the fits start from."""
+    act = actuator()
+    params = load_plant_params(config_file("plants/plant_id_mixed.yaml"))
+    plant = Plant(act, params)
+    plant.reset()
+    trace = run_headless(plant, Excitation(TOP))
+    return act, params, trace, identify(trace, act, defaults(), act.load.payload_kg, progress=lambda *a: None)
+
+
+def test_every_value_recovered_from_synthetic_data(mixed):
+    act, params, trace, result = mixed
+    assert set(result["identified"]) == KEYS
+    check(result["identified"], truth(params, act), act)
+    # each valve on its own, not only the combined values
+    for m in ("m1", "m2"):
+        per = result["per_valve"][m]
+        assert per["inlet_conductance"] == pytest.approx(0.32e-8, rel=0.05)
+        assert per["outlet_conductance"] == pytest.approx(0.50e-8, rel=0.05)
+        assert per["inlet_delay"] == pytest.approx(0.004, rel=0.10) and per["outlet_delay"] == pytest.approx(0.004, rel=0.10)
+    assert abs(result["identified"]["leak_rate_pa_s"]) < 300  # no leak in this plant (noise: 1 kPa per sample)
+
+
+def test_excitation_is_safe_and_short(mixed):
+    act, params, trace, _ = mixed
+    for _, bits in trace.writes:
+        assert make_safe(bits)[1] == []  # never inlet and outlet of one muscle
+    assert trace.p.max() <= TOP + 30e3 and trace.p.max() <= act.p_max
+    assert np.abs(trace.phi).max() < act.rig.max_angle_rad
+    assert trace.t[-1] - trace.t[0] <= 60.0
+
+
+def test_leak_rate_matches_the_leak_physics():
+    """A leak of known conductance on muscle 1: the fitted decay equals ISO 6358 flow through it
+    at the hold's pressure (the closed chamber's volume change taken out)."""
+    act = actuator()
+    params = load_plant_params(config_file("plant.yaml"))
+    plant = Plant(act, params)
+    c_leak = 2e-11
+    plant.faults = PlantFaults(leak_1_m3_s_pa=c_leak)
+    plant.reset()
+    exc = Excitation(TOP)
+    trace = run_headless(plant, exc)
+    reg = defaults()
+    geom = geometry(reg, act.rig.rest_length_m, act.rig.atmospheric_pressure_pa)
+    k1, k2 = act.contractions(trace.phi)
+    rates, _ = fit_leak(trace, "leak", geom, np.column_stack([k1, k2]), params.pneumatics.dead_volume_m3)
+    w = trace.window("leak")
+    p_abs = float(np.mean(trace.p[w, 0])) + plant.atm
+    vol = float(np.mean(plant.volume(k1[w])))
+    q = iso6358_mass_flow(c_leak, params.valves.critical_pressure_ratio, p_abs, plant.atm,
+                          params.pneumatics.supply_temperature_k)
+    expected = params.pneumatics.polytropic_index * R_AIR * params.pneumatics.supply_temperature_k * q / vol
+    assert expected > 5e3  # a leak the reliability goals want found
+    assert rates[0] == pytest.approx(expected, rel=0.1)
+    assert abs(rates[1]) < 300
+
+
+def run_cli(*args, timeout=240):
+    return subprocess.run([sys.executable, "-m", "pam_actuator_ros.cli.main", "identify", *args],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_identify_command_against_the_simulated_plant(tmp_path):
+    """Through the real valve driver (direct mode) and the simulated plant on its bus; a plant
+    file the defaults do not match; JSON and the overlay as documented."""
+    out = tmp_path / "identified.yaml"
+    r = run_cli("--sim", "--plant-file", "plants/plant_id_low.yaml", "--out", str(out), "--plot", str(tmp_path), "--json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert set(res["identified"]) == KEYS and res["duration_s"] > 0 and res["rig_time_s"] <= 60
+    assert set(res["fit"]) == {"pneumatics_m1", "pneumatics_m2", "leak", "arm"}
+    assert all(v["unit"] in ("Pa", "rad") and math.isfinite(v["rmse"]) for v in res["fit"].values())
+    act = actuator()
+    check(res["identified"], truth(load_plant_params(config_file("plants/plant_id_low.yaml")), act), act)
+    # the overlay: only parameters the named nodes declare, the identified values
+    from pam_actuator_ros.nodes.position_controller import PositionControllerNode
+    from pam_actuator_ros.nodes.valve_driver import ValveDriver
+    doc = yaml.safe_load(out.read_text())
+    declared = {"valve_driver": {p.name for p in ValveDriver.PARAMS},
+                "position_controller": {p.name for p in PositionControllerNode.PARAMS}}
+    for section, body in doc.items():
+        node = section.rsplit("/", 1)[-1]
+        assert set(body["ros__parameters"]) <= declared[node], section
+    assert doc["/**/valve_driver"]["ros__parameters"]["valve.switching_delay"] == pytest.approx(
+        res["identified"]["valves.switching_delay_s"])
+    assert "identify" in out.read_text().splitlines()[0]
+    assert (tmp_path / "identify_pneumatics.png").stat().st_size > 10_000
+
+
+def test_a_limit_stops_the_excitation_and_nothing_is_written(tmp_path):
+    lim = tmp_path / "limit.yaml"
+    lim.write_text(yaml.safe_dump({"/**/valve_driver": {"ros__parameters": {"pressure_limit": 250e3}}}))
+    out = tmp_path / "never.yaml"
+    r = run_cli("--sim", "--overlay", str(lim), "--out", str(out))
+    assert r.returncode == 2
+    err = r.stderr.strip().splitlines()[-1]
+    assert "limit" in err and "all valves closed, nothing written" in err
+    assert not out.exists()
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path):
+    r = run_cli("--sim", "--plant-file", "no_such_plant.yaml", "--out", str(tmp_path / "x.yaml"))
+    assert r.returncode == 2 and "plant file not found" in r.stderr and "Traceback" not in r.stderr
+    # hardware without a CAN interface (none here): the devices never come up
+    r = run_cli("--hardware", "--ready-timeout", "2", "--out", str(tmp_path / "y.yaml"))
+    assert r.returncode == 2 and "did not come up" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "y.yaml").exists()
