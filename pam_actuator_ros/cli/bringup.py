@@ -76,7 +76,7 @@ def graphs_for(args, params_file: Path, plant_file: Path | None = None):
         if plant_file:
             node_args.setdefault("simulated_plant", {})["plant_file"] = str(plant_file)
         out.append(NodeGraph(params_file, namespace=ns, nodes=nodes, log_dir=args.log_dir, bridge=False,
-                             node_args=node_args, overlays=[config_file(f) for f in args.overlay]))
+                             node_args=node_args, overlays=[config_file(f) for f in getattr(args, "overlay", [])]))
     return out
 
 
