@@ -131,7 +131,15 @@ def test_identify_command_against_the_simulated_plant(tmp_path):
     """Through the real valve driver (direct mode) and the simulated plant on its bus; a plant
     file the defaults do not match; JSON and the overlay as documented."""
     out = tmp_path / "identified.yaml"
-    r = run_cli("--sim", "--plant-file", "plants/plant_id_low.yaml", "--out", str(out), "--plot", str(tmp_path), "--json")
+    r = run_cli("--sim", "--plant-file", "plants/plant_id_high.yaml", "--out", str(out), "--plot", str(tmp_path), "--json")
+    try:
+        _check_command_result(r, out, tmp_path)
+    except BaseException as e:  # shown even when the test is rerun (a rerun hides the first report)
+        print(f"\n[test_identify] {type(e).__name__}: {e}\n{r.stderr[-3000:]}", file=sys.__stderr__)
+        raise
+
+
+def _check_command_result(r, out, tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     res = json.loads(r.stdout.strip().splitlines()[-1])
     assert set(res["identified"]) == KEYS and res["duration_s"] > 0 and res["rig_time_s"] <= 60
@@ -141,7 +149,8 @@ def test_identify_command_against_the_simulated_plant(tmp_path):
     # recorded write times carry the host's scheduling (a preempted thread shifts the delay
     # estimate by its stall), so the check is that the command works end to end: within 2× the goals
     act = actuator()
-    check(res["identified"], truth(load_plant_params(config_file("plants/plant_id_low.yaml")), act), act, factor=2.0)
+    # (not the 5 cm³ plant: the dead volume's run-to-run spread is ±0.5 cm³, 10 % there)
+    check(res["identified"], truth(load_plant_params(config_file("plants/plant_id_high.yaml")), act), act, factor=2.0)
     # the overlay: only parameters the named nodes declare, the identified values
     from pam_actuator_ros.nodes.position_controller import PositionControllerNode
     from pam_actuator_ros.nodes.valve_driver import ValveDriver
