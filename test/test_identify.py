@@ -134,8 +134,8 @@ def test_identify_command_against_the_simulated_plant(tmp_path):
     r = run_cli("--sim", "--plant-file", "plants/plant_id_high.yaml", "--out", str(out), "--plot", str(tmp_path), "--json")
     try:
         _check_command_result(r, out, tmp_path)
-    except BaseException as e:  # shown even when the test is rerun (a rerun hides the first report)
-        print(f"\n[test_identify] {type(e).__name__}: {e}\n{r.stderr[-3000:]}", file=sys.__stderr__)
+    except BaseException as e:  # the command's own output into the failure report
+        print(f"\n[test_identify] {type(e).__name__}: {e}\n{r.stderr[-3000:]}", file=sys.stderr)
         raise
 
 
