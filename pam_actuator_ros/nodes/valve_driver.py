@@ -35,6 +35,8 @@ from ..params import Param
 from .. import realtime
 from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run
 
+INNER_DEADLINE_S = 0.005  # a pressure sample whose valve decision took longer is a deadline miss (counted)
+
 # as ros2_control's controller_manager (Jazzy) names them; they apply to the CAN receive thread that
 # runs the pressure loop (thread_priority) and to the whole process (lock_memory, cpu_affinity)
 REALTIME_PARAMS = (
@@ -247,7 +249,10 @@ class ValveDriver(PamNode):
                 self.commanded = self.loop.update(t, self.pressures[0], self.pressures[1], self.phi, age)
             self._apply(t)
             if sent is not None:  # this sample's decision is on the bus (or nothing needed changing)
-                self.inner_latency.append(time.time() - sent)
+                lat = time.time() - sent
+                self.inner_latency.append(lat)
+                if lat > INNER_DEADLINE_S:
+                    self.count("inner_deadline_misses")
 
     def _command_fresh(self, now) -> bool:
         return self.last_command_at is not None and now - self.last_command_at <= self.p["command_timeout"]
