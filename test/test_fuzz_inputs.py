@@ -81,6 +81,14 @@ def graph(tmp_path_factory):
         g.stop()
 
 
+def matched_publisher(probe, msg_type, topic, depth):
+    """A publisher that a subscriber has matched: flooding before DDS discovery completes (0.2 s
+    quiet, seconds under load) loses every message (seen in CI: 0 of 8124 counted, three tries)."""
+    pub = probe.node.create_publisher(msg_type, topic, depth)
+    assert probe.spin_until(lambda: pub.get_subscription_count() > 0, 15), f"no subscriber matched {topic}"
+    return pub
+
+
 def counter(probe, node, key) -> int:
     return int(probe.diag_value(node, key, 0) or 0)
 
@@ -154,7 +162,7 @@ def fuzz_and_account(g, probe, name, publish, strategy, keys, quiet=None):
 def test_fuzz_target_angle_and_stiffness(graph):
     g, probe = graph
     from std_msgs.msg import Float64
-    pub = probe.node.create_publisher(Float64, "target_angle", 10)
+    pub = matched_publisher(probe, Float64, "target_angle", 10)
 
     def send(v):
         pub.publish(Float64(data=v))
@@ -162,7 +170,7 @@ def test_fuzz_target_angle_and_stiffness(graph):
 
     fuzz_and_account(g, probe, "target_angle", send, FLOATS,
                      [("stiffness_manager", "rejected.target_angle"), ("feedforward", "rejected.target_angle")])
-    pub_k = probe.node.create_publisher(Float64, "target_stiffness", 10)
+    pub_k = matched_publisher(probe, Float64, "target_stiffness", 10)
 
     def send_k(v):
         pub_k.publish(Float64(data=v))
@@ -174,7 +182,7 @@ def test_fuzz_target_angle_and_stiffness(graph):
 def test_fuzz_joint_command(graph):
     g, probe = graph
     from sensor_msgs.msg import JointState
-    pub = probe.node.create_publisher(JointState, "joint_command", 10)
+    pub = matched_publisher(probe, JointState, "joint_command", 10)
 
     def send(item):
         names, pos = item
@@ -190,7 +198,7 @@ def test_fuzz_controller_inputs(graph):
     sensor bridge's real ones)."""
     g, probe = graph
     from sensor_msgs.msg import FluidPressure, JointState
-    pub = probe.node.create_publisher(JointState, "joint_states", 10)
+    pub = matched_publisher(probe, JointState, "joint_states", 10)
 
     def send(item):
         names, pos = item
@@ -200,7 +208,7 @@ def test_fuzz_controller_inputs(graph):
     fuzz_and_account(g, probe, "joint_states", send, st.tuples(NAMES, POSITIONS),
                      [("position_controller", "rejected.joint_states")], quiet="sensor_bridge")
     for i in (1, 2):
-        pub_p = probe.node.create_publisher(FluidPressure, f"muscle_{i}/pressure", 10)
+        pub_p = matched_publisher(probe, FluidPressure, f"muscle_{i}/pressure", 10)
 
         def send_p(v, pub_p=pub_p):
             pub_p.publish(FluidPressure(fluid_pressure=v))
@@ -215,7 +223,7 @@ def test_fuzz_valve_commands(graph):
     (none reaches the valves; the direct mode's unsafe-pattern check: test_valve_driver.py)."""
     g, probe = graph
     from std_msgs.msg import UInt8
-    pub = probe.node.create_publisher(UInt8, "valves/command", 10)
+    pub = matched_publisher(probe, UInt8, "valves/command", 10)
 
     def send(b):
         pub.publish(UInt8(data=b))
@@ -229,7 +237,7 @@ def test_fuzz_pressure_commands(graph):
     g, probe = graph
     from sensor_msgs.msg import FluidPressure
     for i in (1, 2):
-        pub = probe.node.create_publisher(FluidPressure, f"muscle_{i}/pressure_command", 10)
+        pub = matched_publisher(probe, FluidPressure, f"muscle_{i}/pressure_command", 10)
 
         def send(v, pub=pub):
             pub.publish(FluidPressure(fluid_pressure=v))
