@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..pneumatics import R_AIR, RHO0, T0
+from ..pneumatics import R_AIR, RHO0, T0, braid_volume
 
 
 @dataclass
@@ -48,9 +48,7 @@ class Geometry:
     atmospheric_pa: float
 
     def braid_volume(self, kappa):
-        beta2 = 1.0 / math.cos(math.radians(self.braid_angle_rest_deg)) ** 2
-        u = 1.0 - np.asarray(kappa, dtype=float)
-        return self.rest_volume_m3 * (beta2 - u * u) * u / (beta2 - 1.0)
+        return braid_volume(kappa, self.rest_volume_m3, self.braid_angle_rest_deg)
 
 
 PNEUMATIC_KEYS = ("inlet_conductance", "outlet_conductance", "inlet_b", "outlet_b", "inlet_delay", "outlet_delay",
@@ -357,8 +355,6 @@ def fit_mechanics(trace: Trace, names, torque_model, stiction_velocity: float, g
             return residual(x)
         r = least_squares(part, x[free], bounds=(lo[free], hi[free]), x_scale=scale[free], diff_step=1e-3, max_nfev=15)
         cost = float(np.sum(r.fun ** 2))
-        if DEBUG_SCAN:
-            print("scan", tc, cost, r.x[:2], r.nfev)
         if best is None or cost < best[0]:
             x[free] = r.x
             best = (cost, x.copy())
@@ -374,6 +370,5 @@ def fit_mechanics(trace: Trace, names, torque_model, stiction_velocity: float, g
     return dict(zip(MECHANIC_KEYS, map(float, x[:3]))), float(np.sqrt(np.mean(r.fun ** 2)) * 1e-3)
 
 
-DEBUG_SCAN = False
 STILL_S = 0.05  # s of unchanged encoder counts before a window: the arm is at rest
 COULOMB_SCAN = tuple(float(x) for x in np.geomspace(0.005, 0.5, 10))  # N·m
