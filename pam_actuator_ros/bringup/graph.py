@@ -76,10 +76,11 @@ class NodeGraph:
 
     def __init__(self, params_file, *, namespace="/pam", nodes=NODE_ORDER, log_dir=None, env=None,
                  overlay: dict | None = None, bridge=True, node_args: dict | None = None,
-                 niceness: dict | None = None, overlays=()):
+                 niceness: dict | None = None, overlays=(), lockstep: bool = False):
         """``overlay``: parameters for every node; ``node_args``: {node name: {param: value}};
         ``niceness``: {node name: increment} for nodes that may yield the CPU to the loop;
-        ``overlays``: params files loaded after ``params_file`` (e.g. `identify --out`)."""
+        ``overlays``: params files loaded after ``params_file`` (e.g. `identify --out`);
+        ``lockstep``: the plant steps with the controllers on /clock, every node on use_sim_time."""
         self.params_file = Path(params_file)
         self.overlays = [Path(f) for f in overlays]
         for f in [self.params_file, *self.overlays]:  # before anything starts
@@ -95,7 +96,11 @@ class NodeGraph:
         self.env["PYTHONUNBUFFERED"] = "1"
         self.overlay = dict(overlay or {})
         self.want_bridge = bridge
-        self.node_args = node_args or {}
+        self.node_args = {n: dict(v) for n, v in (node_args or {}).items()}
+        self.lockstep = lockstep
+        if lockstep:
+            self.overlay["use_sim_time"] = True
+            self.node_args.setdefault("simulated_plant", {})["lockstep"] = True
         self.niceness = niceness or {}
         self.procs: dict[str, subprocess.Popen] = {}
         self.bridge = None

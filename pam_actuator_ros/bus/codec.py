@@ -138,3 +138,26 @@ class FilteredDerivative:
     def reset(self):
         self._x = self._t = None
         self.value = 0.0
+
+
+# CiA 301 TIME object (COB-ID 0x100): TIME_OF_DAY, ms after midnight (28 bits) + days since
+# 1984-01-01. The lockstep simulation sends its simulated time in it before each sensor sample,
+# so the nodes on the bus know the exact time of a sample (sim time 0 = 1984-01-01 00:00).
+TIME_COB_ID = 0x100
+_MS_PER_DAY = 86_400_000
+
+
+def encode_time_of_day(t_ns: int) -> bytes:
+    """Simulated time [ns, ≥ 0] → the 6-byte TIME_OF_DAY payload (ms resolution, rounded)."""
+    ms = int(round(t_ns / 1e6))
+    days, ms = divmod(ms, _MS_PER_DAY)
+    return (ms & 0x0FFFFFFF).to_bytes(4, "little") + int(days & 0xFFFF).to_bytes(2, "little")
+
+
+def decode_time_of_day(data: bytes) -> int | None:
+    """The 6-byte TIME_OF_DAY payload → simulated time [ns]; None for a frame of the wrong length."""
+    if len(data) != 6:
+        return None
+    ms = int.from_bytes(data[:4], "little") & 0x0FFFFFFF
+    days = int.from_bytes(data[4:6], "little")
+    return (days * _MS_PER_DAY + ms) * 1_000_000

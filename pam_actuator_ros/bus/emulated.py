@@ -26,6 +26,10 @@ API for the simulated plant (thread-safe; the rig runs its own threads):
     rig.set_pressures(p1_abs_pa, p2_abs_pa)   absolute Pa -> transducer raw (saturating)
     rig.set_angle(angle_rad)            joint angle -> encoder counts (wraps)
     rig.transmit()                      send the sensor TPDOs now (use with auto_transmit=False)
+    rig.transmit_sample(t_ns) -> bool   lockstep: a CANopen TIME frame with t_ns, then both TPDOs;
+                                        True when the pressure TPDO went out
+    rig.rpdo_count, rig.rpdo_received   RPDO1 frames handled, and a Condition notified on each
+    rig.pdo_period_s                    the pressure TPDO's event timer now in force
     rig.states -> {"io": str, "encoder": str}   NMT states
     rig.heartbeat_lost_count, rig.heartbeat_lost_at (time.monotonic() or None)
     rig.consumer_timeout_s -> float     heartbeat consumer time now in force (0x1016:01)
@@ -51,7 +55,7 @@ import can
 import canopen
 
 from ..paths import config_file
-from .codec import EncoderScale, PressureScale
+from .codec import TIME_COB_ID, EncoderScale, PressureScale, encode_time_of_day
 from .interfaces import open_bus
 from .master import _ErrorSink
 
@@ -82,6 +86,8 @@ class EmulatedRig:
         self.auto_transmit = auto_transmit
         self._lock = threading.RLock()
         self._callbacks: list[Callable[[int], None]] = []
+        self.rpdo_count = 0
+        self.rpdo_received = threading.Condition()
         self._outputs = 0
         self._was_operational = False
         self._master_hb_at = None  # consumer armed after the first heartbeat (CiA 301)
@@ -176,20 +182,37 @@ class EmulatedRig:
             self._counts = int(counts) & 0xFFFFFFFF
             self._write_sensors()
 
+    @property
+    def pdo_period_s(self) -> float:
+        return max(1, self._pressure_pdo.event_timer or 2) / 1000.0
+
     def transmit(self):
         """Send both sensor TPDOs now (if the devices are OPERATIONAL and not faulted)."""
         self._transmit(self._pressure_pdo)
         self._transmit(self._encoder_pdo)
 
-    def _transmit(self, pdo_map):
+    def transmit_sample(self, t_ns: int) -> bool:
+        """Lockstep: the TIME frame (simulated time of this sample), then both sensor TPDOs, in
+        this order on the bus; True when the pressure TPDO went out (an answer is due)."""
+        with self._lock:
+            try:
+                self.network.send_message(TIME_COB_ID, encode_time_of_day(t_ns))
+            except (can.CanError, OSError, RuntimeError):
+                return False
+            sent = self._transmit(self._pressure_pdo)
+            self._transmit(self._encoder_pdo)
+            return sent
+
+    def _transmit(self, pdo_map) -> bool:
         with self._lock:
             try:
                 if pdo_map is self._pressure_pdo:
                     if self.io.nmt.state == OPERATIONAL and not self._sensor_dropout:
                         if self._malformed["pressure"]:
                             self.send_malformed("pressure", self._malformed["pressure"])
-                        else:
-                            pdo_map.transmit()
+                            return False
+                        pdo_map.transmit()
+                        return True
                 elif self.encoder.nmt.state == OPERATIONAL and not self._encoder_lost:
                     if self._malformed["encoder"]:
                         self.send_malformed("encoder", self._malformed["encoder"])
@@ -197,6 +220,7 @@ class EmulatedRig:
                         pdo_map.transmit()
             except (can.CanError, OSError, RuntimeError):
                 pass  # a real device does not crash when the bus is gone either
+            return False
 
     # --- fault hooks -----------------------------------------------------------------------
     def silence_heartbeat(self, silent: bool = True, node: str = "both"):
@@ -276,6 +300,9 @@ class EmulatedRig:
         ts = pdo_map.timestamp
         now = time.monotonic()
         self._drive(pdo_map.data[0], now - min(max(time.time() - ts, 0.0), 0.01) if ts else now)
+        with self.rpdo_received:
+            self.rpdo_count += 1
+            self.rpdo_received.notify_all()
 
     def _on_master_heartbeat(self, can_id, data, timestamp):
         self.counters["master_heartbeats"] += 1

@@ -15,7 +15,7 @@ import can
 import canopen
 
 from ..paths import config_file
-from .codec import EncoderScale, PressureScale
+from .codec import TIME_COB_ID, EncoderScale, PressureScale, decode_time_of_day
 from .interfaces import open_bus, what_to_check
 
 OPERATIONAL = "OPERATIONAL"
@@ -198,7 +198,9 @@ class SensorReceiver:
     """Decodes the pressure TPDO of the I/O module and the position TPDO of the encoder.
 
     Callbacks run in the CAN notifier thread: ``on_pressures(p1_abs_pa, p2_abs_pa, t)`` and
-    ``on_counts(counts, t)`` with t = time.monotonic() at receipt; ``last_frame_time`` is the bus
+    ``on_counts(counts, t)`` with t = time.monotonic() at receipt, or with ``sim_time`` the
+    simulated time [s] of the last CANopen TIME frame (the lockstep plant sends one before each
+    sample, so t is the sample's exact time; no sample is passed on before the first TIME); ``last_frame_time`` is the bus
     timestamp (time.time()) of the frame being handled (either PDO). With ``network`` it decodes the PDOs of
     an existing canopen network (every node on the bus sees every PDO) instead of opening one. Frames of the wrong length or
     with values out of range are dropped and counted in ``counters``.
@@ -207,15 +209,19 @@ class SensorReceiver:
     def __init__(self, bus: can.BusABC, on_pressures, on_counts, io_node_id: int = 0x10,
                  encoder_node_id: int = 0x20, pressure_scale: PressureScale = PressureScale(),
                  encoder_scale: EncoderScale = EncoderScale(), io_eds: str | None = None,
-                 encoder_eds: str | None = None, network: canopen.Network | None = None):
+                 encoder_eds: str | None = None, network: canopen.Network | None = None,
+                 sim_time: bool = False):
         self.bus = bus
         self._own_network = network is None  # the valve driver shares its master's network
         self.network = _network(bus) if network is None else network
         self.pressure_scale, self.encoder_scale = pressure_scale, encoder_scale
         self.on_pressures, self.on_counts = on_pressures, on_counts
-        self.counters = {"pressure_frames": 0, "encoder_frames": 0, "bad_length": 0, "out_of_range": 0}
+        self.counters = {"pressure_frames": 0, "encoder_frames": 0, "bad_length": 0, "out_of_range": 0,
+                         "before_time": 0}
         self._lock = threading.Lock()
         self.last_frame_time = None
+        self.sim_time = sim_time
+        self.time_s = None  # simulated time of the last TIME frame [s] (sim_time only)
         net = self.network
         io = net[io_node_id] if io_node_id in net else net.add_node(io_node_id, str(io_eds or config_file("io_module.eds")))
         enc = (net[encoder_node_id] if encoder_node_id in net
@@ -228,16 +234,29 @@ class SensorReceiver:
         self._elen = self._emap.length // 8
         self._pmap.add_callback(self._on_pressure_pdo)
         self._emap.add_callback(self._on_encoder_pdo)
+        if sim_time:
+            net.subscribe(TIME_COB_ID, self._on_time)
+
+    def _on_time(self, can_id, data, timestamp):
+        t_ns = decode_time_of_day(bytes(data))
+        if t_ns is None:
+            return self._count("bad_length")
+        self.time_s = t_ns * 1e-9
+
+    def _time(self):
+        return self.time_s if self.sim_time else time.monotonic()
 
     def _count(self, key):
         with self._lock:
             self.counters[key] += 1
 
     def _on_pressure_pdo(self, m):
-        t = time.monotonic()
+        t = self._time()
         self.last_frame_time = m.timestamp
         if len(m.data) != self._plen:
             return self._count("bad_length")
+        if t is None:
+            return self._count("before_time")
         raw1, raw2 = m[0].raw, m[1].raw
         if not (self.pressure_scale.valid(raw1) and self.pressure_scale.valid(raw2)):
             return self._count("out_of_range")
@@ -245,10 +264,12 @@ class SensorReceiver:
         self.on_pressures(self.pressure_scale.raw_to_abs_pa(raw1), self.pressure_scale.raw_to_abs_pa(raw2), t)
 
     def _on_encoder_pdo(self, m):
-        t = time.monotonic()
+        t = self._time()
         self.last_frame_time = m.timestamp
         if len(m.data) != self._elen:
             return self._count("bad_length")
+        if t is None:
+            return self._count("before_time")
         counts = m[0].raw
         if not self.encoder_scale.valid(counts):
             return self._count("out_of_range")

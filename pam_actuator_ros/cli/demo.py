@@ -43,6 +43,9 @@ def add_arguments(p):
                    help="composed (default): valve_driver + sensor_bridge + plant in one process on an in-process "
                         "bus, the control nodes as processes; processes: every node its own process over the "
                         "python-can-remote CAN bridge (saturates a 2-core machine together with the recorder: README)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="the plant steps in lockstep with the controllers on a simulated /clock (use_sim_time): "
+                        "results independent of the host's load; the run may be slower than real time")
     p.add_argument("--foxglove", action="store_true", help="serve the topics live to Foxglove Studio (ws://127.0.0.1:PORT)")
     p.add_argument("--foxglove-port", type=int, default=8765, help="port of the Foxglove server (0: any free port)")
     p.add_argument("--ready-timeout", type=float, default=60.0, help="seconds to wait for the graph to come up")
@@ -51,8 +54,9 @@ def add_arguments(p):
 class _Collector:
     """Ground-truth traces and loop timing, appended by the recorder's callbacks."""
 
-    def __init__(self, atm_pa: float):
+    def __init__(self, atm_pa: float, lockstep: bool = False):
         self.atm = atm_pa
+        self.lockstep_run = lockstep
         self.t0_ns = None
         self.angle = []  # (t, phi)
         self.p1 = []
@@ -65,18 +69,20 @@ class _Collector:
         self.setpoints = []
         self.inner_p99_ms = None  # the valve driver's own figure (diagnostics)
         self.inner_samples = 0
+        self.lockstep = {}  # the plant's lockstep counters (diagnostics)
 
     def rel(self, t_ns):
         return (t_ns - self.t0_ns) * 1e-9 if self.t0_ns is not None else None
 
+    # ground truth at the plant's own stamps (in lockstep the simulated time of the state)
     def on_truth_js(self, msg, t_ns):
         if msg.position and self.t0_ns is not None:
-            self.angle.append((self.rel(t_ns), msg.position[0]))
+            self.angle.append((self.rel(_stamp_ns(msg)), msg.position[0]))
 
     def on_p(self, which):
         def cb(msg, t_ns):
             if self.t0_ns is not None:
-                (self.p1 if which == 1 else self.p2).append((self.rel(t_ns), msg.fluid_pressure - self.atm))
+                (self.p1 if which == 1 else self.p2).append((self.rel(_stamp_ns(msg)), msg.fluid_pressure - self.atm))
         return cb
 
     def on_valves(self, msg, t_ns):
@@ -86,7 +92,7 @@ class _Collector:
     def on_js(self, msg, t_ns):
         if msg.position:
             self.meas_angle = msg.position[0]
-        self.last_js_stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        self.last_js_stamp_ns = _stamp_ns(msg)
 
     def on_set_point(self, msg, t_ns):
         if self.t0_ns is not None and len(msg.data) >= 3:
@@ -97,18 +103,29 @@ class _Collector:
         joint_states sample it answers (which it carries)."""
         if self.t0_ns is None:
             return
+        if self.lockstep_run:  # the plant waited for it: the period is the stamps', there is no latency
+            self.cmd.append(self.rel(_stamp_ns(msg)))
+            return
         self.cmd.append(self.rel(t_ns))
-        lat = (t_ns - (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)) * 1e-9
+        lat = (t_ns - _stamp_ns(msg)) * 1e-9
         if 0 <= lat < 1.0:
             self.latency.append(lat)
 
     def on_diagnostics(self, msg, t_ns):
         for st in msg.status:
+            if st.name.endswith("/simulated_plant"):
+                vals = {kv.key: kv.value for kv in st.values}
+                if vals.get("lockstep") == "True":
+                    self.lockstep = {k[len("lockstep."):]: float(v) for k, v in vals.items() if k.startswith("lockstep.")}
             if st.name.endswith("/valve_driver"):
                 vals = {kv.key: kv.value for kv in st.values}
                 if "inner_latency_p99_ms" in vals:
                     self.inner_p99_ms = float(vals["inner_latency_p99_ms"])
                     self.inner_samples = int(vals.get("inner_latency_samples", 0))
+
+
+def _stamp_ns(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
 def _parameter_client(node, target_node: str):
@@ -155,9 +172,9 @@ def make_graph(args, params_file: Path, plant_file: Path | None):
         return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", bridge=False, node_args=node_args,
                          nodes=("composed_rig", "stiffness_manager", "feedforward", "position_controller"),
                          overlay={"can.interface": "virtual", "can.channel": "pam_demo"}, niceness=slow,
-                         overlays=overlays)
+                         overlays=overlays, lockstep=args.lockstep)
     return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", niceness=slow, node_args=node_args,
-                     overlays=overlays)
+                     overlays=overlays, lockstep=args.lockstep)
 
 
 def run(args) -> int:
@@ -209,10 +226,13 @@ def run(args) -> int:
         say(f"[demo] plant file {plant_file}")
     graph = make_graph(args, params_file, plant_file)
     rclpy.init(args=["pam_demo"])
-    node = rclpy.create_node("demo_driver", namespace=ns)
+    from rclpy.parameter import Parameter
+    # in lockstep the scenario runs on the plant's /clock: its set-points follow simulated time
+    node = rclpy.create_node("demo_driver", namespace=ns,
+                             parameter_overrides=[Parameter("use_sim_time", value=bool(args.lockstep))])
     executor = EventsExecutor()
     executor.add_node(node)
-    col = _Collector(actuator.rig.atmospheric_pressure_pa)
+    col = _Collector(actuator.rig.atmospheric_pressure_pa, args.lockstep)
     recorder = live = None
     try:
         say("[demo] starting the node graph (" + ("composed rig + 3 control processes" if args.config == "composed"
@@ -259,11 +279,12 @@ def run(args) -> int:
         col.t0_ns = node.get_clock().now().nanoseconds
         steal = StealMeter()
         t0 = time.monotonic()
+        wall_start = t0
         applied = set()
         next_pub = next_say = next_k = 0.0
         last_k = None
         while True:
-            t = time.monotonic() - t0
+            t = col.rel(node.get_clock().now().nanoseconds) if args.lockstep else time.monotonic() - t0
             if t >= scenario.duration:
                 break
             seg = scenario.segment_at(t)
@@ -293,6 +314,9 @@ def run(args) -> int:
                     f"K* {seg.stiffness:.1f} N·m/rad")
                 graph.check_alive()
             executor.spin_once(timeout_sec=0.001)
+        wall_s = time.monotonic() - wall_start
+        if args.lockstep:
+            say(f"[demo] lockstep: {scenario.duration:.1f} s simulated in {wall_s:.1f} s of wall time")
     except GraphError as e:
         print(f"[demo] error: {e}", file=sys.stderr)
         return 1
@@ -318,6 +342,10 @@ def run(args) -> int:
     metrics = evaluate(scenario, tr, actuator)
     metrics["exit_codes"] = codes
     metrics["loop"]["host_cpu_steal_pct"] = steal.percent()  # hypervisor steal during the run: context
+    metrics["lockstep"] = bool(args.lockstep)
+    metrics["loop"]["wall_s"] = wall_s
+    if args.lockstep:
+        metrics["loop"]["lockstep"] = col.lockstep
     # the inner loop (pressure PDO on the bus → the driver's valve decision written), as the
     # valve driver measures it over its last 30 000 samples (≈ 60 s at 500 Hz)
     metrics["loop"]["inner_latency_p99_ms"] = col.inner_p99_ms

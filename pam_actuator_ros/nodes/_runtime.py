@@ -69,6 +69,8 @@ class PamNode(Node):
             raw = self.declare_parameter(prm.name, prm.default, desc).value
             self.p[prm.name] = prm.check(raw)  # raises ParamError naming the key
         self._refuse_unknown_overrides()
+        # use_sim_time (rclpy's own parameter): the control path runs on the lockstep plant's /clock
+        self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self.counters: dict[str, int] = {}  # events worth reporting (published as is)
         self.rejections: dict[str, int] = {}  # rejected inputs (published as rejected.<key>)
         self._last_warn: dict[str, float] = {}
@@ -108,6 +110,13 @@ class PamNode(Node):
                 hint = difflib.get_close_matches(name, list(self._table) + sorted(known), n=1)
                 raise ParamError(name, "no node of pam_actuator_ros has this parameter"
                                        + (f"; did you mean '{hint[0]}'?" if hint else ""))
+
+    def control_time(self) -> float:
+        """Seconds on the control path's clock: ROS time under use_sim_time (the lockstep plant's
+        /clock), else time.monotonic(). Heartbeats and log throttling stay on the wall clock."""
+        if self.sim_time:
+            return self.get_clock().now().nanoseconds * 1e-9
+        return time.monotonic()
 
     # --- rejections and diagnostics -------------------------------------------------------
     def count(self, key: str, n: int = 1):

@@ -59,7 +59,7 @@ class PositionControllerNode(PamNode):
             p_abs = finite(msg.fluid_pressure, f"muscle_{i + 1}_pressure", 0.0, 1e7)
         except InputError as e:
             return self.reject(e.key, str(e))
-        self.pressure[i] = (time.monotonic(), p_abs - self.atm)
+        self.pressure[i] = (self.control_time(), p_abs - self.atm)
 
     def _on_set_point(self, msg):
         try:
@@ -73,7 +73,7 @@ class PositionControllerNode(PamNode):
             passive = int(finite(d[3], "set_point", 0, 2))
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping the last set-point")
-        self.core.set_point(time.monotonic(), angle, p1, p2, passive)
+        self.core.set_point(self.control_time(), angle, p1, p2, passive)
 
     def _fresh(self, now):
         to = self.p["watchdog_timeout"]
@@ -86,7 +86,7 @@ class PositionControllerNode(PamNode):
 
     def _on_joint_states(self, msg):
         t0 = time.perf_counter()
-        now = time.monotonic()
+        now = self.control_time()
         try:
             phi = joint_position(msg.name, msg.position, self.p["joint_name"], "joint_states")
         except InputError as e:
@@ -105,7 +105,10 @@ class PositionControllerNode(PamNode):
         if (self.n_samples - 1) % self.p["decimation"]:
             return
         stamp = msg.header.stamp
-        age = min(max(self.get_clock().now().nanoseconds * 1e-9 - (stamp.sec + stamp.nanosec * 1e-9), 0.0), 1.0)
+        t_stamp = stamp.sec + stamp.nanosec * 1e-9
+        age = min(max(self.get_clock().now().nanoseconds * 1e-9 - t_stamp, 0.0), 1.0)
+        if self.sim_time:  # /clock may reach this node after the sample: never act before the sample's time
+            now = max(now, t_stamp)
         max_age = self.p["max_sample_age"]
         if max_age > 0 and age > max_age:  # the driver holds the last pressures meanwhile
             self.count("late_samples")
@@ -129,7 +132,7 @@ class PositionControllerNode(PamNode):
         self.core.stop()
 
     def _watchdog(self):
-        now = time.monotonic()
+        now = self.control_time()
         reason = self._fresh(now)
         if reason is not None and (not self.stale or self.t_joint is not None):
             self._go_stale(reason)

@@ -2,7 +2,8 @@
 and joint_states (position, filtered-derivative velocity, effort = model torque).
 
 joint_states is published on the arrival of each encoder sample (the controller acts on arrival),
-from the CAN receive thread, stamped with the receive time. Stale data (no PDO within
+from the CAN receive thread, stamped with the receive time (under ``use_sim_time``: with the
+sample's simulated time, from the CANopen TIME frame the lockstep plant sends before it). Stale data (no PDO within
 stale_timeout) -> diagnostics ERROR and nothing is published until fresh data arrives, so the
 downstream watchdogs trip. Wrong-length / out-of-range frames are counted and dropped.
 """
@@ -12,6 +13,7 @@ import math
 import threading
 import time
 
+from rclpy.time import Time
 from sensor_msgs.msg import FluidPressure, JointState
 
 from ..bus.codec import AngleUnwrapper, FilteredDerivative
@@ -63,6 +65,8 @@ class SensorBridge(PamNode):
         self.tick()
 
     def _stamp(self, t_mono):
+        if self.sim_time:  # t is the sample's simulated time already
+            return Time(nanoseconds=int(round(t_mono * 1e9))).to_msg()
         # receive time on the ROS clock: the node clock now minus the (tiny) age of the sample
         now = self.get_clock().now()
         return (now - rclpy_duration(time.monotonic() - t_mono)).to_msg()
@@ -115,7 +119,8 @@ class SensorBridge(PamNode):
             try:
                 self.rx = SensorReceiver(bus, self.on_pressures, self.on_counts, self.p["can.io_node_id"],
                                          self.p["can.encoder_node_id"], self.pscale, self.escale,
-                                         eds(self.p, "can.io_eds"), eds(self.p, "can.encoder_eds"))
+                                         eds(self.p, "can.io_eds"), eds(self.p, "can.encoder_eds"),
+                                         sim_time=self.sim_time)
             except Exception as e:
                 try:
                     bus.shutdown()
@@ -134,13 +139,13 @@ class SensorBridge(PamNode):
             self.connector.lost(now, broken)
             return
         with self._lock:
-            stale = self._is_stale(now)
+            stale = self._is_stale(self.control_time())
         if stale and not self.stale:
             self.count("stale_episodes")
         self.stale = stale
 
     def diagnostics(self):
-        now = time.monotonic()
+        now = self.control_time()
         if self.rx is None:
             return ERROR, f"CAN bus not open ({self.connector.last_error or 'connecting'})", {
                 "can.interface": self.p["can.interface"], "can.channel": self.p["can.channel"]}

@@ -14,6 +14,15 @@ devices send stale pressures while the valves stayed open) and on the ROS timer 
 sim/ topics. A stall longer than ``max_catch_up`` is not replayed: the plant skips it (counted in
 diagnostics as ``stalls``).
 
+Lockstep (parameter ``lockstep``, `demo --lockstep`), as gz_ros2_control steps its controllers
+with the physics: the plant publishes /clock and advances one sensor period at a time; each
+sample goes out behind a CANopen TIME frame carrying its simulated time; the next period starts
+only after the valve driver's RPDO answering the sample arrived (its bits switch
+``lockstep.inner_delay`` after the sample) and, at the outer loop's rate, after the pressure
+commands stamped with the sample's time arrived, or after ``lockstep.timeout`` of wall time
+(counted in diagnostics). The other nodes run with ``use_sim_time``; the control results then do
+not depend on the host's load, only the speed of the simulation does.
+
 Faults and payload change at run time through parameters (``ros2 param set`` or a
 SetParameters call); see RUNTIME_PARAMS. The transducer/encoder scaling parameters have the
 sensor_bridge's names so one ``/**`` block in the params file keeps both sides consistent; they
@@ -56,6 +65,20 @@ FAULT_PARAMS = (
 )
 
 
+LOCKSTEP_PARAMS = (
+    Param("lockstep", bool, False, "", None,
+          "advance in lockstep with the controllers on a simulated /clock (run the other nodes with use_sim_time)"),
+    Param("lockstep.timeout", float, 0.1, "s", (0.001, 10.0),
+          "longest wall-clock wait for an answer before the simulation goes on (counted as a timeout)"),
+    Param("lockstep.inner_delay", float, 0.0005, "s", (0.0, 0.01),
+          "simulated time from a sensor sample to the valve outputs answering it (a quiet host's CAN hop)"),
+    Param("lockstep.outer_period", float, 0.0, "s", (0.0, 1.0),
+          "period of the pressure commands the plant waits for (0: learnt from their stamps)"),
+    Param("lockstep.real_time_factor", float, 1.0, "", (0.0, 100.0),
+          "fastest simulated seconds per wall second (0: as fast as the graph answers)"),
+)
+
+
 class SimulatedPlant(PamNode):
     PARAMS = CAN_PARAMS + MODEL_PARAMS + SENSOR_SCALE_PARAMS + (
         Param("plant_file", str, "plant.yaml", "", None, "plant parameter file (valves, volumes, friction, sensors)"),
@@ -69,7 +92,7 @@ class SimulatedPlant(PamNode):
         Param("initial_pressure_2", float, 0.0, "Pa", (0.0, 1.0e6), "muscle 2 gauge pressure at start"),
         Param("payload_kg", float, -1.0, "kg", (-1.0, 50.0), "payload at the arm end; -1: the rig file's payload"),
         Param("external_torque", float, 0.0, "N·m", (-50.0, 50.0), "constant disturbance torque on the shaft"),
-    ) + FAULT_PARAMS
+    ) + LOCKSTEP_PARAMS + FAULT_PARAMS
     RUNTIME_PARAMS = frozenset({"payload_kg", "external_torque"} | {p.name for p in FAULT_PARAMS})
 
     def __init__(self, **kwargs):
@@ -107,17 +130,22 @@ class SimulatedPlant(PamNode):
         self.stalls = 0
         self.skipped_s = 0.0
         self._pub_period = 1.0 / p["publish_rate"]
+        self.lockstep = p["lockstep"]
+        if self.lockstep:
+            self._init_lockstep()
         self._open_rig()
         self._t0 = self._last = time.monotonic()  # real time starts once the devices are up
         self._next_pub = self._last
         self.timer = self.create_timer(1.0 / p["update_rate"], self._tick)
+        if self.lockstep:
+            self._step_thread.start()
 
     # --- bus ---------------------------------------------------------------------------------
     def _open_rig(self):
         from ..bus.emulated import EmulatedRig
         p = self.p
         try:
-            self.rig = EmulatedRig(p["can.channel"], io_node_id=p["can.io_node_id"],
+            self.rig = EmulatedRig(p["can.channel"], io_node_id=p["can.io_node_id"], auto_transmit=not self.lockstep,
                                    encoder_node_id=p["can.encoder_node_id"], master_node_id=p["can.master_node_id"],
                                    pressure_scale=self.pscale, encoder_scale=self.escale,
                                    interface=p["can.interface"], io_eds=eds(self.p, "can.io_eds"),
@@ -134,8 +162,12 @@ class SimulatedPlant(PamNode):
             self.get_logger().info("bus open")
         self.bus_error = ""
         rig = self.rig
-        rig.add_output_callback(lambda bits: self._events.append((rig.output_time, bits)))
-        self.rig.before_transmit = self._advance
+        if self.lockstep:  # the outputs switch inner_delay after the sample they answer (simulated time)
+            rig.add_output_callback(lambda bits: self._events.append(
+                (self._sample_ns * 1e-9 + self.p["lockstep.inner_delay"], bits)))
+        else:
+            rig.add_output_callback(lambda bits: self._events.append((rig.output_time, bits)))
+            self.rig.before_transmit = self._advance
         self._apply_rig_faults()
         self._push_sensors()
 
@@ -163,9 +195,12 @@ class SimulatedPlant(PamNode):
                     pass
                 self.rig = None
                 self._rig_lost_at = None
-                self._events.append((now, 0))  # a device whose consumer fired drives 0 (no-op then)
+                # a device whose consumer fired drives 0 (no-op then)
+                self._events.append((self.plant.t if self.lockstep else now, 0))
         if self.rig is None and now >= self._bus_retry_at:
             self._open_rig()
+        if self.lockstep:
+            return  # the step thread advances and publishes
         self._advance(sample=False)  # the devices sample the plant themselves before each TPDO
         with self._plant_lock:
             if self.plant.effective_valves() != self._last_outputs or now >= self._next_pub:
@@ -201,9 +236,9 @@ class SimulatedPlant(PamNode):
             if sample:
                 self._push_sensors()
 
-    def _publish(self, all_topics: bool):
+    def _publish(self, all_topics: bool, stamp=None):
         s = self.plant.state
-        stamp = self.get_clock().now().to_msg()
+        stamp = stamp or self.get_clock().now().to_msg()
         self._last_outputs = s.valves
         self.pub_valves.publish(UInt8(data=int(s.valves)))
         if not all_topics:
@@ -215,6 +250,110 @@ class SimulatedPlant(PamNode):
             msg = FluidPressure(fluid_pressure=p + self.atm, variance=0.0)
             msg.header.stamp = stamp
             pub.publish(msg)
+
+    # --- lockstep ------------------------------------------------------------------------------
+    def _init_lockstep(self):
+        from rosgraph_msgs.msg import Clock
+        self.pub_clock = self.create_publisher(Clock, "/clock", 10)
+        self._clock_msg = Clock()
+        self._sample_ns = 0  # simulated time of the last sample sent
+        self._answer = threading.Condition()
+        self._cmd_ns = [-1, -1]  # stamp of the latest pressure command per muscle
+        self._outer_last_ns = -1  # latest sample both muscles' commands answered
+        self._outer_period_ns = int(round(self.p["lockstep.outer_period"] * 1e9))
+        self._outer_learn = self._outer_period_ns == 0
+        self._following = {"inner": True, "outer": True}  # False after 5 timeouts in a row, until an answer
+        self._misses = {"inner": 0, "outer": 0}
+        self.lockstep_counts = {"steps": 0, "inner_timeouts": 0, "outer_timeouts": 0, "outer_waits": 0}
+        self._stop_steps = threading.Event()
+        self._step_thread = threading.Thread(target=self._step_loop, name="lockstep", daemon=True)
+        for i in (0, 1):
+            self.create_subscription(FluidPressure, f"muscle_{i + 1}/pressure_command",
+                                     lambda m, i=i: self._on_command(i, m), 10)
+
+    def _on_command(self, i, msg):
+        ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        with self._answer:
+            self._cmd_ns[i] = ns
+            both = min(self._cmd_ns)
+            if both > self._outer_last_ns:
+                if self._outer_learn and self._outer_last_ns > 0:
+                    d = both - self._outer_last_ns
+                    self._outer_period_ns = d if self._outer_period_ns == 0 else min(self._outer_period_ns, d)
+                self._outer_last_ns = both
+                self._following["outer"], self._misses["outer"] = True, 0
+            self._answer.notify_all()
+
+    def _wait(self, kind, cond, predicate) -> bool:
+        """Wait (bounded, wall clock) for an answer; a run of 5 timeouts stops the waiting until one comes."""
+        with cond:
+            ok = cond.wait_for(predicate, self.p["lockstep.timeout"])
+        if ok:
+            self._misses[kind] = 0
+            return True
+        self.lockstep_counts[f"{kind}_timeouts"] += 1
+        self._misses[kind] += 1
+        if self._misses[kind] >= 5:
+            self._following[kind] = False
+            self.get_logger().warning(f"lockstep: no {'valve outputs' if kind == 'inner' else 'pressure commands'} "
+                                      f"answer the samples; going on without waiting for them until they do")
+        return False
+
+    def _step_loop(self):
+        """One sensor period per step: advance, /clock, sample (TIME + TPDOs), wait for the answers."""
+        stop = self._stop_steps
+        wall0, sim0 = time.monotonic(), 0
+        while not stop.is_set():
+            rig = self.rig
+            if rig is None:
+                stop.wait(0.05)
+                continue
+            period = int(round(rig.pdo_period_s * 1e9))
+            t_ns = self._sample_ns + period
+            rtf = self.p["lockstep.real_time_factor"]
+            if rtf > 0:  # no faster than rtf × real time; behind by more than 0.2 s: re-anchor, no burst
+                late = time.monotonic() - (wall0 + (t_ns - sim0) * 1e-9 / rtf)
+                if late < 0:
+                    stop.wait(-late)
+                elif late > 0.2:
+                    wall0, sim0 = time.monotonic(), t_ns
+            with self._plant_lock:
+                self._advance_sim(t_ns * 1e-9)
+                self._sample_ns = t_ns
+                self.lockstep_counts["steps"] += 1
+                self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(t_ns, 1_000_000_000)
+                self.pub_clock.publish(self._clock_msg)
+                due = t_ns * 1e-9 >= self._next_pub_sim
+                if due or self.plant.effective_valves() != self._last_outputs:
+                    self._publish(due, self._clock_msg.clock)
+                    if due:
+                        self._next_pub_sim = max(self._next_pub_sim + self._pub_period, t_ns * 1e-9)
+                self._push_sensors()
+            n0 = rig.rpdo_count
+            if rig.transmit_sample(t_ns) and (self._following["inner"] or rig.rpdo_count > n0):
+                self._following["inner"] = True
+                self._wait("inner", rig.rpdo_received, lambda: rig.rpdo_count > n0)
+            with self._answer:
+                expect = (self._following["outer"] and self._outer_period_ns > 0 and self._outer_last_ns > 0
+                          and t_ns >= self._outer_last_ns + self._outer_period_ns - period // 2)
+            if expect:
+                self.lockstep_counts["outer_waits"] += 1
+                if not self._wait("outer", self._answer, lambda: min(self._cmd_ns) >= t_ns - period // 2):
+                    with self._answer:
+                        self._outer_last_ns = t_ns  # skip this one: expect the next period's
+
+    _next_pub_sim = 0.0
+
+    def _advance_sim(self, t_s: float):
+        """Lockstep: the plant to simulated time t_s, the valve switches at their (simulated) instants."""
+        plant, events = self.plant, self._events
+        while events and events[0][0] <= t_s:
+            t_ev, bits = events.popleft()
+            if t_ev > plant.t:
+                plant.advance(t_ev - plant.t)
+            plant.set_valves(bits)
+        if t_s > plant.t:
+            plant.advance(t_s - plant.t)
 
     # --- run-time parameters -----------------------------------------------------------------
     def on_param_change(self, name, value):
@@ -267,7 +406,11 @@ class SimulatedPlant(PamNode):
         values = {"sim_time": s.t, "wall_time": wall, "skipped_s": self.skipped_s, "stalls": self.stalls,
                   "angle_rad": s.phi, "p1_pa": s.p1 + self.atm, "p2_pa": s.p2 + self.atm,
                   "valve_outputs": s.valves, "payload_kg": self.plant.payload_kg,
-                  "faults": ",".join(faults) or "none"}
+                  "faults": ",".join(faults) or "none", "lockstep": self.lockstep}
+        if self.lockstep:
+            values.update({f"lockstep.{k}": v for k, v in self.lockstep_counts.items()})
+            values["lockstep.outer_period_ms"] = self._outer_period_ns / 1e6
+            values["lockstep.real_time_factor"] = s.t / wall if wall > 0 else 0.0
         if self.rig is not None:
             st = self.rig.states
             values.update({"io_state": st["io"], "encoder_state": st["encoder"],
@@ -279,6 +422,9 @@ class SimulatedPlant(PamNode):
         return OK, "running", values
 
     def on_shutdown(self):
+        if self.lockstep:
+            self._stop_steps.set()
+            self._step_thread.join(2.0)
         if self.rig is not None:
             try:
                 self.rig.close()

@@ -10,7 +10,12 @@ Two modes (parameter ``mode``, run-time changeable; a switch closes every valve 
 Safety in both modes: never inlet+outlet (counted as rejected); no fresh command within
 command_timeout, a silent device, or a lost bus -> all valves closed; in pressure mode no pressure
 sample for max_open_time (a stalled stream) -> all closed, and a pressure above pressure_limit
-vents that muscle; SIGINT/SIGTERM writes "all closed" before exiting. The I/O module's own
+vents that muscle; SIGINT/SIGTERM writes "all closed" before exiting.
+
+Under ``use_sim_time`` (the lockstep simulation) the command and sample timeouts run on the
+simulated time (samples are timed by the CANopen TIME frame that precedes them) and every
+pressure sample is answered by an RPDO1 write, which is what the lockstep plant waits for.
+Heartbeats stay on the wall clock, as the devices' own are. The I/O module's own
 heartbeat consumer closes the valves if this process dies. A bus that cannot be opened is
 reported once and retried with back-off.
 """
@@ -152,11 +157,11 @@ class ValveDriver(PamNode):
                                     eds(self.p, "can.io_eds"), eds(self.p, "can.encoder_eds"))
             self.rx = SensorReceiver(bus, self.on_pressures, self.on_counts, self.p["can.io_node_id"],
                                      self.p["can.encoder_node_id"], self.pscale, self.escale,
-                                     network=self.master.network)
+                                     network=self.master.network, sim_time=self.sim_time)
             self.master.write_outputs(0)
             self.master.start_heartbeat()
             self.master.ensure_operational(now, 0.0)
-            self.written, self.written_at = 0, now
+            self.written, self.written_at = 0, self.control_time()
         except Exception as e:
             self._drop(now, f"{type(e).__name__}: {e}")
 
@@ -184,7 +189,7 @@ class ValveDriver(PamNode):
                 self.pressure_command = [None, None]
                 self.commanded = 0
                 self.last_command_at = None
-                self._apply(time.monotonic(), force=True)
+                self._apply(self.control_time(), force=True)
             self.get_logger().info(f"mode {value}: all valves closed, waiting for commands")
 
     def on_command(self, msg: UInt8):
@@ -198,7 +203,7 @@ class ValveDriver(PamNode):
         self.command_rate.tick()
         with self._lock:
             self.commanded = safe
-            self.last_command_at = time.monotonic()
+            self.last_command_at = self.control_time()
             self.timed_out = False
             self.held = False
             self._apply(self.last_command_at)
@@ -224,7 +229,7 @@ class ValveDriver(PamNode):
                 if self.loop.set_points is None:
                     self.get_logger().info("pressure commands: regulating")
                 self.loop.set_point(*self.pressure_command)
-                self.last_command_at = time.monotonic()
+                self.last_command_at = self.control_time()
                 self.timed_out = False
                 self.held = False
 
@@ -244,10 +249,11 @@ class ValveDriver(PamNode):
             if not self.pressure_mode:
                 return
             sent = self.rx.last_frame_time if self.rx is not None else None  # bus time (same host)
-            age = min(max(time.time() - sent, 0.0), 0.1) if sent is not None else None
+            # the sample's age on the wire; in lockstep the plant waits, so the regulator's default applies
+            age = min(max(time.time() - sent, 0.0), 0.1) if sent is not None and not self.sim_time else None
             if self._command_fresh(t):
                 self.commanded = self.loop.update(t, self.pressures[0], self.pressures[1], self.phi, age)
-            self._apply(t)
+            self._apply(t, force=self.sim_time)  # lockstep: every sample is answered on the bus
             if sent is not None:  # this sample's decision is on the bus (or nothing needed changing)
                 lat = time.time() - sent
                 self.inner_latency.append(lat)
@@ -300,7 +306,7 @@ class ValveDriver(PamNode):
         self.state_pub.publish(UInt8(data=bits))
 
     def tick(self):
-        now = time.monotonic()
+        now = time.monotonic()  # the bus and the devices' heartbeats: wall clock
         if self.master is None:
             self.fault = "bus not open"
             self._connect(now)
@@ -322,7 +328,7 @@ class ValveDriver(PamNode):
             self._drop(now, f"NMT failed: {type(e).__name__}: {e}")
             return
         with self._lock:
-            self._apply(now)
+            self._apply(self.control_time())
 
     def _configure(self):
         for name in self.master.nodes:
