@@ -59,6 +59,11 @@ def test_heartbeat_loss_closes_outputs_and_drops_to_preop(rig, master):
     assert wait_for(lambda: rig.outputs == 0, timeout=2.0)
     print(f"outputs 0 after {1000 * (time.monotonic() - stopped):.1f} ms (consumer {rig.consumer_timeout_s * 1000:.0f} ms)")
     assert seen[-1] == 0 and rig.heartbeat_lost_count == 1
+    # the promise on the device's own clock: the outputs go 0 at its first check after the
+    # consumer time has run out since the last heartbeat (not merely "eventually")
+    loss, consumer = rig.heartbeat_loss, rig.consumer_timeout_s
+    assert loss["previous_check_at"] - loss["heartbeat_at"] <= consumer < loss["detected_at"] - loss["heartbeat_at"]
+    assert rig.output_time == loss["detected_at"]
     assert rig.states["io"] == "PRE-OPERATIONAL"
     master.write_outputs(0x05)  # ignored until the master starts it again
     time.sleep(0.05)

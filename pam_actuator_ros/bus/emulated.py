@@ -32,6 +32,8 @@ API for the simulated plant (thread-safe; the rig runs its own threads):
     rig.pdo_period_s                    the pressure TPDO's event timer now in force
     rig.states -> {"io": str, "encoder": str}   NMT states
     rig.heartbeat_lost_count, rig.heartbeat_lost_at (time.monotonic() or None)
+    rig.heartbeat_loss                  the last loss on the device's clock: heartbeat_at,
+                                        previous_check_at, detected_at (outputs 0 at that check)
     rig.consumer_timeout_s -> float     heartbeat consumer time now in force (0x1016:01)
     rig.counters -> {"rpdo_bad_length", "rpdo_ignored_not_operational", "master_heartbeats"}
     fault hooks: rig.silence_heartbeat(silent=True, node="both"|"io"|"encoder"),
@@ -94,6 +96,8 @@ class EmulatedRig:
         self.heartbeat_lost_count = 0
         self.output_time = time.monotonic()
         self.heartbeat_lost_at = None
+        self.heartbeat_loss = None  # {"heartbeat_at", "previous_check_at", "detected_at"} of the last loss
+        self._last_check = None
         self.counters = {"rpdo_bad_length": 0, "rpdo_ignored_not_operational": 0, "master_heartbeats": 0}
         self._silent = {"io": False, "encoder": False}
         self._encoder_lost = False
@@ -284,9 +288,9 @@ class EmulatedRig:
                 except Exception:  # a plant bug must not stop the device
                     pass
 
-    def _error_behaviour(self):
+    def _error_behaviour(self, at: float | None = None):
         mode, value = _u(self.io, 0x6206, 1), _u(self.io, 0x6207, 1)
-        self._drive((self._outputs & ~mode | value & mode) & 0xFF)
+        self._drive((self._outputs & ~mode | value & mode) & 0xFF, at)
 
     def _on_rpdo(self, pdo_map):
         if len(pdo_map.data) != 1:
@@ -315,14 +319,16 @@ class EmulatedRig:
         return on_write
 
     def _check_consumer(self, now: float):
-        hb_at = self._master_hb_at
+        hb_at, prev, self._last_check = self._master_hb_at, self._last_check, now
         if hb_at is None:
             return
         if now - hb_at > self.consumer_timeout_s:
             self._master_hb_at = None
             self.heartbeat_lost_count += 1
             self.heartbeat_lost_at = now
-            self._error_behaviour()
+            # the device's own record of the loss: the last heartbeat, and the check before this
+            self.heartbeat_loss = {"heartbeat_at": hb_at, "previous_check_at": prev, "detected_at": now}
+            self._error_behaviour(at=now)
             if self.io.nmt.state == OPERATIONAL:
                 self.io.nmt.state = "PRE-OPERATIONAL"  # 0x1029 default: communication error -> pre-op
 
