@@ -268,7 +268,9 @@ def run(args) -> int:
                              f"(logs in {out / 'logs'})")
         # the recorder must not take the control loop's CPU on a small machine: this process and
         # the two slow set-point nodes yield to the loop (plant, sensors, controller, valves)
-        os.nice(10)
+        # (in lockstep the demo's clock must keep up instead: its set-points follow simulated time)
+        if not args.lockstep:
+            os.nice(10)
         # the parameter services the scenario will call, found now: discovering one inside the
         # timed loop blocked it (and the recorder) for up to 2 s
         for target in ("stiffness_manager", "feedforward", "position_controller", "simulated_plant"):

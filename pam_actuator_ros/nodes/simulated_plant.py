@@ -35,6 +35,8 @@ import threading
 import time
 from dataclasses import replace
 
+import numpy as np
+
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import UInt8
 
@@ -162,9 +164,8 @@ class SimulatedPlant(PamNode):
             self.get_logger().info("bus open")
         self.bus_error = ""
         rig = self.rig
-        if self.lockstep:  # the outputs switch inner_delay after the sample they answer (simulated time)
-            rig.add_output_callback(lambda bits: self._events.append(
-                (self._sample_ns * 1e-9 + self.p["lockstep.inner_delay"], bits)))
+        if self.lockstep:
+            rig.add_output_callback(self._on_outputs_lockstep)
         else:
             rig.add_output_callback(lambda bits: self._events.append((rig.output_time, bits)))
             self.rig.before_transmit = self._advance
@@ -262,8 +263,11 @@ class SimulatedPlant(PamNode):
         self._outer_last_ns = -1  # latest sample both muscles' commands answered
         self._outer_period_ns = int(round(self.p["lockstep.outer_period"] * 1e9))
         self._outer_learn = self._outer_period_ns == 0
+        self._outer_gaps = collections.deque(maxlen=15)
+        self._outer_skipped = False  # the last expected answer timed out: no period from the next gap
         self._following = {"inner": True, "outer": True}  # False after 5 timeouts in a row, until an answer
         self._misses = {"inner": 0, "outer": 0}
+        self.outputs_at = {"open": -1.0, "closed": -1.0}  # simulated time of the last switch to either
         self.lockstep_counts = {"steps": 0, "inner_timeouts": 0, "outer_timeouts": 0, "outer_waits": 0}
         self._stop_steps = threading.Event()
         self._step_thread = threading.Thread(target=self._step_loop, name="lockstep", daemon=True)
@@ -271,16 +275,25 @@ class SimulatedPlant(PamNode):
             self.create_subscription(FluidPressure, f"muscle_{i + 1}/pressure_command",
                                      lambda m, i=i: self._on_command(i, m), 10)
 
+    def _on_outputs_lockstep(self, bits):
+        """The I/O module switched: inner_delay after the sample it answers (simulated time); the
+        instants of the last switch to open / to all closed are kept (diagnostics, safety tests)."""
+        t = self._sample_ns * 1e-9 + self.p["lockstep.inner_delay"]
+        self._events.append((t, bits))
+        self.outputs_at["open" if bits else "closed"] = t
+
     def _on_command(self, i, msg):
         ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         with self._answer:
             self._cmd_ns[i] = ns
             both = min(self._cmd_ns)
             if both > self._outer_last_ns:
-                if self._outer_learn and self._outer_last_ns > 0:
-                    d = both - self._outer_last_ns
-                    self._outer_period_ns = d if self._outer_period_ns == 0 else min(self._outer_period_ns, d)
+                if self._outer_learn and self._outer_last_ns > 0 and not self._outer_skipped:
+                    # the median of recent periods: one odd gap (a sample dropped as late) must not stick
+                    self._outer_gaps.append(both - self._outer_last_ns)
+                    self._outer_period_ns = int(np.median(self._outer_gaps))
                 self._outer_last_ns = both
+                self._outer_skipped = False
                 self._following["outer"], self._misses["outer"] = True, 0
             self._answer.notify_all()
 
@@ -341,6 +354,7 @@ class SimulatedPlant(PamNode):
                 if not self._wait("outer", self._answer, lambda: min(self._cmd_ns) >= t_ns - period // 2):
                     with self._answer:
                         self._outer_last_ns = t_ns  # skip this one: expect the next period's
+                        self._outer_skipped = True
 
     _next_pub_sim = 0.0
 
@@ -410,6 +424,9 @@ class SimulatedPlant(PamNode):
         if self.lockstep:
             values.update({f"lockstep.{k}": v for k, v in self.lockstep_counts.items()})
             values["lockstep.outer_period_ms"] = self._outer_period_ns / 1e6
+            values["lockstep.last_command_s"] = min(self._cmd_ns) * 1e-9 if min(self._cmd_ns) >= 0 else -1.0
+            values["lockstep.outputs_opened_s"] = self.outputs_at["open"]
+            values["lockstep.outputs_closed_s"] = self.outputs_at["closed"]
             values["lockstep.real_time_factor"] = s.t / wall if wall > 0 else 0.0
         if self.rig is not None:
             st = self.rig.states

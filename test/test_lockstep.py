@@ -1,0 +1,102 @@
+"""The lockstep simulation: the node graph's control judged on simulated time (independent of the
+host's load), and the valve driver's command timeout asserted end to end on the plant's clock."""
+import json
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from pam_actuator_ros.bus.codec import decode_time_of_day, encode_time_of_day
+
+# a short scenario the controller was not tuned on: a hold, two steps of different size and sign
+STEPS = textwrap.dedent("""\
+    description: lockstep check, two steps
+    duration: 4.0
+    events:
+      - {t: 0.0, angle_deg: 0.0, stiffness: 20.0, method: stiffness}
+      - {t: 1.0, angle_deg: 15.0}
+      - {t: 2.5, angle_deg: -10.0}
+    """)
+
+
+@pytest.mark.core
+def test_time_of_day_carries_simulated_time_exactly():
+    day_ns = 86_400 * 10 ** 9
+    for t_ns in (0, 2_000_000, 123_456_000_000, day_ns + 4_000_000, 3 * day_ns):
+        assert decode_time_of_day(encode_time_of_day(t_ns)) == t_ns
+    assert encode_time_of_day(day_ns + 4_000_000) == bytes([4, 0, 0, 0, 1, 0])  # 4 ms, day 1 (hand-encoded)
+    assert decode_time_of_day(encode_time_of_day(1_999_999)) == 2_000_000  # ms resolution, rounded
+    assert decode_time_of_day(b"\0" * 5) is None
+
+
+def _demo(tmp_path, config):
+    scenario = tmp_path / "steps.yaml"
+    scenario.write_text(STEPS)
+    out = tmp_path / "demo"
+    res = subprocess.run([str(_bin("pam-actuator")), "demo", "--lockstep", "--config", config, "--scenario",
+                          str(scenario), "--out", str(out), "--no-bag", "--quiet", "--json"],
+                         capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def _bin(name):
+    from pathlib import Path
+    return Path(sys.executable).parent / name
+
+
+@pytest.mark.parametrize("config", ["processes", "composed"])
+def test_lockstep_graph_meets_the_step_targets(tmp_path, config):
+    """Every real node (processes: and the CAN bridge) in lockstep: the steps settle into ±0.5°
+    within 0.5 s and hold within 0.3° (the project's quiet-host goals), whatever the host's load."""
+    m = _demo(tmp_path, config)
+    assert m["lockstep"] is True and m["loop"]["lockstep"]["steps"] >= 1900  # 4 s at 2 ms
+    print("lockstep counters:", m["loop"]["lockstep"], "wall s:", round(m["loop"]["wall_s"], 1),
+          "host steal %:", round(m["loop"]["host_cpu_steal_pct"], 1))
+    steps = [s for s in m["segments"] if s["kind"] == "step"][1:]  # [0] is the initial hold
+    assert len(steps) == 2
+    for s in steps:
+        print({k: s.get(k) for k in ("t_start", "settling_s", "overshoot_pct", "ss_error_max_deg",
+                                     "limit_cycle_pp_deg")})
+        assert s["settling_s"] is not None and s["settling_s"] <= 0.5
+        assert s["ss_error_max_deg"] <= 0.3
+        assert s["limit_cycle_pp_deg"] <= 0.5
+    assert m["safety"]["inlet_outlet_overlaps"] == 0
+
+
+def test_command_timeout_closes_the_valves_on_simulated_time():
+    """kill -9 of the position controller while a leak makes the pressure loop pulse the inlet:
+    the I/O module's outputs go all closed within command_timeout (+ one sample, + the CAN hop)
+    of the last pressure command, measured on the plant's simulated clock; and the valves were
+    still switching after that command (so it is the timeout that closed them, not a quiet hold)."""
+    from pam_actuator_ros.bringup import NodeGraph
+    from pam_actuator_ros.paths import config_file
+    from pam_actuator_ros.reliability.probe import GraphProbe
+    g = NodeGraph(config_file("sim.yaml"), nodes=("composed_rig", "stiffness_manager", "feedforward",
+                                                  "position_controller"),
+                  bridge=False, overlay={"can.interface": "virtual", "can.channel": "lockstep_timeout"},
+                  node_args={"simulated_plant": {"fault.leak_1": 5e-10}}, lockstep=True)
+    g.start()
+    probe = GraphProbe()
+    try:
+        def plant(key):
+            return float(probe.diag_value("simulated_plant", key, "-1"))
+        probe.spin_until(lambda: plant("lockstep.last_command_s") > 1.0, timeout=60, each=lambda _: probe.target(0.2))
+        assert plant("lockstep.last_command_s") > 1.0, "the graph did not come up"
+        probe.spin_for(1.0, each=lambda _: probe.target(0.2))
+        g.procs["position_controller"].send_signal(signal.SIGKILL)
+        g.procs["position_controller"].wait(10)
+        done = lambda: plant("lockstep.outputs_closed_s") > plant("lockstep.last_command_s") > 0 \
+            and plant("sim_time") > plant("lockstep.last_command_s") + 0.5  # noqa: E731
+        assert probe.spin_until(done, timeout=120), probe.diag.get("simulated_plant")
+        last_cmd, opened, closed = (plant(k) for k in ("lockstep.last_command_s", "lockstep.outputs_opened_s",
+                                                        "lockstep.outputs_closed_s"))
+        timeout, period, hop = 0.1, 0.002, 0.0005  # sim.yaml command_timeout, PDO period, lockstep.inner_delay
+        print(f"last command {last_cmd:.4f} s, last opening {opened:.4f} s, all closed {closed:.4f} s (simulated)")
+        assert opened > last_cmd + 0.5 * timeout  # the loop kept pulsing against the leak after the kill
+        assert opened < closed <= last_cmd + timeout + 2 * period + hop + 1e-6
+    finally:
+        probe.close()
+        g.stop()
