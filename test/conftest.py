@@ -50,3 +50,17 @@ def rig(bridge):
     r = EmulatedRig(bridge)
     yield r
     r.close()
+
+
+@pytest.fixture(autouse=True)
+def core_stays_pure(request, monkeypatch):
+    """A test marked ``core`` (the --fast tier) may start no process and no ROS: both fail here."""
+    if request.node.get_closest_marker("core") is None:
+        return
+    import subprocess
+
+    def no_process(*a, **k):
+        raise RuntimeError("a core test starts no process: unmark it or move it out of the fast tier")
+    monkeypatch.setattr(subprocess.Popen, "__init__", no_process)
+    if "rclpy" not in sys.modules:
+        monkeypatch.setitem(sys.modules, "rclpy", None)  # `import rclpy` raises ImportError

@@ -1,8 +1,11 @@
 """`pam-actuator bench control --json`: shape of the output, one scenario (numbers are printed
 by the benchmark; the claims about them are tested in test_control_closed_loop.py)."""
+import pytest
 import math
 
 from pam_actuator_ros.benchmarks.control import measure
+
+pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
 
 
 def test_bench_control_reports_every_scenario_and_tuning():

@@ -1,8 +1,11 @@
 """`pam-actuator bench model --json`: shape of the output (numbers are printed, not asserted)."""
+import pytest
 import json
 import math
 
 from pam_actuator_ros.cli.main import main
+
+pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
 
 
 def test_bench_model_json(capsys):

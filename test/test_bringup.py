@@ -20,6 +20,7 @@ import pytest
 
 from test_bus_emulated import wait_for
 from test_valve_driver import RosProbe
+from _infra import ready  # noqa: E402
 
 NODES = ("simulated_plant", "valve_driver", "sensor_bridge", "stiffness_manager", "feedforward",
          "position_controller", "composed_rig")
@@ -145,7 +146,7 @@ def test_sim_graph_runs_and_stops_cleanly(bringup, sig):
     assert all(len(v) == 1 for v in by_role.values())
     probe, topics, ok = drive_and_wait_for_data("/pam")
     try:
-        assert ok, (len(topics["js"]), len(topics["truth"]), b.output())
+        ready(ok, f"no data: {len(topics['js'])} joint_states, {len(topics['truth'])} truth; {b.output()}")
         startup = time.monotonic() - b.t_start
         assert wait_for(lambda: any(m.data != 0 for m in topics["outputs"]), 20), "the valves never switched"
         rc, gone_at = b.stop(sig)
@@ -172,7 +173,7 @@ def test_composed_hosts_three_nodes_in_one_process(bringup):
     assert len(by_role["composed_rig"]) == 1
     probe, topics, ok = drive_and_wait_for_data("/pam")
     try:
-        assert ok, b.output()
+        ready(ok, b.output())
         names = {n for n, ns in probe.node.get_node_names_and_namespaces() if ns == "/pam"}
         assert {"valve_driver", "sensor_bridge", "simulated_plant"} <= names, names
         # all three live in the one composed process: no other process hosts them

@@ -6,6 +6,8 @@ import pytest
 
 from pam_actuator_ros.cli.main import main
 
+pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
+
 FILES = ["fig3_isobaric_force", "fig5_antagonistic_force", "fig6_torque_su600", "fig7_torque_su200",
          "stiffness_vs_angle"]
 

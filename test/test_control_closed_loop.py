@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("pam_actuator_ros.plant")
+import pam_actuator_ros.plant  # noqa: E402,F401
 from pam_actuator_ros.control.closed_loop import (DelayModel, PathDelay, delay_model, segment_metrics,  # noqa: E402
                                                   simulate, step_and_sine)
+
+pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
 
 START = {"t": 0.0, "angle_deg": 0.0, "stiffness": 20.0, "method": "stiffness"}
 

@@ -13,6 +13,8 @@ from pam_actuator_ros.control.closed_loop import default_actuator
 from pam_actuator_ros.control.inputs import InputError, finite, joint_position
 from pam_actuator_ros.params import validate
 
+pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
+
 ACT = default_actuator()
 
 

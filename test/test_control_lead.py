@@ -8,6 +8,8 @@ from pam_actuator_ros.control.controller import Controller
 from pam_actuator_ros.control.params import CONTROLLER_PARAMS
 from pam_actuator_ros.params import validate
 
+pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
+
 
 def _controller(lead):
     return Controller(default_actuator(), validate(CONTROLLER_PARAMS, {"feedforward.lead": lead}))

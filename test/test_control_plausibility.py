@@ -2,7 +2,11 @@
 reading that does not follow the valves, never on the nominal plant."""
 from __future__ import annotations
 
+import pytest
+
 from pam_actuator_ros.control.plausibility import PressurePlausibility
+
+pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
 
 P_MAX = 600e3
 DT = 0.002

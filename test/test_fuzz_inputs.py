@@ -21,7 +21,7 @@ import zlib
 
 import pytest
 
-pytest.importorskip("rclpy")
+import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
@@ -29,6 +29,7 @@ from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
 from pam_actuator_ros.paths import config_file  # noqa: E402
 from pam_actuator_ros.reliability.analysis import overlaps  # noqa: E402
 from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
+from _infra import ready  # noqa: E402
 
 N_PER_TOPIC = 10_000
 BATCH = 100
@@ -74,7 +75,7 @@ def graph(tmp_path_factory):
     try:
         ok = probe.spin_until(lambda: probe.level("valve_driver") == 0 and probe.level("position_controller") == 0
                               and probe.level("sensor_bridge") == 0, 40, each=lambda t: probe.target(0.0))
-        assert ok, f"graph not up: { {k: v[:2] for k, v in probe.diag.items()} }"
+        ready(ok, f"graph not up: { {k: v[:2] for k, v in probe.diag.items()} }")
         yield g, probe
     finally:
         probe.close()

@@ -9,6 +9,7 @@ import textwrap
 import pytest
 
 from pam_actuator_ros.bus.codec import decode_time_of_day, encode_time_of_day
+from _infra import ready  # noqa: E402
 
 # a short scenario the controller was not tuned on: a hold, two steps of different size and sign
 STEPS = textwrap.dedent("""\
@@ -84,7 +85,7 @@ def test_command_timeout_closes_the_valves_on_simulated_time():
         def plant(key):
             return float(probe.diag_value("simulated_plant", key, "-1"))
         probe.spin_until(lambda: plant("lockstep.last_command_s") > 1.0, timeout=60, each=lambda _: probe.target(0.2))
-        assert plant("lockstep.last_command_s") > 1.0, "the graph did not come up"
+        ready(plant("lockstep.last_command_s") > 1.0, f"the graph did not come up: {probe.diag}")
         probe.spin_for(1.0, each=lambda _: probe.target(0.2))
         g.procs["position_controller"].send_signal(signal.SIGKILL)
         g.procs["position_controller"].wait(10)

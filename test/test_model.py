@@ -5,6 +5,8 @@ import pytest
 from pam_actuator_ros.model import LoadParams, Muscle, RotaryActuator, load_load, load_muscle, load_rig
 from pam_actuator_ros.paths import config_file
 
+pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
+
 RNG = np.random.default_rng(1234)
 
 

@@ -18,6 +18,8 @@ from pam_actuator_ros.paths import config_file
 from pam_actuator_ros.plant import (R_AIR, Plant, PlantFaults, iso6358_mass_flow,
                                     load_plant_params, simulate)
 
+pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
+
 M1_IN, M1_OUT, M2_IN, M2_OUT = 1, 2, 4, 8
 
 

@@ -23,6 +23,8 @@ from pam_actuator_ros.paths import config_file
 from pam_actuator_ros.plant.params import load_plant_params
 from pam_actuator_ros.scenario import load_scenario
 
+pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import math
 
-import pytest
-
-pytest.importorskip("rclpy")
+import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402

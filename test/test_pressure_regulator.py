@@ -19,6 +19,8 @@ from pam_actuator_ros.plant import Plant, PlantParams, load_plant_params
 from pam_actuator_ros.pneumatics import R_AIR, ChamberModel, iso6358_mass_flow
 from pam_actuator_ros.paths import config_file
 
+pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
+
 ACT = default_actuator()
 ATM = ACT.rig.atmospheric_pressure_pa
 RP = validate(REGULATOR_PARAMS, {})

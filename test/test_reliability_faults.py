@@ -32,12 +32,13 @@ import zlib
 
 import pytest
 
-pytest.importorskip("rclpy")
+import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
 
 from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
 from pam_actuator_ros.paths import config_file  # noqa: E402
 from pam_actuator_ros.reliability.analysis import M1_IN, M1_OUT, overlaps  # noqa: E402
 from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
+from _infra import ready  # noqa: E402
 
 P_MAX_KPA = 600.0  # rig.yaml p_max (gauge)
 HOLD_ANGLE = 0.05  # rad
@@ -94,7 +95,7 @@ def status(probe):
 
 def wait_running(probe, hold, timeout=40.0):
     t0 = time.monotonic()
-    assert probe.spin_until(running(probe, t0), timeout, each=hold), f"loop not running: {status(probe)}"
+    ready(probe.spin_until(running(probe, t0), timeout, each=hold), f"loop not running: {status(probe)}")
     return time.monotonic() - t0
 
 

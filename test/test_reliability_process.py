@@ -17,7 +17,7 @@ import time
 
 import pytest
 
-pytest.importorskip("rclpy")
+import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
 
 from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
 from pam_actuator_ros.bus.bridge import start_bridge  # noqa: E402

@@ -11,6 +11,8 @@ from pam_actuator_ros.paths import config_file
 from pam_actuator_ros.scenario import ScenarioError, load_scenario, parse_scenario
 from pam_actuator_ros.scenario.metrics import Traces, evaluate, overlaps, step_metrics, valve_openings_per_s
 
+pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
+
 EXAMPLE = {"duration": 20.0, "events": [
     {"t": 0.0, "angle_deg": 0.0, "stiffness": 20.0, "method": "stiffness"},
     {"t": 1.0, "angle_deg": 30.0},
