@@ -31,6 +31,9 @@ def add_arguments(p):
     p.add_argument("--plant-file", default=None,
                    help="plant parameter file for the simulated plant (a path, or a name in config/, e.g. "
                         "plants/plant_slow_valves.yaml; --sim only; default: the params file's plant_file)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="--sim only, one actuator: the plant steps in lockstep with the controllers on a simulated /clock "
+                        "(every node with use_sim_time)")
     p.add_argument("--actuators", type=int, default=1, help="number of actuators side by side (namespaces /pam/arm_K)")
     p.add_argument("--log-dir", default="out/bringup/logs", help="one log file per node")
     p.add_argument("--foxglove", action="store_true",
@@ -76,7 +79,8 @@ def graphs_for(args, params_file: Path, plant_file: Path | None = None):
         if plant_file:
             node_args.setdefault("simulated_plant", {})["plant_file"] = str(plant_file)
         out.append(NodeGraph(params_file, namespace=ns, nodes=nodes, log_dir=args.log_dir, bridge=False,
-                             node_args=node_args, overlays=[config_file(f) for f in getattr(args, "overlay", [])]))
+                             node_args=node_args, overlays=[config_file(f) for f in getattr(args, "overlay", [])],
+                             lockstep=getattr(args, "lockstep", False)))
     return out
 
 
@@ -87,6 +91,8 @@ def run(args) -> int:
         raise UsageError("--composed needs --sim (the composed process hosts the simulated plant)")
     if args.plant_file and not args.sim:
         raise UsageError("--plant-file needs --sim (the hardware has no simulated plant)")
+    if getattr(args, "lockstep", False) and (not args.sim or args.actuators != 1):
+        raise UsageError("--lockstep needs --sim and one actuator (one plant owns /clock)")
     params_file = config_file(args.params or ("sim.yaml" if args.sim else "hardware.yaml"))
     if not params_file.is_file():
         raise UsageError(f"parameter file not found: {params_file}")

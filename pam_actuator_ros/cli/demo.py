@@ -172,9 +172,9 @@ def make_graph(args, params_file: Path, plant_file: Path | None):
         return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", bridge=False, node_args=node_args,
                          nodes=("composed_rig", "stiffness_manager", "feedforward", "position_controller"),
                          overlay={"can.interface": "virtual", "can.channel": "pam_demo"}, niceness=slow,
-                         overlays=overlays, lockstep=args.lockstep)
+                         overlays=overlays, lockstep=getattr(args, "lockstep", False))
     return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", niceness=slow, node_args=node_args,
-                     overlays=overlays, lockstep=args.lockstep)
+                     overlays=overlays, lockstep=getattr(args, "lockstep", False))
 
 
 def run(args) -> int:
