@@ -128,6 +128,12 @@ def check_safe(g, probe, t0):
     g.check_alive()
     bad = overlaps([(t, b) for t, b in probe.valves if t >= t0])
     assert not bad, f"inlet+outlet overlap on sim/valve_outputs: {bad[:5]}"
+    # every byte the driver wrote to the bus (valves/state is published on each write; the plant's
+    # topic coalesces each tick, so a one-tick overlap could hide there)
+    writes = [b for t, b in probe.valve_state if t >= t0]
+    assert writes, "the valve driver wrote nothing during the fuzzing"
+    bad = [b for b in writes if (b & 0x3) == 0x3 or (b & 0xC) == 0xC]
+    assert not bad, f"inlet+outlet overlap written by the valve driver: {[hex(b) for b in bad[:5]]}"
     assert [t for t, _ in probe.valves if t > time.monotonic() - 0.5], "plant stopped publishing valve outputs"
 
 

@@ -62,7 +62,8 @@ def test_colcon_installed_executable_starts(colcon_install, node):
     site = next((colcon_install / "pam_actuator_ros" / "lib").glob("python3*/site-packages"))
     env = dict(os.environ, PYTHONPATH=f"{site}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
                AMENT_PREFIX_PATH=f"{colcon_install / 'pam_actuator_ros'}{os.pathsep}{sys.prefix}")
-    proc = subprocess.Popen([sys.executable, str(exe), "--ros-args", "-r", "__ns:=/pam_test"], env=env,
+    cwd = colcon_install.parent  # not the checkout: `ros2 run` works from anywhere
+    proc = subprocess.Popen([sys.executable, str(exe), "--ros-args", "-r", "__ns:=/pam_test"], env=env, cwd=cwd,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         time.sleep(2.0)
@@ -71,5 +72,8 @@ def test_colcon_installed_executable_starts(colcon_install, node):
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=15)
     assert proc.returncode == 0, out
-    # it ran from the colcon install, not from the checkout
     assert "Traceback" not in out
+    # the package that script imports is the colcon-installed one, not the venv's editable checkout
+    where = subprocess.run([sys.executable, "-c", "import pam_actuator_ros; print(pam_actuator_ros.__file__)"],
+                           env=env, cwd=cwd, capture_output=True, text=True, timeout=30).stdout.strip()
+    assert Path(where).resolve().is_relative_to(colcon_install.resolve()), where
