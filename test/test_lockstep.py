@@ -9,7 +9,7 @@ import textwrap
 import pytest
 
 from pam_actuator_ros.bus.codec import decode_time_of_day, encode_time_of_day
-from _infra import ready  # noqa: E402
+from _infra import GraphNotReady, ready  # noqa: E402
 
 # a short scenario the controller was not tuned on: a hold, two steps of different size and sign
 STEPS = textwrap.dedent("""\
@@ -39,6 +39,10 @@ def _demo(tmp_path, config):
     res = subprocess.run([str(_bin("pam-actuator")), "demo", "--lockstep", "--config", config, "--scenario",
                           str(scenario), "--out", str(out), "--no-bag", "--quiet", "--json"],
                          capture_output=True, text=True, timeout=900)
+    if res.returncode != 0 and "graph not ready" in res.stderr:  # keep each process's log tail in the report
+        logs = "\n".join(f"--- {f.name}\n" + "\n".join(f.read_text(errors="replace").splitlines()[-15:])
+                         for f in sorted((out / "logs").glob("*.log")))
+        raise GraphNotReady(res.stderr[-1500:] + "\n" + logs)
     assert res.returncode == 0, res.stderr[-3000:]
     return json.loads(res.stdout.strip().splitlines()[-1])
 
