@@ -5,6 +5,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 
@@ -71,37 +72,73 @@ def test_lockstep_graph_meets_the_step_targets(tmp_path, config):
     assert m["safety"]["inlet_outlet_overlaps"] == 0
 
 
-def test_command_timeout_closes_the_valves_on_simulated_time():
-    """kill -9 of the position controller while a leak makes the pressure loop pulse the inlet:
-    the I/O module's outputs go all closed within command_timeout (+ one sample, + the CAN hop)
-    of the last pressure command, measured on the plant's simulated clock; and the valves were
-    still switching after that command (so it is the timeout that closed them, not a quiet hold)."""
+@pytest.fixture
+def leaky_graph():
+    """The composed graph in lockstep, a leak on muscle 1 (the pressure loop keeps pulsing its
+    inlet at a hold), a probe holding 0.2 rad; yields (graph, probe, plant(key) -> float)."""
     from pam_actuator_ros.bringup import NodeGraph
     from pam_actuator_ros.paths import config_file
     from pam_actuator_ros.reliability.probe import GraphProbe
     g = NodeGraph(config_file("sim.yaml"), nodes=("composed_rig", "stiffness_manager", "feedforward",
                                                   "position_controller"),
-                  bridge=False, overlay={"can.interface": "virtual", "can.channel": "lockstep_timeout"},
+                  bridge=False, overlay={"can.interface": "virtual", "can.channel": "lockstep_leak"},
                   node_args={"simulated_plant": {"fault.leak_1": 5e-10}}, lockstep=True)
     g.start()
     probe = GraphProbe()
+
+    def plant(key):
+        return float(probe.diag_value("simulated_plant", key, "-1"))
     try:
-        def plant(key):
-            return float(probe.diag_value("simulated_plant", key, "-1"))
         probe.spin_until(lambda: plant("lockstep.last_command_s") > 1.0, timeout=60, each=lambda _: probe.target(0.2))
         ready(plant("lockstep.last_command_s") > 1.0, f"the graph did not come up: {probe.diag}")
         probe.spin_for(1.0, each=lambda _: probe.target(0.2))
-        g.procs["position_controller"].send_signal(signal.SIGKILL)
-        g.procs["position_controller"].wait(10)
-        done = lambda: plant("lockstep.outputs_closed_s") > plant("lockstep.last_command_s") > 0 \
-            and plant("sim_time") > plant("lockstep.last_command_s") + 0.5  # noqa: E731
-        assert probe.spin_until(done, timeout=120), probe.diag.get("simulated_plant")
-        last_cmd, opened, closed = (plant(k) for k in ("lockstep.last_command_s", "lockstep.outputs_opened_s",
-                                                        "lockstep.outputs_closed_s"))
-        timeout, period, hop = 0.1, 0.002, 0.0005  # sim.yaml command_timeout, PDO period, lockstep.inner_delay
-        print(f"last command {last_cmd:.4f} s, last opening {opened:.4f} s, all closed {closed:.4f} s (simulated)")
-        assert opened > last_cmd + 0.5 * timeout  # the loop kept pulsing against the leak after the kill
-        assert opened < closed <= last_cmd + timeout + 2 * period + hop + 1e-6
+        yield g, probe, plant
     finally:
         probe.close()
         g.stop()
+
+
+PERIOD, HOP = 0.002, 0.0005  # PDO period, lockstep.inner_delay (simulated s)
+
+
+def test_command_timeout_closes_the_valves_on_simulated_time(leaky_graph):
+    """kill -9 of the position controller: the I/O module's outputs go all closed within
+    command_timeout (+ one sample, + the CAN hop) of the last pressure command, on the plant's
+    simulated clock; and the valves were still switching after that command (so it is the timeout
+    that closed them, not a quiet hold)."""
+    g, probe, plant = leaky_graph
+    g.procs["position_controller"].send_signal(signal.SIGKILL)
+    g.procs["position_controller"].wait(10)
+    done = lambda: plant("lockstep.outputs_closed_s") > plant("lockstep.last_command_s") > 0 \
+        and plant("sim_time") > plant("lockstep.last_command_s") + 0.5  # noqa: E731
+    assert probe.spin_until(done, timeout=120), probe.diag.get("simulated_plant")
+    last_cmd, opened, closed = (plant(k) for k in ("lockstep.last_command_s", "lockstep.outputs_opened_s",
+                                                    "lockstep.outputs_closed_s"))
+    timeout = 0.1  # sim.yaml command_timeout
+    print(f"last command {last_cmd:.4f} s, last opening {opened:.4f} s, all closed {closed:.4f} s (simulated)")
+    assert opened > last_cmd + 0.5 * timeout  # the loop kept pulsing against the leak after the kill
+    assert opened < closed <= last_cmd + timeout + 2 * PERIOD + HOP + 1e-6
+
+
+def test_max_open_time_closes_valves_a_stalled_sample_stream_left_open(leaky_graph):
+    """The I/O module stops sending pressure samples while a valve is open: the valve driver closes
+    it within max_open_time (+ its watchdog period, + a sample, + the CAN hop), simulated time."""
+    g, probe, plant = leaky_graph
+    max_open, watchdog = 0.012, 0.01  # sim.yaml max_open_time, watchdog_period
+    for attempt in range(20):  # until the stall catches a valve open (the inlet pulses ~4 ms at a time)
+        t0 = time.monotonic()
+        res = probe.set_params("simulated_plant", **{"fault.pressure_tpdo_silent": True})
+        assert all(ok for ok, _ in res), res
+        assert probe.spin_until(lambda: probe.diag_stamp.get("simulated_plant", 0) > time.time() - (time.monotonic() - t0)
+                                and plant("lockstep.fault_at_s") > 0, 30)
+        fault_at, bits = plant("lockstep.fault_at_s"), int(plant("lockstep.outputs_at_fault"))
+        if bits:
+            assert probe.spin_until(lambda: plant("lockstep.outputs_closed_s") > fault_at, 30), probe.diag
+            closed = plant("lockstep.outputs_closed_s")
+            print(f"stall at {fault_at:.4f} s with outputs 0x{bits:02X}, all closed {closed:.4f} s (simulated), "
+                  f"attempt {attempt + 1}")
+            assert closed <= fault_at + max_open + watchdog + PERIOD + HOP + 1e-6
+            return
+        assert all(ok for ok, _ in probe.set_params("simulated_plant", **{"fault.pressure_tpdo_silent": False}))
+        probe.spin_for(0.2, each=lambda _: probe.target(0.2))
+    pytest.fail("in 20 tries the stall never caught a valve open")

@@ -70,6 +70,7 @@ class _Collector:
         self.inner_p99_ms = None  # the valve driver's own figure (diagnostics)
         self.inner_samples = 0
         self.lockstep = {}  # the plant's lockstep counters (diagnostics)
+        self.status = {}  # node -> its last diagnostics message
 
     def rel(self, t_ns):
         return (t_ns - self.t0_ns) * 1e-9 if self.t0_ns is not None else None
@@ -113,6 +114,7 @@ class _Collector:
 
     def on_diagnostics(self, msg, t_ns):
         for st in msg.status:
+            self.status[st.name.rsplit("/", 1)[-1]] = st.message
             if st.name.endswith("/simulated_plant"):
                 vals = {kv.key: kv.value for kv in st.values}
                 if vals.get("lockstep") == "True":
@@ -264,8 +266,9 @@ def run(args) -> int:
                 break
         else:
             missing = [t for t in need if recorder.counts.get(t, 0) <= 20]
+            said = "; ".join(f"{n}: {m}" for n, m in sorted(col.status.items())) or "no diagnostics either"
             raise GraphError(f"graph not ready after {args.ready_timeout:.0f} s: no data on {', '.join(missing)} "
-                             f"(logs in {out / 'logs'})")
+                             f"(logs in {out / 'logs'}); the nodes say: {said}")
         # the recorder must not take the control loop's CPU on a small machine: this process and
         # the two slow set-point nodes yield to the loop (plant, sensors, controller, valves)
         # (in lockstep the demo's clock must keep up instead: its set-points follow simulated time)
