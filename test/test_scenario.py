@@ -77,6 +77,16 @@ def test_step_metrics_on_a_known_response():
     assert step_metrics(t, a2 - 30, a2, 30.0, 0.0, 0.0, 4.0)["overshoot_pct"] == pytest.approx(10.0, abs=0.05)
     never = step_metrics(t, np.full_like(t, 1.0), a, 30.0, 0.0, 0.0, 4.0)
     assert never["settling_s"] is None
+    # a hand-made limit cycle: ±0.2° at 4 Hz around 30.3° (2 whole periods in the 0.5 s window):
+    # mean |err| 0.3°, max 0.5°, 0.4° peak to peak
+    lc = 30.3 + 0.2 * np.sin(2 * np.pi * 4 * t)
+    m = step_metrics(t, lc - 30.0, lc, 30.0, 0.0, 0.0, 4.0)
+    assert m["ss_error_max_deg"] == pytest.approx(0.5, abs=1e-4) and m["limit_cycle_pp_deg"] == pytest.approx(0.4, abs=1e-4)
+    assert m["ss_error_deg"] == pytest.approx(0.3, abs=1e-3)
+    # a recording with a gap over the steady-state window gives no steady-state figure (not a crash)
+    early = t < 2.0
+    gap = step_metrics(t[early], a[early] - 30.0, a[early], 30.0, 0.0, 0.0, 4.0)
+    assert gap["ss_error_deg"] is None and gap["limit_cycle_pp_deg"] is None
 
 
 def test_valve_counters():

@@ -54,6 +54,8 @@ def step_metrics(t, err_deg, angle_deg, target_deg, previous_deg, t0, t1) -> dic
         out["overshoot_pct"] = float(max(0.0, beyond.max()) / abs(size) * 100.0)
     # else: a step within the settling band has no meaningful overshoot ratio (stays None)
     w = tt >= max(t0, t1 - WINDOW_S)
+    if not w.any():  # no sample in the steady-state window (a gap in the recording): no figure
+        return out
     out["ss_error_deg"] = float(np.mean(np.abs(e[w])))
     out["ss_error_max_deg"] = float(np.max(np.abs(e[w])))
     out["limit_cycle_pp_deg"] = float(np.ptp(a[w]))
