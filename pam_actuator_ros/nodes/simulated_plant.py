@@ -70,7 +70,7 @@ FAULT_PARAMS = (
 LOCKSTEP_PARAMS = (
     Param("lockstep", bool, False, "", None,
           "advance in lockstep with the controllers on a simulated /clock (run the other nodes with use_sim_time)"),
-    Param("lockstep.timeout", float, 0.1, "s", (0.001, 10.0),
+    Param("lockstep.timeout", float, 1.0, "s", (0.001, 10.0),
           "longest wall-clock wait for an answer before the simulation goes on (counted as a timeout)"),
     Param("lockstep.inner_delay", float, 0.0005, "s", (0.0, 0.01),
           "simulated time from a sensor sample to the valve outputs answering it (a quiet host's CAN hop)"),
