@@ -94,13 +94,19 @@ def counter(probe, node, key) -> int:
     return int(probe.diag_value(node, key, 0) or 0)
 
 
-def snapshot(probe, wanted):
-    """Counters from statuses published after now + 0.2 s (all nodes publish at 1 Hz): the
-    margin lets a node work off the few messages still in its depth-10 queue first."""
-    since = time.monotonic() + 0.2
-    for node, _ in wanted:
-        assert probe.fresh_diag(node, since, 5.0), f"no diagnostics from {node}"
-    return {(n, k): counter(probe, n, k) for n, k in wanted}
+def snapshot(probe, wanted, settle_s=15.0):
+    """Counters once they have stopped changing between two statuses (all nodes publish at 1 Hz):
+    a loaded node may still be working off a backlog of the messages just sent, and counting
+    those in the next phase would blame it for rejections it made for this one."""
+    last, end = None, time.monotonic() + settle_s
+    while True:
+        since = time.monotonic() + 0.2
+        for node, _ in wanted:
+            assert probe.fresh_diag(node, since, 5.0), f"no diagnostics from {node}"
+        now = {(n, k): counter(probe, n, k) for n, k in wanted}
+        if now == last or time.monotonic() > end:
+            return now
+        last = now
 
 
 def fuzz(probe, publish, strategy, n=N_PER_TOPIC, batch=BATCH, pause=0.004):
