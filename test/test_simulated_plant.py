@@ -72,11 +72,7 @@ def test_valves_fill_muscles_and_truth_matches_transducers(setup):
     assert js.name == ["pam_joint"] and len(js.position) == len(js.velocity) == len(js.effort) == 1
     assert topics["p1"][-1].fluid_pressure == pytest.approx(ATM, abs=1.0)  # starts vented (absolute Pa)
     def drive(bits):
-        """Keep writing like the valve driver does (a module that lost our heartbeat under CPU
-        starvation is started again), then report whether the plant drives ``bits``."""
-        master.ensure_operational(time.monotonic(), 0.2)
-        master.write_outputs(bits)
-        return topics["valves"][-1].data == bits
+        return drive_bits(master, topics, bits)
 
     assert wait_for(lambda: drive(0x05), 10)  # both inlets: both muscles fill, the arm stays centred
     assert wait_for(lambda: drive(0x05) and topics["p1"][-1].fluid_pressure > ATM + 550e3 and readings
@@ -89,6 +85,14 @@ def test_valves_fill_muscles_and_truth_matches_transducers(setup):
     meas = [r[1] for r in readings[-20:]]
     # transducer noise 1 kPa (σ) + one LSB: the mean of 20 readings is within ~1 kPa of the truth
     assert sum(meas) / len(meas) == pytest.approx(truth, abs=1.5e3)
+
+
+def drive_bits(master, topics, bits):
+    """Keep writing like the valve driver does (a module that lost our heartbeat under CPU
+    starvation is started again), then report whether the plant drives ``bits``."""
+    master.ensure_operational(time.monotonic(), 0.2)
+    master.write_outputs(bits)
+    return topics["valves"][-1].data == bits
 
 
 def test_heartbeat_loss_closes_valves_in_the_plant(setup):
@@ -122,8 +126,11 @@ def test_runtime_faults_and_payload(setup):
     ok, reason = set_params(probe, **{"fault.valve_stuck_open": 99})[0]
     assert not ok and "fault.valve_stuck_open" in reason
     assert set_params(probe, **{"fault.valve_stuck_closed": 0}) == [(True, "")]
-    assert wait_for(lambda: topics["valves"][-1].data == 0x01, 5)
-    assert wait_for(lambda: topics["p1"][-1].fluid_pressure > ATM + 100e3, 5)
+    # keep writing, as the test above does: a fresh-clone CI run failed here once after a single
+    # write (cause not proven; the likely one is the module losing our heartbeat under load and
+    # going pre-operational with its outputs at 0)
+    assert wait_for(lambda: drive_bits(master, topics, 0x01), 5)
+    assert wait_for(lambda: drive_bits(master, topics, 0x01) and topics["p1"][-1].fluid_pressure > ATM + 100e3, 5)
 
 
 def test_device_heartbeat_silence_and_encoder_loss(setup):
