@@ -125,10 +125,10 @@ def test_max_open_time_closes_valves_a_stalled_sample_stream_left_open(leaky_gra
     g, probe, plant = leaky_graph
     max_open, watchdog = 0.012, 0.01  # sim.yaml max_open_time, watchdog_period
     for attempt in range(20):  # until the stall catches a valve open (the inlet pulses ~4 ms at a time)
-        before = plant("lockstep.fault_at_s")
+        before = plant("lockstep.fault_changes")  # (a count: simulated time may stand still meanwhile)
         res = probe.set_params("simulated_plant", **{"fault.pressure_tpdo_silent": True})
         assert all(ok for ok, _ in res), res
-        assert probe.spin_until(lambda: plant("lockstep.fault_at_s") > before, 30)  # the plant's report of it
+        assert probe.spin_until(lambda: plant("lockstep.fault_changes") > before, 30)  # the plant's report of it
         fault_at, bits = plant("lockstep.fault_at_s"), int(plant("lockstep.outputs_at_fault"))
         if bits:
             assert probe.spin_until(lambda: plant("lockstep.outputs_closed_s") > fault_at, 30), probe.diag

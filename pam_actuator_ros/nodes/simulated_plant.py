@@ -268,7 +268,7 @@ class SimulatedPlant(PamNode):
         self._following = {"inner": True, "outer": True}  # False after 5 timeouts in a row, until an answer
         self._misses = {"inner": 0, "outer": 0}
         self.outputs_at = {"open": -1.0, "closed": -1.0}  # simulated time of the last switch to either
-        self.fault_at = (-1.0, 0)
+        self.fault_at = (-1.0, 0, 0)  # simulated time, outputs then, number of fault changes
         self.lockstep_counts = {"steps": 0, "inner_timeouts": 0, "outer_timeouts": 0, "outer_waits": 0}
         self._stop_steps = threading.Event()
         self._step_thread = threading.Thread(target=self._step_loop, name="lockstep", daemon=True)
@@ -380,7 +380,8 @@ class SimulatedPlant(PamNode):
             self._apply_plant_faults()
             self._apply_rig_faults()
             if self.lockstep:  # when (simulated time) and with which outputs driven a fault came in
-                self.fault_at = (self._sample_ns * 1e-9, self.rig.outputs if self.rig is not None else 0)
+                self.fault_at = (self._sample_ns * 1e-9, self.rig.outputs if self.rig is not None else 0,
+                                 self.fault_at[2] + 1)
 
     def _apply_plant_faults(self):
         from ..plant import PlantFaults
@@ -430,7 +431,8 @@ class SimulatedPlant(PamNode):
             values["lockstep.last_command_s"] = min(self._cmd_ns) * 1e-9 if min(self._cmd_ns) >= 0 else -1.0
             values["lockstep.outputs_opened_s"] = self.outputs_at["open"]
             values["lockstep.outputs_closed_s"] = self.outputs_at["closed"]
-            values["lockstep.fault_at_s"], values["lockstep.outputs_at_fault"] = self.fault_at
+            (values["lockstep.fault_at_s"], values["lockstep.outputs_at_fault"],
+             values["lockstep.fault_changes"]) = self.fault_at
             values["lockstep.real_time_factor"] = s.t / wall if wall > 0 else 0.0
         if self.rig is not None:
             st = self.rig.states
