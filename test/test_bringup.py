@@ -126,7 +126,10 @@ def drive_and_wait_for_data(ns: str, n: int = 20, timeout: float = 40.0):
               "state": probe.subscribe(UInt8, "valves/state")}
     target = probe.node.create_publisher(Float64, "target_angle", 10)
     probe.node.create_timer(0.02, lambda: target.publish(Float64(data=0.3)))
-    ok = wait_for(lambda: len(topics["js"]) > n and len(topics["truth"]) > n, timeout)
+    # every topic the tests assert on must have matched: DDS matches each publisher on its own, and
+    # waiting for two of the four let a late valves/state match leave that list empty (a CI failure)
+    ok = wait_for(lambda: len(topics["js"]) > n and len(topics["truth"]) > n and topics["outputs"]
+                  and topics["state"], timeout)
     return probe, topics, ok
 
 
