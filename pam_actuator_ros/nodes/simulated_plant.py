@@ -258,6 +258,7 @@ class SimulatedPlant(PamNode):
         self.pub_clock = self.create_publisher(Clock, "/clock", 10)
         self._clock_msg = Clock()
         self._sample_ns = 0  # simulated time of the last sample sent
+        self._next_pub_sim = 0.0  # simulated time the sim/ topics are next due
         self._answer = threading.Condition()
         self._cmd_ns = [-1, -1]  # stamp of the latest pressure command per muscle
         self._outer_last_ns = -1  # latest sample both muscles' commands answered
@@ -356,8 +357,6 @@ class SimulatedPlant(PamNode):
                     with self._answer:
                         self._outer_last_ns = t_ns  # skip this one: expect the next period's
                         self._outer_skipped = True
-
-    _next_pub_sim = 0.0
 
     def _advance_sim(self, t_s: float):
         """Lockstep: the plant to simulated time t_s, the valve switches at their (simulated) instants."""
