@@ -57,6 +57,8 @@ class PamNode(Node):
 
     PARAMS: Sequence[Param] = ()
     RUNTIME_PARAMS: frozenset = frozenset()
+    #: a node that reads the sensor PDOs keeps its SensorReceiver here (see control_time)
+    rx = None
 
     def __init__(self, name: str, **kwargs):
         kwargs.setdefault("namespace", DEFAULT_NAMESPACE)  # `-r __ns:=...` still wins
@@ -113,10 +115,15 @@ class PamNode(Node):
 
     def control_time(self) -> float:
         """Seconds on the control path's clock: ROS time under use_sim_time (the lockstep plant's
-        /clock), else time.monotonic(). Heartbeats and log throttling stay on the wall clock."""
-        if self.sim_time:
-            return self.get_clock().now().nanoseconds * 1e-9
-        return time.monotonic()
+        /clock), else time.monotonic(). Heartbeats and log throttling stay on the wall clock.
+
+        In lockstep a node on the bus also counts its latest CANopen TIME frame: its /clock can lag
+        the bus under load, and a command timed by a lagging clock would look stale to a sample's time."""
+        if not self.sim_time:
+            return time.monotonic()
+        t = self.get_clock().now().nanoseconds * 1e-9
+        rx = self.rx
+        return max(t, rx.time_s) if rx is not None and rx.time_s is not None else t
 
     # --- rejections and diagnostics -------------------------------------------------------
     def count(self, key: str, n: int = 1):

@@ -64,13 +64,6 @@ class SensorBridge(PamNode):
         self.create_timer(p["watchdog_period"], self.tick)
         self.tick()
 
-    def control_time(self) -> float:
-        """In lockstep the latest CANopen TIME frame counts too: this node's /clock can lag the bus
-        under load, and a command timed by a lagging clock would look stale to a sample's time."""
-        t = super().control_time()
-        rx = self.rx
-        return max(t, rx.time_s) if self.sim_time and rx is not None and rx.time_s is not None else t
-
     def _stamp(self, t_mono):
         if self.sim_time:  # t is the sample's simulated time already
             return Time(nanoseconds=int(round(t_mono * 1e9))).to_msg()

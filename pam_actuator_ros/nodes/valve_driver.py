@@ -121,13 +121,6 @@ class ValveDriver(PamNode):
         self._apply_process_realtime()
         self.tick()
 
-    def control_time(self) -> float:
-        """In lockstep the latest CANopen TIME frame counts too: this node's /clock can lag the bus
-        under load, and a command timed by a lagging clock would look stale to a sample's time."""
-        t = super().control_time()
-        rx = self.rx
-        return max(t, rx.time_s) if self.sim_time and rx is not None and rx.time_s is not None else t
-
     # --- real-time options --------------------------------------------------------------------
     def _apply_process_realtime(self):
         p = self.p
