@@ -29,7 +29,10 @@ def setup(tmp_path_factory):
     domain = 101 + (zlib.crc32(__name__.encode()) + os.getpid()) % 100
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     bproc, url = start_bridge()
-    rig = EmulatedRig(url)
+    # This module tests the bridge, not the module's heartbeat consumer: the stand-in master's
+    # 20 ms heartbeat, a Python thread of this busy process, has lapsed past 100 ms under load
+    # (measured up to 0.19 s), which sent the module PRE-OPERATIONAL mid-test (no PDOs: "stale").
+    rig = EmulatedRig(url, consumer_timeout_s=2.0)
     master = NmtMaster(open_bus("remote", url))  # stands in for the valve_driver: starts the devices
     master.start_heartbeat()
     master.ensure_operational(time.monotonic(), 0.0)

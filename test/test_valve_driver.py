@@ -93,9 +93,17 @@ def probe():
     p.close()
 
 
+# The tests on this fixture attribute a closure to the driver's own write. Its heartbeat (20 ms)
+# runs in a Python thread through the bridge, and on a starved host it has lapsed 108-130 ms
+# (measured beside 3 CPU hogs, rig.master_heartbeat_max_gap), so at the shipped 100 ms the
+# module's consumer could close first. Here the consumer is a backstop well above the command
+# timeout; the kill -9 test below checks the consumer at a tight time of its own.
+ISOLATED_CONSUMER = "io_consumer_time:=0.5"
+
+
 @pytest.fixture
 def driver(bin_dir, bridge, tmp_path):
-    proc = start_node(bin_dir, "valve_driver", bridge, tmp_path / "vd.log")
+    proc = start_node(bin_dir, "valve_driver", bridge, tmp_path / "vd.log", ISOLATED_CONSUMER)
     yield proc
     stop_node(proc)
 
@@ -107,6 +115,7 @@ def test_round_trip_safety_and_command_timeout(rig, probe, driver):
     from std_msgs.msg import UInt8
     states = probe.subscribe(UInt8, "valves/state")
     assert wait_for(lambda: rig.states == {"io": "OPERATIONAL", "encoder": "OPERATIONAL"}, 15)
+    assert wait_for(lambda: rig.consumer_timeout_s == pytest.approx(0.5), 3)
     probe.command = 0x05
     assert wait_for(lambda: rig.outputs == 0x05, 10)
     assert wait_for(lambda: any(m.data == 0x05 for m in states))
@@ -117,24 +126,32 @@ def test_round_trip_safety_and_command_timeout(rig, probe, driver):
     assert wait_for(lambda: rig.outputs == 0x00)
     probe.command = 0x09
     assert wait_for(lambda: rig.outputs == 0x09)
+    lost_before = rig.heartbeat_lost_count
+    closed = {}
+    rig.add_output_callback(lambda b: closed.setdefault("lost_count", rig.heartbeat_lost_count) if b == 0 else None)
     probe.command = None  # commands stop -> command timeout closes all valves
     stopped = time.monotonic()
     assert wait_for(lambda: rig.outputs == 0, 3)
-    print(f"command timeout closed the valves after {1000 * (time.monotonic() - stopped):.0f} ms")
-    assert rig.heartbeat_lost_count == 0  # it was the driver, not the module's heartbeat consumer
+    print(f"command timeout closed the valves after {1000 * (time.monotonic() - stopped):.0f} ms; "
+          f"master heartbeat gaps {rig.master_heartbeat_max_gap}, last loss {rig.heartbeat_loss}")
+    # it was the driver's own write, not the module's heartbeat consumer
+    assert closed["lost_count"] == lost_before, (rig.master_heartbeat_max_gap, rig.heartbeat_loss)
     assert all(not (m.data & 0x01 and m.data & 0x02) and not (m.data & 0x04 and m.data & 0x08) for m in states)
 
 
 def test_sigterm_writes_all_closed(rig, probe, driver):
     assert wait_for(lambda: rig.states["io"] == "OPERATIONAL", 15)
+    assert wait_for(lambda: rig.consumer_timeout_s == pytest.approx(0.5), 3)
     probe.command = 0x06
     assert wait_for(lambda: rig.outputs == 0x06, 10)
+    lost_before = rig.heartbeat_lost_count  # a start-up lapse under load counts too
     zero = {}
     rig.add_output_callback(lambda b: zero.setdefault("lost_count", rig.heartbeat_lost_count) if b == 0 else None)
     driver.send_signal(signal.SIGTERM)
     assert driver.wait(10) == 0
     assert wait_for(lambda: rig.outputs == 0)
-    assert zero["lost_count"] == 0  # closed by the driver's own write, before the heartbeat consumer fired
+    # closed by the driver's own write, before the heartbeat consumer fired
+    assert zero["lost_count"] == lost_before, (rig.master_heartbeat_max_gap, rig.heartbeat_loss)
 
 
 def test_kill_9_module_closes_valves_via_heartbeat_consumer(rig, probe, bin_dir, bridge, tmp_path):
@@ -160,8 +177,11 @@ def test_kill_9_module_closes_valves_via_heartbeat_consumer(rig, probe, bin_dir,
         stop_node(driver)
     print(f"kill -9 -> outputs 0 after {1000 * elapsed:.1f} ms (consumer time {1000 * rig.consumer_timeout_s:.0f} ms)")
     assert rig.heartbeat_lost_count == lost_before + 1  # it was the module's consumer that closed them
-    # the bound is configuration: consumer time + the module's 2 ms check tick, well inside 150 ms
-    assert rig.consumer_timeout_s + 0.002 < 0.150
+    # on the module's own clock: outputs 0 at its first check after the configured consumer time
+    # has run out since the driver's last heartbeat
+    loss = rig.heartbeat_loss
+    assert loss["previous_check_at"] - loss["heartbeat_at"] <= 0.08 < loss["detected_at"] - loss["heartbeat_at"]
+    assert rig.output_time == loss["detected_at"]
 
 
 def test_silent_device_closes_valves_and_reports_error(rig, probe, driver):

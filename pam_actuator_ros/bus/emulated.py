@@ -34,6 +34,8 @@ API for the simulated plant (thread-safe; the rig runs its own threads):
     rig.heartbeat_lost_count, rig.heartbeat_lost_at (time.monotonic() or None)
     rig.heartbeat_loss                  the last loss on the device's clock: heartbeat_at,
                                         previous_check_at, detected_at (outputs 0 at that check)
+    rig.master_heartbeat_max_gap        longest gap between master heartbeats: "on_bus" (frame
+                                        timestamps) and "received" (by this emulation)
     rig.consumer_timeout_s -> float     heartbeat consumer time now in force (0x1016:01)
     rig.counters -> {"rpdo_bad_length", "rpdo_ignored_not_operational", "master_heartbeats"}
     fault hooks: rig.silence_heartbeat(silent=True, node="both"|"io"|"encoder"),
@@ -98,6 +100,10 @@ class EmulatedRig:
         self.heartbeat_lost_at = None
         self.heartbeat_loss = None  # {"heartbeat_at", "previous_check_at", "detected_at"} of the last loss
         self._last_check = None
+        self._last_hb = None  # (frame timestamp, received monotonic) of the master's last heartbeat
+        # the longest gap between two master heartbeats, as sent (frame timestamps) and as received
+        # here: tells a starved master from a starved emulation when the consumer fires
+        self.master_heartbeat_max_gap = {"on_bus": 0.0, "received": 0.0}
         self.counters = {"rpdo_bad_length": 0, "rpdo_ignored_not_operational": 0, "master_heartbeats": 0}
         self._silent = {"io": False, "encoder": False}
         self._encoder_lost = False
@@ -310,7 +316,13 @@ class EmulatedRig:
 
     def _on_master_heartbeat(self, can_id, data, timestamp):
         self.counters["master_heartbeats"] += 1
-        self._master_hb_at = time.monotonic()
+        now = time.monotonic()
+        if self._last_hb is not None:
+            gap = self.master_heartbeat_max_gap
+            gap["on_bus"] = max(gap["on_bus"], timestamp - self._last_hb[0])
+            gap["received"] = max(gap["received"], now - self._last_hb[1])
+        self._last_hb = (timestamp, now)
+        self._master_hb_at = now
 
     def _sdo_writer(self, pdo_map):
         def on_write(index, subindex, od, data):
