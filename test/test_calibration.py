@@ -41,6 +41,38 @@ def test_recovers_coefficients_from_noisy_data():
     assert r.rmse_n == pytest.approx(3.0, rel=0.2)
 
 
+@pytest.mark.core
+def test_fit_statistics_follow_their_definitions():
+    """SSE, R², adjusted R² and RMSE recomputed by hand from the returned coefficients: the RMSE
+    divides by n − 6 (Matlab cftool), which at n = 39 is 9 % above the plain RMSE over n."""
+    fm = read_force_map(DATA)
+    r = fit(fm)
+    t = fm.taut
+    f = fm.force_n[t]
+    res = f - model_force([r.coefficients[c] for c in COEFF_NAMES], fm.pressure_kpa[t], fm.contraction_pct[t])
+    sse = float(res @ res)
+    sst = float(((f - f.mean()) ** 2).sum())
+    n = int(t.sum())
+    assert r.sse == pytest.approx(sse, rel=1e-12)
+    assert r.r2 == pytest.approx(1 - sse / sst, rel=1e-12)
+    assert r.adj_r2 == pytest.approx(1 - (sse / sst) * (n - 1) / (n - 6), rel=1e-12)
+    assert r.rmse_n == pytest.approx((sse / (n - 6)) ** 0.5, rel=1e-12)
+    assert r.rmse_n != pytest.approx((sse / n) ** 0.5, rel=0.01)
+
+
+@pytest.mark.core
+def test_held_out_scores_by_hand():
+    """evaluate(): RMSE over n (no degrees of freedom) and R² on rows a fit never saw, hand-computed:
+    forces 100, 200, 300, 400 N against a model off by +5, −5, +5, −5 N -> RMSE 5 N, R² = 1 − 100/50000."""
+    c = dict(a1=0.0, a2=0.0, a3=0.0, a4=0.0, a5=1.0, a6=0.0)  # F = p (kPa -> N), whatever the contraction
+    fm = ForceMap(np.array([105.0, 195.0, 305.0, 395.0]), np.array([1.0, 2.0, 3.0, 4.0]),
+                  np.array([100.0, 200.0, 300.0, 400.0]))
+    h = evaluate(c, fm)
+    assert h["n"] == 4
+    assert h["rmse_n"] == pytest.approx(5.0, rel=1e-12)
+    assert h["r2"] == pytest.approx(1 - 100.0 / 50000.0, rel=1e-12)
+
+
 def test_slack_rows_are_not_measured_zeros():
     """Treating slack rows as F = 0 measurements would bias the fit; the hinge keeps it exact."""
     fm = synthetic()

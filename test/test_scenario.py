@@ -129,3 +129,39 @@ def test_infeasible_stiffness_is_marked_not_counted():
     res = evaluate(sc, Traces(t=t, phi=z, t_p=t, p1_gauge=z + 6e5, p2_gauge=z + 6e5, t_valves=t,
                               valves=z.astype(int)), act)
     assert res["segments"][0]["feasible"] is False and res["segments"][0]["stiffness_error_pct"] is None
+
+
+def test_evaluate_on_a_hand_made_response():
+    """Non-ideal traces with answers worked out by hand: a 10° step that ramps to 11° in 0.2 s and
+    back to 10.2° in 0.1 s (overshoot 10 %, inside ±0.5° from t = 1.2625 s, so the first 2 ms sample
+    in the band is 1.264 s: settling 0.264 s; steady state 0.2°, no limit cycle); a ±20° 0.5 Hz sine
+    tracked with a 0.3° ripple at 2 Hz over whole periods (RMS 0.3/√2); latencies 1…100 ms (p99
+    99.01 ms, median 50.5 ms, numpy's linear percentile); command periods alternating 2 and 6 ms
+    (250 Hz, every period 2 ms off the median)."""
+    rig = config_file("rig.yaml")
+    act = RotaryActuator(Muscle(load_muscle(config_file("muscle_mas20.yaml"))), load_rig(rig), load_load(rig))
+    sc = parse_scenario({"duration": 5.0, "events": [
+        {"t": 0.0, "angle_deg": 0.0, "stiffness": 20.0}, {"t": 1.0, "angle_deg": 10.0},
+        {"t": 3.0, "sine": {"amplitude_deg": 20.0, "frequency_hz": 0.5, "offset_deg": 0.0, "duration": 2.0}}]})
+    t = np.arange(2500) * 2e-3
+    phi = np.interp(t, [0.0, 1.0, 1.2, 1.3, 3.0], [0.0, 0.0, 11.0, 10.2, 10.2])
+    sine = t >= 3.0 - 1e-9
+    phi[sine] = np.array([sc.angle_deg(x) for x in t[sine]]) + 0.3 * np.sin(2 * np.pi * 2.0 * (t[sine] - 3.0))
+    z = np.zeros(t.size)
+    periods = np.tile([2e-3, 6e-3], 200)
+    tr = Traces(t=t, phi=np.radians(phi), t_p=t, p1_gauge=z + 2e5, p2_gauge=z + 2e5, t_valves=t,
+                valves=z.astype(int), t_cmd=np.concatenate([[0.0], np.cumsum(periods)]),
+                latency_s=np.random.default_rng(0).permutation(np.arange(1, 101)) * 1e-3)
+    res = evaluate(sc, tr, act)
+    hold, step, sin = res["segments"]
+    assert hold["settling_s"] == 0.0 and hold["overshoot_pct"] is None
+    assert step["overshoot_pct"] == pytest.approx(10.0, rel=1e-9)
+    assert step["settling_s"] == pytest.approx(0.264, abs=1e-9)
+    assert step["ss_error_deg"] == pytest.approx(0.2, abs=1e-9)
+    assert step["ss_error_max_deg"] == pytest.approx(0.2, abs=1e-9)
+    assert step["limit_cycle_pp_deg"] == pytest.approx(0.0, abs=1e-9)
+    assert sin["rms_error_deg"] == pytest.approx(0.3 / math.sqrt(2), rel=2e-3)
+    assert res["loop"]["latency_p99_ms"] == pytest.approx(99.01, rel=1e-9)
+    assert res["loop"]["latency_median_ms"] == pytest.approx(50.5, rel=1e-9)
+    assert res["loop"]["rate_hz"] == pytest.approx(250.0, rel=1e-9)
+    assert res["loop"]["period_p99_error_ms"] == pytest.approx(2.0, rel=1e-6)
