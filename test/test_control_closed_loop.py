@@ -97,3 +97,40 @@ def test_the_same_spikes_inside_the_pressure_loop_never_settle():
     runs = [step_and_sine(delay=inside, seed=s, hold_s=1.5, sine=False, max_open_time=0.012) for s in range(2)]
     print("spikes inside the pressure loop", runs)
     assert all(r["settling_s"] is None and r["limit_cycle_pp_deg"] > 3.0 for r in runs)
+
+
+def test_segment_metrics_on_a_hand_made_response():
+    """The headless loop's metrics on the hand-made response of test_scenario (the demo's metrics):
+    the same answers by the same definitions. A 10° step ramping to 11° in 0.2 s and back to 10.2° in
+    0.1 s: overshoot 10 %, settling 0.264 s, steady state 0.2°; a ±20° 0.5 Hz sine with a 0.3° ripple
+    at 2 Hz: RMS 0.3/√2; valve 1 (muscle 1 inlet) opened 4 times in the 1-s hold: 4 per s."""
+    import math
+    from pam_actuator_ros.model import Muscle, RotaryActuator, load_load, load_muscle, load_rig
+    from pam_actuator_ros.paths import config_file
+    rig = config_file("rig.yaml")
+    act = RotaryActuator(Muscle(load_muscle(config_file("muscle_mas20.yaml"))), load_rig(rig), load_load(rig))
+    events = [dict(START), {"t": 1.0, "angle_deg": 10.0},
+              {"t": 3.0, "sine": {"amplitude_deg": 20.0, "frequency_hz": 0.5, "offset_deg": 0.0, "duration": 2.0}}]
+    t = np.arange(2500) * 2e-3
+    target = np.where(t < 1.0, 0.0, 10.0)
+    phi = np.interp(t, [0.0, 1.0, 1.2, 1.3, 3.0], [0.0, 0.0, 11.0, 10.2, 10.2])
+    sine = t >= 3.0 - 1e-9
+    target[sine] = 20.0 * np.sin(2 * np.pi * 0.5 * (t[sine] - 3.0))
+    phi[sine] = target[sine] + 0.3 * np.sin(2 * np.pi * 2.0 * (t[sine] - 3.0))
+    valves = np.zeros(t.size, int)
+    for k in range(4):  # muscle 1 inlet open 10 ms, four times in the hold
+        valves[100 * k + 10:100 * k + 15] = 0b0001
+    inv = act.inverse(np.radians(target), stiffness=np.full(t.size, 20.0))
+    res = {"t": t, "phi": np.radians(phi), "target": np.radians(target), "actuator": act, "events": events,
+           "duration": 5.0, "p1": inv.p1, "p2": inv.p2, "k_cmd": np.full(t.size, 20.0),
+           "feasible": np.ones(t.size), "valves": valves}
+    hold, step, sin = segment_metrics(res)
+    assert hold["kind"] == "step" and hold["settling_s"] == 0.0
+    assert hold["valve_openings_per_s"][0] == pytest.approx(4.0, rel=1e-9)
+    assert step["kind"] == "step"
+    assert step["overshoot_pct"] == pytest.approx(10.0, rel=1e-9)
+    assert step["settling_s"] == pytest.approx(0.264, abs=1e-9)
+    assert step["ss_error_deg"] == pytest.approx(0.2, abs=1e-9)
+    assert step["ss_error_max_deg"] == pytest.approx(0.2, abs=1e-9)
+    assert step["limit_cycle_pp_deg"] == pytest.approx(0.0, abs=1e-9)
+    assert sin["kind"] == "sine" and sin["rms_error_deg"] == pytest.approx(0.3 / math.sqrt(2), rel=2e-3)
