@@ -1,7 +1,7 @@
 """Bus and plant faults injected into the running graph (composed configuration: valve_driver +
 sensor_bridge + simulated_plant in one process on a python-can `virtual` bus, plus
 stiffness_manager, feedforward and position_controller) through simulated_plant's run-time
-``fault.*`` parameters, while a set-point is held.
+``fault.*`` parameters, while a moving set-point (2° at 0.5 Hz) keeps the valves switching.
 
 What each fault does in the plant and how the graph handles it (asserted below):
 
@@ -35,6 +35,7 @@ import pytest
 import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
 
 from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
+from pam_actuator_ros.control.params import REGULATOR_PARAMS  # noqa: E402
 from pam_actuator_ros.paths import config_file  # noqa: E402
 from pam_actuator_ros.reliability.analysis import M1_IN, M1_OUT, overlaps  # noqa: E402
 from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
@@ -68,15 +69,45 @@ def graph(tmp_path_factory):
 
 
 class Hold:
-    """Publishes a constant target every 20 ms (the set-point the loop holds)."""
+    """Publishes the target every 20 ms: ``angle`` plus a 2° sine at 0.5 Hz. A constant hold may sit
+    inside the regulators' band and open no valve at all, so "all closed" would prove nothing; the
+    moving target keeps the valves switching until a fault closes them."""
 
-    def __init__(self, probe, angle=HOLD_ANGLE):
+    def __init__(self, probe, angle=HOLD_ANGLE, amplitude=math.radians(2.0), frequency=0.5):
         self.probe, self.angle, self._next = probe, angle, 0.0
+        self.amplitude, self.frequency = amplitude, frequency
 
     def __call__(self, now):
         if now >= self._next:
             self._next = now + 0.02
-            self.probe.target(self.angle)
+            self.probe.target(self.angle + self.amplitude * math.sin(2 * math.pi * self.frequency * now))
+
+
+def assert_switching(probe, each, seconds=1.0):
+    """Before a fault: the valves do switch (so the closed outputs after it mean something)."""
+    t = time.monotonic()
+    probe.spin_for(seconds, each=each)
+    opened = [b for ts, b in probe.valves if ts > t and b]
+    assert len(opened) >= 2, f"no valve switching on the moving target before the fault: {probe.valves[-10:]}"
+
+
+# a valve opens at this |set-point − pressure| (the shipped default; sim.yaml keeps it)
+REGULATOR_BAND_KPA = next(p.default for p in REGULATOR_PARAMS if p.name == "regulator.on_threshold") / 1e3
+
+
+def unmet_demand_kpa(probe, since):
+    """Largest |pressure command − true muscle pressure| since ``since`` (each command against the
+    latest ground-truth sample of its muscle): what the controller asks for and the closed valves
+    do not give. Above the regulator's band, a working pressure loop would open a valve."""
+    worst, latest = 0.0, {}
+    events = sorted([(t, 0, m, v) for t, m, v in probe.pressures if t >= since - 0.05]
+                    + [(t, 1, m, v) for t, m, v in probe.pressure_commands if t >= since])
+    for t, is_cmd, m, v in events:
+        if not is_cmd:
+            latest[m] = v
+        elif m in latest and t >= since:
+            worst = max(worst, abs(v - latest[m]) / 1e3)
+    return worst
 
 
 def running(probe, since):
@@ -199,6 +230,7 @@ def test_heartbeat_silence(graph, device):
     hold, watch = Hold(probe), SetPointWatch(probe)
     each = each_of(hold, watch)
     wait_running(probe, hold)
+    assert_switching(probe, each)
     t_inj = inject(probe, heartbeat_silence=device)
     names = {"io": ["io (0x10)"], "encoder": ["encoder (0x20)"], "both": ["io (0x10)", "encoder (0x20)"]}[device]
 
@@ -211,12 +243,16 @@ def test_heartbeat_silence(graph, device):
     t_check = time.monotonic()
     probe.spin_for(0.5, each=each)
     assert closed_since(probe, t_check), f"valves not closed: {probe.valves[-10:]}"
+    # the sensors still report and the controller still asks for a change: closed despite a demand
+    demand = unmet_demand_kpa(probe, t_check)
+    assert demand > 2 * REGULATOR_BAND_KPA, f"no unmet pressure demand while closed ({demand:.1f} kPa)"
     msg = probe.diag["valve_driver"][1]
     clear(probe)
     rec = wait_running(probe, hold)
     assert driving_again(probe, hold, each), "no valve activity after recovery"
     check_invariants(probe, t_inj, watch)
     RESULTS[f"heartbeat_silence={device}"] = {"all_closed_after_ms": first_closed_ms(probe, t_inj),
+                                              "unmet_demand_kpa": round(demand, 1),
                                               "reported_after_s": round(t_det - t_inj, 2), "message": msg,
                                               "recovery_s": round(rec, 2)}
     print(f"\n[fault] heartbeat_silence={device}: {RESULTS[f'heartbeat_silence={device}']}")
@@ -232,6 +268,7 @@ def test_malformed_pdo(graph, kind):
     hold, watch = Hold(probe), SetPointWatch(probe)
     each = each_of(hold, watch)
     wait_running(probe, hold)
+    assert_switching(probe, each)
     bad0 = diag_float(probe, "sensor_bridge", "bad_length")
     t_inj = inject(probe, malformed_pdo=kind)
 
@@ -265,6 +302,7 @@ def test_encoder_loss(graph):
     hold, watch = Hold(probe), SetPointWatch(probe)
     each = each_of(hold, watch)
     wait_running(probe, hold)
+    assert_switching(probe, each)
     t_inj = inject(probe, encoder_loss=True)
 
     def detected():
@@ -319,7 +357,7 @@ def test_plant_fault(graph, name):
     hold, watch = Hold(probe), SetPointWatch(probe)
     each = each_of(hold, watch)
     wait_running(probe, hold)
-    probe.spin_for(1.0, each=each)
+    assert_switching(probe, each)
     trips0 = diag_float(probe, "valve_driver", "plausibility_trips")
     t_inj = inject(probe, **faults)
     det = probe.spin_until(plausibility_tripped(probe, t_inj, muscle or None), 8 if muscle is not None else 4,

@@ -113,7 +113,9 @@ def test_over_pressure_vents_and_a_stalled_sample_stream_closes(rig, pressure_dr
     assert wait_for(lambda: rig.outputs == 0x01, 3)
 
 
-def test_switching_mode_closes_every_valve_first(rig, pressure_driver):
+def test_direct_mode_is_chosen_at_start_only(rig, pressure_driver):
+    """A run-time switch into direct mode is refused (any valves/command publisher could then
+    drive the valves); regulation goes on unchanged."""
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
     probe, cmd, seen = pressure_driver
@@ -122,12 +124,60 @@ def test_switching_mode_closes_every_valve_first(rig, pressure_driver):
     assert wait_for(lambda: rig.outputs == 0x01, 10)
     cli = probe.node.create_client(SetParameters, "valve_driver/set_parameters")
     assert cli.wait_for_service(timeout_sec=10)
-    n = len(seen)
     fut = cli.call_async(SetParameters.Request(parameters=[Parameter("mode", value="direct").to_parameter_msg()]))
-    assert wait_for(lambda: fut.done(), 10) and fut.result().results[0].successful
-    assert wait_for(lambda: 0 in seen[n:], 3)  # closed at the switch
-    assert rig.outputs == 0
-    time.sleep(0.3)  # pressure commands are now ignored
-    assert rig.outputs == 0
-    probe.command = 0x04  # direct mode drives the valves as given
-    assert wait_for(lambda: rig.outputs == 0x04, 5)
+    assert wait_for(lambda: fut.done(), 10)
+    res = fut.result().results[0]
+    assert not res.successful and "at start only" in res.reason
+    probe.command = 0x04
+    time.sleep(0.3)
+    assert rig.outputs == 0x01  # still regulating: valves/command refused
+
+
+def test_switching_mode_closes_every_valve_first(rig, bin_dir, bridge, tmp_path):
+    """Started in direct mode, a switch to pressure mode closes every valve first."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    probe = RosProbe()
+    seen = outputs_seen(rig)
+    proc = start_node(bin_dir, "valve_driver", bridge, tmp_path / "vd.log")  # mode:=direct
+    try:
+        assert wait_for(lambda: rig.states["io"] == "OPERATIONAL", 15)
+        probe.command = 0x04
+        assert wait_for(lambda: rig.outputs == 0x04, 10)
+        cli = probe.node.create_client(SetParameters, "valve_driver/set_parameters")
+        assert cli.wait_for_service(timeout_sec=10)
+        n = len(seen)
+        fut = cli.call_async(SetParameters.Request(parameters=[Parameter("mode", value="pressure").to_parameter_msg()]))
+        assert wait_for(lambda: fut.done(), 10) and fut.result().results[0].successful
+        assert wait_for(lambda: 0 in seen[n:], 3)  # closed at the switch
+        assert rig.outputs == 0
+        time.sleep(0.3)  # valves/command is now refused, no pressure command yet: closed
+        assert rig.outputs == 0
+    finally:
+        probe.command = None
+        probe.close()
+        stop_node(proc)
+
+
+def test_pressure_commands_are_clamped_to_p_max_and_the_pressure_limit(rig, bin_dir, bridge, tmp_path):
+    """A command above min(p_max, pressure_limit) is clamped there and counted: with the limit at
+    300 kPa and the muscle at 300 kPa, a 500 kPa command opens no inlet (unclamped it would)."""
+    proc = start_node(bin_dir, "valve_driver", bridge, tmp_path / "vd.log", "mode:=pressure",
+                      "plausibility.timeout:=0.0", "pressure_limit:=300000.0")
+    probe = RosProbe()
+    try:
+        cmd, seen = PressureCommander(probe), outputs_seen(rig)
+        assert wait_for(lambda: rig.states == {"io": "OPERATIONAL", "encoder": "OPERATIONAL"}, 15)
+        rig.set_pressures(299e3 + ATM, 200e3 + ATM)
+        cmd.set_points = (500e3, 200e3)
+        assert wait_for(lambda: int(probe.diag.get(DIAG, (0, "", {}))[2]
+                                    .get("rejected.muscle_1_pressure_command_clamped", 0)) > 0, 5)
+        n = len(seen)
+        time.sleep(0.5)
+        assert not any(b & 0x01 for b in seen[n:]) and not rig.outputs & 0x01  # held at the limit
+        cmd.set_points = (250e3, 200e3)  # below: the muscle is let out to it
+        assert wait_for(lambda: rig.outputs & 0x02, 5)
+    finally:
+        cmd.set_points = None
+        probe.close()
+        stop_node(proc)

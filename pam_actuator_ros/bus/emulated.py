@@ -42,7 +42,7 @@ API for the simulated plant (thread-safe; the rig runs its own threads):
                  rig.encoder_loss(lost=True), rig.sensor_dropout(dropped=True),
                  rig.send_malformed(kind="pressure"|"encoder", length=3),
                  rig.set_raw_pressures(raw1, raw2), rig.set_raw_counts(counts)
-    rig.healthy() -> None | str         why the bus connection broke (the owner reopens the rig)
+    rig.broken() -> None | str         why the bus connection broke (the owner reopens the rig)
     rig.close()
 
 ``bus_or_channel`` is an open python-can bus (not closed by the rig) or a channel string opened
@@ -370,7 +370,7 @@ class EmulatedRig:
             wake = min(next_tx.values()) if self.auto_transmit else now + 0.002
             self._stop.wait(min(0.002, max(0.0, wake - time.monotonic())))
 
-    def healthy(self) -> str | None:
+    def broken(self) -> str | None:
         """None, or why the bus connection is broken (receive thread died, e.g. bridge gone)."""
         exc = self.network.notifier.exception if self.network.notifier is not None else None
         return None if exc is None else f"{type(exc).__name__}: {exc}"

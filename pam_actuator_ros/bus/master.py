@@ -71,7 +71,7 @@ class Connector:
 
 class _ErrorSink(can.Listener):
     """Marks a receive-thread error as handled: the notifier keeps it in ``.exception`` (which
-    ``healthy()`` reports once) instead of printing a thread traceback."""
+    ``broken()`` reports once) instead of printing a thread traceback."""
 
     def on_message_received(self, msg):
         pass
@@ -179,7 +179,7 @@ class NmtMaster:
         for fn in self.write_listeners:  # e.g. identification records what really went out
             fn(bits & 0xFF)
 
-    def healthy(self) -> str | None:
+    def broken(self) -> str | None:
         """None, or why the bus connection is broken (notifier thread died)."""
         exc = self.network.notifier.exception if self.network.notifier is not None else None
         return None if exc is None else f"{type(exc).__name__}: {exc}"
@@ -276,7 +276,7 @@ class SensorReceiver:
         self._count("encoder_frames")
         self.on_counts(counts, t)
 
-    def healthy(self) -> str | None:
+    def broken(self) -> str | None:
         exc = self.network.notifier.exception if self.network.notifier is not None else None
         return None if exc is None else f"{type(exc).__name__}: {exc}"
 

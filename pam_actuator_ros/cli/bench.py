@@ -1,4 +1,5 @@
-"""`pam-actuator bench [NAME] [--json]`: run one benchmark, or all (model, can, plant, control, loop)."""
+"""`pam-actuator bench [NAME] [--json]`: run one benchmark, or all (model, can, plant, control, loop);
+soak and safety only by name."""
 from __future__ import annotations
 
 import argparse
@@ -7,7 +8,7 @@ import json
 
 from ..benchmarks import NAMES
 
-DEFAULT_ALL = ("model", "can", "plant", "control", "loop")  # soak takes minutes: only on request
+DEFAULT_ALL = ("model", "can", "plant", "control", "loop")  # soak and safety take minutes: only on request
 
 
 def add_arguments(p: argparse.ArgumentParser):
@@ -18,6 +19,7 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--rate", type=float, default=500.0, help="loop: control rate [Hz]")
     p.add_argument("--seconds", type=float, default=None, help="duration of timed benchmarks [s]")
     p.add_argument("--minutes", type=float, default=10.0, help="soak: duration [min]")
+    p.add_argument("--trials", type=int, default=20, help="safety: trials per case")
 
 
 def _load(name):

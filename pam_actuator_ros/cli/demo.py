@@ -22,8 +22,6 @@ from ..paths import config_file
 from .bringup import plant_file_arg
 from .main import UsageError
 
-TRUTH_TOPICS = ("sim/joint_states", "sim/muscle_1/pressure", "sim/muscle_2/pressure", "sim/valve_outputs")
-
 
 def add_arguments(p):
     p.add_argument("--scenario", default="scenarios/default.yaml",

@@ -7,10 +7,15 @@ from __future__ import annotations
 
 from ..params import Param
 
+#: one row for every node that reads it (the control nodes and the simulated plant), since one
+#: `/**:` section sets them all
+PAYLOAD_PARAM = Param("payload_kg", float, -1.0, "kg", (-1.0, 20.0),
+                      "payload at the arm end (carried by the simulated plant, assumed by the inverse map); "
+                      "-1 = the rig file's load.payload_kg")
+
 # Shared by stiffness_manager and feedforward (same names, so `/**:` in a params file sets both).
 LOAD_PARAMS = (
-    Param("payload_kg", float, -1.0, "kg", (-1.0, 20.0),
-          "payload assumed by the inverse map; -1 = the rig file's load.payload_kg"),
+    PAYLOAD_PARAM,
     Param("load_torque", float, 0.0, "N·m", (-50.0, 50.0),
           "constant external torque on the shaft assumed by the inverse map (besides gravity)"),
     Param("max_angle", float, -1.0, "rad", (-1.0, 1.3),
@@ -105,7 +110,8 @@ CONTROLLER_PARAMS = (
 REGULATOR_PARAMS = (
     Param("mode", str, "pressure", "", None,
           "pressure: regulate muscle_N/pressure_command on each pressure PDO; direct: write valves/command "
-          "as given (valve checks, identification, tests). Run-time changeable; a switch closes every valve first",
+          "as given (valve checks, identification, tests), chosen at start only: any valves/command publisher could "
+          "drive the valves. A run-time switch to pressure is allowed and closes every valve first",
           ("pressure", "direct")),
     Param("pressure_limit", float, 640e3, "Pa", (0.0, 1.5e6),
           "measured gauge pressure above this vents that muscle (pressure mode)"),

@@ -82,6 +82,8 @@ class PamNode(Node):
 
     # --- parameters ----------------------------------------------------------------------
     def _on_set_parameters(self, params):
+        """Every parameter of a set is checked before any is applied: a set is taken whole or refused."""
+        checked = []
         for prm in params:
             if prm.name not in self._table:
                 continue
@@ -91,9 +93,18 @@ class PamNode(Node):
                 value = self._table[prm.name].check(prm.value)
             except ParamError as e:
                 return SetParametersResult(successful=False, reason=str(e))
-            self.p[prm.name] = value
-            self.on_param_change(prm.name, value)
+            refused = self.refuse_param_change(prm.name, value)
+            if refused:
+                return SetParametersResult(successful=False, reason=refused)
+            checked.append((prm.name, value))
+        for name, value in checked:
+            self.p[name] = value
+            self.on_param_change(name, value)
         return SetParametersResult(successful=True)
+
+    def refuse_param_change(self, name, value) -> str | None:
+        """A node's own rule against a run-time change that passed the table: the reason, or None."""
+        return None
 
     def on_param_change(self, name, value):
         pass

@@ -128,7 +128,7 @@ class SensorBridge(PamNode):
                     pass
                 self.connector.lost(now, f"{type(e).__name__}: {e}")
                 return
-        broken = self.rx.healthy()
+        broken = self.rx.broken()
         if broken:
             try:
                 self.rx.close()

@@ -40,6 +40,7 @@ import numpy as np
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import UInt8
 
+from ..control.params import PAYLOAD_PARAM
 from ..params import Param
 from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, load_actuator, run
 from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds, sensor_scales
@@ -92,7 +93,7 @@ class SimulatedPlant(PamNode):
         Param("initial_angle", float, 0.0, "rad", (-1.5, 1.5), "arm angle at start"),
         Param("initial_pressure_1", float, 0.0, "Pa", (0.0, 1.0e6), "muscle 1 gauge pressure at start"),
         Param("initial_pressure_2", float, 0.0, "Pa", (0.0, 1.0e6), "muscle 2 gauge pressure at start"),
-        Param("payload_kg", float, -1.0, "kg", (-1.0, 50.0), "payload at the arm end; -1: the rig file's payload"),
+        PAYLOAD_PARAM,
         Param("external_torque", float, 0.0, "N·m", (-50.0, 50.0), "constant disturbance torque on the shaft"),
     ) + LOCKSTEP_PARAMS + FAULT_PARAMS
     RUNTIME_PARAMS = frozenset({"payload_kg", "external_torque"} | {p.name for p in FAULT_PARAMS})
@@ -180,14 +181,14 @@ class SimulatedPlant(PamNode):
     # --- real-time loop ----------------------------------------------------------------------
     def _tick(self):
         now = time.monotonic()
-        if self.rig is not None and now >= self._bus_retry_at and self.rig.healthy():
+        if self.rig is not None and now >= self._bus_retry_at and self.rig.broken():
             # the bus connection died (bridge restarted). A real device stays on its bus, so the
             # old rig keeps running until its heartbeat consumer has applied the error behaviour
             # (outputs 0); then it is reopened.
             if self._rig_lost_at is None:
                 self._rig_lost_at = now
                 self.count("bus_lost")
-                self.bus_error = f"bus connection lost ({self.rig.healthy()})"
+                self.bus_error = f"bus connection lost ({self.rig.broken()})"
                 self.get_logger().error(self.bus_error + ": reconnecting")
             elif now - self._rig_lost_at > self.rig.consumer_timeout_s + 0.05:
                 try:

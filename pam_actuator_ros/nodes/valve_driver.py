@@ -1,11 +1,13 @@
 """valve_driver: the NMT master of the CANopen I/O module and the muscles' pressure loop.
 
-Two modes (parameter ``mode``, run-time changeable; a switch closes every valve first):
+Two modes (parameter ``mode``; a switch closes every valve first):
 - ``pressure`` (default): ``muscle_N/pressure_command`` (FluidPressure, absolute Pa) are the
   set-points; on each pressure TPDO read straight off the bus (the encoder TPDO gives the
   contraction) the pressure loop (control/pressure_loop.py) decides and RPDO1 is written in the
   same CAN callback: no ROS hop inside the pressure loop.
 - ``direct``: ``valves/command`` (std_msgs/UInt8) is written as given (valve checks, identification).
+  It is chosen at start only: a run-time switch into it is refused (any publisher on the domain
+  could then open valves); the switch back to ``pressure`` is allowed.
 
 Safety in both modes: never inlet+outlet (counted as rejected); no fresh command within
 command_timeout, a silent device, or a lost bus -> all valves closed; in pressure mode no pressure
@@ -182,6 +184,12 @@ class ValveDriver(PamNode):
     def pressure_mode(self) -> bool:
         return self.p["mode"] == "pressure"
 
+    def refuse_param_change(self, name, value):
+        if name == "mode" and value == "direct" and self.pressure_mode:
+            # any publisher on the ROS domain could then drive the valves: chosen at start only
+            return "mode direct is chosen at start only (mode:=direct); it lets any valves/command publisher drive the valves"
+        return None
+
     def on_param_change(self, name, value):
         if name == "mode":  # every valve closed first; the new mode starts from nothing
             with self._lock:
@@ -217,10 +225,11 @@ class ValveDriver(PamNode):
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping the last set-point")
         gauge = p_abs - self.atm
-        if not 0.0 <= gauge <= self.act.p_max:
+        top = min(self.act.p_max, self.p["pressure_limit"])  # above the limit it would only be vented
+        if not 0.0 <= gauge <= top:
             self.reject(f"{key}_clamped", f"muscle_{i + 1}/pressure_command {gauge / 1e3:.0f} kPa (gauge) outside "
-                                          f"0…{self.act.p_max / 1e3:.0f} kPa: clamped")
-            gauge = min(max(gauge, 0.0), self.act.p_max)
+                                          f"0…{top / 1e3:.0f} kPa (p_max, pressure_limit): clamped")
+            gauge = min(max(gauge, 0.0), top)
         self.count("commands")
         self.command_rate.tick()
         with self._lock:
@@ -312,7 +321,7 @@ class ValveDriver(PamNode):
             self._connect(now)
             if self.master is None:
                 return
-        broken = self.master.healthy() or self.write_error
+        broken = self.master.broken() or self.write_error
         if broken:
             self.write_error = None
             self._drop(now, broken)

@@ -1,5 +1,6 @@
 """An in-process rclpy node that watches a running graph: ground truth (sim/valve_outputs,
-sim/joint_states), the valve driver's valves/state, /diagnostics per node; publishes set-points
+sim/joint_states), the valve driver's valves/state, the controller's pressure commands,
+/diagnostics per node; publishes set-points
 and sets other nodes' parameters. Its own rclpy context, EventsExecutor spun with timeouts."""
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from rclpy.qos import QoSProfile  # noqa: E402
 class GraphProbe:
     def __init__(self, namespace: str = "/pam", name: str = "reliability_probe"):
         from diagnostic_msgs.msg import DiagnosticArray
-        from sensor_msgs.msg import JointState
+        from sensor_msgs.msg import FluidPressure, JointState
         from std_msgs.msg import Float64, UInt8
         self.ns = namespace.rstrip("/")
         self.ctx = Context()
@@ -26,6 +27,8 @@ class GraphProbe:
         self.valves: list[tuple[float, int]] = []  # sim/valve_outputs (ground truth)
         self.valve_state: list[tuple[float, int]] = []  # valves/state (as written to the bus)
         self.angle: list[tuple[float, float]] = []  # sim/joint_states position
+        self.pressure_commands: list[tuple[float, int, float]] = []  # (t, muscle 1|2, absolute Pa)
+        self.pressures: list[tuple[float, int, float]] = []  # sim/muscle_N/pressure (ground truth), same form
         self.diag: dict[str, tuple[int, str, dict, float]] = {}  # node -> (level, message, values, t)
         self.diag_history: list[tuple[float, str, int, str]] = []
         self.diag_stamp: dict[str, float] = {}  # node -> header stamp of its last status (wall clock, s)
@@ -35,6 +38,11 @@ class GraphProbe:
         n.create_subscription(UInt8, "valves/state", lambda m: self.valve_state.append((time.monotonic(), m.data)), q)
         n.create_subscription(JointState, "sim/joint_states", self._on_js, q)
         n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
+        for i in (1, 2):
+            n.create_subscription(FluidPressure, f"muscle_{i}/pressure_command",
+                                  lambda m, i=i: self.pressure_commands.append((time.monotonic(), i, m.fluid_pressure)), q)
+            n.create_subscription(FluidPressure, f"sim/muscle_{i}/pressure",
+                                  lambda m, i=i: self.pressures.append((time.monotonic(), i, m.fluid_pressure)), q)
         self.pub_angle = n.create_publisher(Float64, "target_angle", 10)
         self._Float64 = Float64
         self._clients = {}
