@@ -253,6 +253,11 @@ def run(args) -> int:
         recorder.on(f"{ns}/feedforward/set_point", col.on_set_point)
         pub_angle = node.create_publisher(Float64, "target_angle", 10)
         pub_k = node.create_publisher(Float64, "target_stiffness", 10)
+        ack = None
+        if args.lockstep:  # the plant waits for this driver's set-points too (lockstep.ack_slack)
+            from std_msgs.msg import Header
+            from ..nodes._runtime import LOCKSTEP_ACK_TOPIC
+            ack, pub_ack = Header(frame_id="demo"), node.create_publisher(Header, LOCKSTEP_ACK_TOPIC, 10)
 
         # wait for measured and ground-truth data to flow
         deadline = time.monotonic() + args.ready_timeout
@@ -278,6 +283,17 @@ def run(args) -> int:
             _parameter_client(node, target).wait_for_service(timeout_sec=5.0)
         say("[demo] graph up; running the scenario")
 
+        if ack is not None:
+            # lockstep: let the plant fall in step with this process's clock (its /clock backlog worked
+            # off, the plant waiting on its acks) for 0.1 s of simulated time before the scenario starts
+            synced, start_ns, deadline = False, None, time.monotonic() + 10.0
+            while not synced and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.01)
+                now_ns = node.get_clock().now().nanoseconds
+                ack.stamp.sec, ack.stamp.nanosec = divmod(now_ns, 1_000_000_000)
+                pub_ack.publish(ack)
+                start_ns = now_ns if start_ns is None else start_ns
+                synced = now_ns - start_ns > 100_000_000
         first = scenario.segments[0]
         col.t0_ns = node.get_clock().now().nanoseconds
         steal = StealMeter()
@@ -285,9 +301,11 @@ def run(args) -> int:
         wall_start = t0
         applied = set()
         next_pub = next_say = next_k = 0.0
+        acked_ns = None
         last_k = None
         while True:
-            t = col.rel(node.get_clock().now().nanoseconds) if args.lockstep else time.monotonic() - t0
+            now_ns = node.get_clock().now().nanoseconds
+            t = col.rel(now_ns) if args.lockstep else time.monotonic() - t0
             if t >= scenario.duration:
                 break
             seg = scenario.segment_at(t)
@@ -316,8 +334,15 @@ def run(args) -> int:
                 say(f"  t={t:5.1f}/{scenario.duration:.1f} s  {seg.kind:<9} target {tgt:+6.1f}°  {now}  "
                     f"K* {seg.stiffness:.1f} N·m/rad")
                 graph.check_alive()
+            if ack is not None and now_ns != acked_ns:  # set-points up to now are out
+                acked_ns = now_ns
+                ack.stamp.sec, ack.stamp.nanosec = divmod(now_ns, 1_000_000_000)
+                pub_ack.publish(ack)
             executor.spin_once(timeout_sec=0.001)
         wall_s = time.monotonic() - wall_start
+        if ack is not None:  # the driver's part is over: the plant no longer waits for it
+            ack.stamp.sec, ack.stamp.nanosec = 2 ** 31 - 1, 0
+            pub_ack.publish(ack)
         if args.lockstep:
             say(f"[demo] lockstep: {scenario.duration:.1f} s simulated in {wall_s:.1f} s of wall time")
     except GraphError as e:

@@ -24,6 +24,11 @@ from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
 DEFAULT_NAMESPACE = "/pam"
+#: lockstep (simulated_plant): std_msgs/Header, frame_id the participant, stamp the simulated time
+#: up to which it has acted (a time past any run ends its part)
+LOCKSTEP_ACK_TOPIC = "sim/lockstep_ack"
+#: the valve driver's frame_id there: stamp = the sample both pressure commands it took answer
+COMMANDS_TAKEN = "valve_driver/pressure_commands"
 OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
                           DiagnosticStatus.STALE)
 
@@ -57,6 +62,9 @@ class PamNode(Node):
 
     PARAMS: Sequence[Param] = ()
     RUNTIME_PARAMS: frozenset = frozenset()
+    #: a set-point node that answers no sensor sample: under use_sim_time it acknowledges its
+    #: simulated time at 100 Hz on LOCKSTEP_ACK_TOPIC, so a lockstep plant waits for it when it lags
+    ACKS_SIM_TIME = False
     #: a node that reads the sensor PDOs keeps its SensorReceiver here (see control_time)
     rx = None
 
@@ -79,6 +87,21 @@ class PamNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        if self.sim_time and self.ACKS_SIM_TIME:
+            # on every /clock message, not on a timer: the EventsExecutor's timers do not follow a
+            # simulated clock (ros2/rclcpp#2457); the messages that came before it are handled by then
+            from rosgraph_msgs.msg import Clock
+            from std_msgs.msg import Header
+            self._ack = Header(frame_id=self.get_name())
+            self._ack_pub = self.create_publisher(Header, LOCKSTEP_ACK_TOPIC, 10)
+            self.create_subscription(Clock, "/clock", self._acknowledge, 10)
+
+    def _acknowledge(self, clock=None, end: bool = False):
+        if end:
+            self._ack.stamp.sec, self._ack.stamp.nanosec = 2 ** 31 - 1, 0
+        else:
+            self._ack.stamp = clock.clock
+        self._ack_pub.publish(self._ack)
 
     # --- parameters ----------------------------------------------------------------------
     def _on_set_parameters(self, params):
@@ -245,6 +268,8 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
     finally:
         for node in nodes:  # in order: the valve driver, listed first, closes the valves first
             try:
+                if getattr(node, "_ack_pub", None) is not None:  # a lockstep plant no longer waits for it
+                    node._acknowledge(end=True)
                 node.on_shutdown()
             finally:
                 node.destroy_node()

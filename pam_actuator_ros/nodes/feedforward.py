@@ -30,6 +30,7 @@ SET_POINT_LABEL = "feedforward_set_point:" + ",".join(SET_POINT_LABELS)
 class FeedForwardNode(PamNode):
     PARAMS = MODEL_PARAMS + FEEDFORWARD_PARAMS
     RUNTIME_PARAMS = frozenset({"payload_kg", "load_torque"})
+    ACKS_SIM_TIME = True  # lockstep: the plant waits for its set-points when it lags
 
     def __init__(self):
         super().__init__("feedforward")

@@ -107,8 +107,11 @@ class PositionControllerNode(PamNode):
         stamp = msg.header.stamp
         t_stamp = stamp.sec + stamp.nanosec * 1e-9
         age = min(max(self.get_clock().now().nanoseconds * 1e-9 - t_stamp, 0.0), 1.0)
-        if self.sim_time:  # /clock may reach this node after the sample: never act before the sample's time
-            now = max(now, t_stamp)
+        if self.sim_time:
+            # lockstep: the plant does not advance past the next sample before the valve driver has
+            # this answer, so it acts at the sample's own time, however late this process got to it
+            # (its /clock, ahead or behind, would make the prediction depend on the host's load)
+            now, age = t_stamp, 0.0
         max_age = self.p["max_sample_age"]
         if max_age > 0 and age > max_age:  # the driver holds the last pressures meanwhile
             self.count("late_samples")

@@ -42,7 +42,7 @@ from std_msgs.msg import UInt8
 
 from ..control.params import PAYLOAD_PARAM
 from ..params import Param
-from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, load_actuator, run
+from ._runtime import COMMANDS_TAKEN, ERROR, LOCKSTEP_ACK_TOPIC, MODEL_PARAMS, OK, WARN, PamNode, load_actuator, run
 from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds, sensor_scales
 
 JOINT = "pam_joint"
@@ -79,7 +79,11 @@ LOCKSTEP_PARAMS = (
           "period of the pressure commands the plant waits for (0: learnt from their stamps)"),
     Param("lockstep.real_time_factor", float, 1.0, "", (0.0, 100.0),
           "fastest simulated seconds per wall second (0: as fast as the graph answers)"),
+    Param("lockstep.ack_slack", float, 0.004, "s", (0.0, 1.0),
+          "the plant runs at most this far ahead of each node that acknowledges simulated time on "
+          "sim/lockstep_ack (the set-point nodes and the demo's scenario driver)"),
 )
+
 
 
 class SimulatedPlant(PamNode):
@@ -256,12 +260,13 @@ class SimulatedPlant(PamNode):
     # --- lockstep ------------------------------------------------------------------------------
     def _init_lockstep(self):
         from rosgraph_msgs.msg import Clock
+        from std_msgs.msg import Header
         self.pub_clock = self.create_publisher(Clock, "/clock", 10)
         self._clock_msg = Clock()
         self._sample_ns = 0  # simulated time of the last sample sent
         self._next_pub_sim = 0.0  # simulated time the sim/ topics are next due
         self._answer = threading.Condition()
-        self._cmd_ns = [-1, -1]  # stamp of the latest pressure command per muscle
+        self._taken_ns = -1  # sample stamp of the latest pressure commands the valve driver took (both muscles)
         self._outer_last_ns = -1  # latest sample both muscles' commands answered
         self._outer_period_ns = int(round(self.p["lockstep.outer_period"] * 1e9))
         self._outer_learn = self._outer_period_ns == 0
@@ -269,14 +274,15 @@ class SimulatedPlant(PamNode):
         self._outer_skipped = False  # the last expected answer timed out: no period from the next gap
         self._following = {"inner": True, "outer": True}  # False after 5 timeouts in a row, until an answer
         self._misses = {"inner": 0, "outer": 0}
+        # participant -> [acknowledged simulated time, followed, timeouts in a row] (followed once it spoke)
+        self._acks: dict[str, list] = {}
         self.outputs_at = {"open": -1.0, "closed": -1.0}  # simulated time of the last switch to either
         self.fault_at = (-1.0, 0, 0)  # simulated time, outputs then, number of fault changes
-        self.lockstep_counts = {"steps": 0, "inner_timeouts": 0, "outer_timeouts": 0, "outer_waits": 0}
+        self.lockstep_counts = {"steps": 0, "inner_timeouts": 0, "outer_timeouts": 0, "outer_waits": 0,
+                                "ack_timeouts": 0, "ack_waits": 0}
         self._stop_steps = threading.Event()
         self._step_thread = threading.Thread(target=self._step_loop, name="lockstep", daemon=True)
-        for i in (0, 1):
-            self.create_subscription(FluidPressure, f"muscle_{i + 1}/pressure_command",
-                                     lambda m, i=i: self._on_command(i, m), 10)
+        self.create_subscription(Header, LOCKSTEP_ACK_TOPIC, self._on_ack, 50)
 
     def _on_outputs_lockstep(self, bits):
         """The I/O module switched: inner_delay after the sample it answers (simulated time); the
@@ -285,20 +291,59 @@ class SimulatedPlant(PamNode):
         self._events.append((t, bits))
         self.outputs_at["open" if bits else "closed"] = t
 
-    def _on_command(self, i, msg):
-        ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+    def _on_commands_taken(self, both):
+        """The valve driver took both pressure commands answering the sample stamped ``both`` [ns]
+        (what the outer wait waits for: the plant's own subscription could get them before the
+        driver does, and the driver would then regulate the next sample on the old set-points)."""
         with self._answer:
-            self._cmd_ns[i] = ns
-            both = min(self._cmd_ns)
+            self._taken_ns = both
             if both > self._outer_last_ns:
                 if self._outer_learn and self._outer_last_ns > 0 and not self._outer_skipped:
                     # the median of recent periods: one odd gap (a sample dropped as late) must not stick
                     self._outer_gaps.append(both - self._outer_last_ns)
-                    self._outer_period_ns = int(np.median(self._outer_gaps))
+                    learnt = int(np.median(self._outer_gaps))
+                    if learnt != self._outer_period_ns:
+                        self.get_logger().info(f"lockstep: outer loop period {learnt / 1e6:.1f} ms (gaps "
+                                               f"{[g / 1e6 for g in self._outer_gaps]} ms)")
+                    self._outer_period_ns = learnt
                 self._outer_last_ns = both
                 self._outer_skipped = False
                 self._following["outer"], self._misses["outer"] = True, 0
             self._answer.notify_all()
+
+    def _on_ack(self, msg):
+        if msg.frame_id == COMMANDS_TAKEN:
+            return self._on_commands_taken(msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec)
+        with self._answer:
+            if msg.frame_id not in self._acks:
+                self.get_logger().info(f"lockstep: {msg.frame_id} acknowledges simulated time: waiting for it too")
+            self._acks[msg.frame_id] = [msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec, True, 0]
+            self._answer.notify_all()
+
+    def _wait_for_acks(self, t_ns):
+        """Every participant that follows must have acknowledged t − ack_slack (bounded wait); one
+        that stays behind for 5 timeouts in a row is not waited for until it acknowledges again."""
+        need = t_ns - int(self.p["lockstep.ack_slack"] * 1e9)
+
+        def behind():
+            return [n for n, (ns, followed, _) in self._acks.items() if followed and ns < need]
+        with self._answer:
+            if not behind():
+                return
+            self.lockstep_counts["ack_waits"] += 1
+            if self._answer.wait_for(lambda: not behind(), self.p["lockstep.timeout"]):
+                return
+            self.lockstep_counts["ack_timeouts"] += 1
+            self.get_logger().info(f"lockstep: at {t_ns / 1e9:.3f} s waited {self.p['lockstep.timeout']} s for "
+                                   + ", ".join(f"{n} (at {self._acks[n][0] / 1e9:.3f} s)" for n in behind()),
+                                   throttle_duration_sec=1.0)
+            for n in behind():
+                a = self._acks[n]
+                a[2] += 1
+                if a[2] >= 5:
+                    a[1] = False
+                    self.get_logger().warning(f"lockstep: {n} no longer acknowledges simulated time; "
+                                              f"going on without waiting for it until it does")
 
     def _wait(self, kind, cond, predicate) -> bool:
         """Wait (bounded, wall clock) for an answer; a run of 5 timeouts stops the waiting until one comes."""
@@ -311,8 +356,9 @@ class SimulatedPlant(PamNode):
         self._misses[kind] += 1
         if self._misses[kind] >= 5:
             self._following[kind] = False
-            self.get_logger().warning(f"lockstep: no {'valve outputs' if kind == 'inner' else 'pressure commands'} "
-                                      f"answer the samples; going on without waiting for them until they do")
+            what = {"inner": "valve outputs", "outer": "pressure commands"}[kind]
+            self.get_logger().warning(f"lockstep: no {what} answer the samples; going on without waiting "
+                                      f"for them until they do")
         return False
 
     def _step_loop(self):
@@ -348,16 +394,28 @@ class SimulatedPlant(PamNode):
             n0 = rig.rpdo_count
             if rig.transmit_sample(t_ns) and (self._following["inner"] or rig.rpdo_count > n0):
                 self._following["inner"] = True
-                self._wait("inner", rig.rpdo_received, lambda: rig.rpdo_count > n0)
+                if not self._wait("inner", rig.rpdo_received, lambda: rig.rpdo_count > n0):
+                    self.get_logger().info(f"lockstep: no valve outputs answered the sample at {t_ns / 1e9:.3f} s "
+                                           f"within {self.p['lockstep.timeout']} s", throttle_duration_sec=1.0)
+            # the answer due is the one a period after the last (on the controller's own phase, not
+            # this sample's: answers still in flight when this started following, or a controller
+            # acting on every other sample, must not make it wait for a sample nobody answers)
             with self._answer:
+                due_ns = self._outer_last_ns + self._outer_period_ns - period // 2
                 expect = (self._following["outer"] and self._outer_period_ns > 0 and self._outer_last_ns > 0
-                          and t_ns >= self._outer_last_ns + self._outer_period_ns - period // 2)
+                          and t_ns >= due_ns)
             if expect:
                 self.lockstep_counts["outer_waits"] += 1
-                if not self._wait("outer", self._answer, lambda: min(self._cmd_ns) >= t_ns - period // 2):
-                    with self._answer:
-                        self._outer_last_ns = t_ns  # skip this one: expect the next period's
+                if not self._wait("outer", self._answer, lambda: self._taken_ns >= due_ns):
+                    self.get_logger().info(f"lockstep: no pressure commands answered the sample at {t_ns / 1e9:.3f} s "
+                                           f"within {self.p['lockstep.timeout']} s (latest answer "
+                                           f"{self._taken_ns / 1e9:.3f} s)",
+                                           throttle_duration_sec=1.0)
+                    with self._answer:  # skip this one: expect the next period's, on the same phase
+                        self._outer_last_ns = max(self._outer_last_ns + self._outer_period_ns, self._taken_ns)
                         self._outer_skipped = True
+            # the set-points for this time must be out: their nodes lag when starved
+            self._wait_for_acks(t_ns)
 
     def _advance_sim(self, t_s: float):
         """Lockstep: the plant to simulated time t_s, the valve switches at their (simulated) instants."""
@@ -428,7 +486,7 @@ class SimulatedPlant(PamNode):
         if self.lockstep:
             values.update({f"lockstep.{k}": v for k, v in self.lockstep_counts.items()})
             values["lockstep.outer_period_ms"] = self._outer_period_ns / 1e6
-            values["lockstep.last_command_s"] = min(self._cmd_ns) * 1e-9 if min(self._cmd_ns) >= 0 else -1.0
+            values["lockstep.last_command_s"] = self._taken_ns * 1e-9 if self._taken_ns >= 0 else -1.0
             values["lockstep.outputs_opened_s"] = self.outputs_at["open"]
             values["lockstep.outputs_closed_s"] = self.outputs_at["closed"]
             (values["lockstep.fault_at_s"], values["lockstep.outputs_at_fault"],

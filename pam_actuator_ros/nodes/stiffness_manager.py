@@ -34,6 +34,7 @@ def command_message(cmd) -> Float64MultiArray:
 class StiffnessManagerNode(PamNode):
     PARAMS = MODEL_PARAMS + STIFFNESS_PARAMS
     RUNTIME_PARAMS = frozenset({"method", "payload_kg", "load_torque"})
+    ACKS_SIM_TIME = True  # lockstep: the plant waits for its set-points when it lags
 
     def __init__(self):
         super().__init__("stiffness_manager")

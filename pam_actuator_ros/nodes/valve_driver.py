@@ -40,7 +40,8 @@ from ..control.params import REGULATOR_PARAMS
 from ..control.pressure_loop import PressureLoop
 from ..params import Param
 from .. import realtime
-from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run
+from ._runtime import (COMMANDS_TAKEN, ERROR, LOCKSTEP_ACK_TOPIC, MODEL_PARAMS, OK, WARN, PamNode, RateMeter,
+                       load_actuator, run)
 
 INNER_DEADLINE_S = 0.005  # a pressure sample whose valve decision took longer is a deadline miss (counted)
 
@@ -118,6 +119,11 @@ class ValveDriver(PamNode):
             self.create_subscription(FluidPressure, f"muscle_{i + 1}/pressure_command",
                                      lambda m, i=i: self.on_pressure_command(i, m), 10)
         self.create_timer(p["watchdog_period"], self.tick)
+        if self.sim_time:
+            from std_msgs.msg import Header
+            self._command_stamps = [-1, -1]
+            self._taken = Header(frame_id=COMMANDS_TAKEN)
+            self._taken_pub = self.create_publisher(Header, LOCKSTEP_ACK_TOPIC, 10)
         self.rt = {}  # option -> what took effect
         self._rt_thread = None
         self._apply_process_realtime()
@@ -241,6 +247,11 @@ class ValveDriver(PamNode):
                 self.last_command_at = self.control_time()
                 self.timed_out = False
                 self.held = False
+        if self.sim_time:  # lockstep: the plant's next sample waits until both commands are taken here
+            self._command_stamps[i] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            if None not in self.pressure_command:
+                self._taken.stamp.sec, self._taken.stamp.nanosec = divmod(min(self._command_stamps), 1_000_000_000)
+                self._taken_pub.publish(self._taken)
 
     # --- the pressure loop: runs in the CAN receive thread, on each pressure PDO ---------------
     def on_counts(self, counts, t):
