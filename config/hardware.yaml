@@ -2,7 +2,7 @@
 # Bring the interface up first: sudo ip link set can0 up type can bitrate 500000
 /**:
   ros__parameters:
-    muscle_file: muscle_mas20.yaml    # re-calibrate for your muscles: README "Calibrating a new muscle"
+    muscle_file: muscle_mas20.yaml    # re-calibrate for your muscles: docs/identification.md
     rig_file: rig.yaml
     can.interface: socketcan
     can.channel: can0
@@ -23,4 +23,4 @@
     # The pressure loop predicts with these valve and volume values (defaults = the default
     # simulated plant: estimates). Measure your rig's and put them here: valve.inlet_conductance,
     # valve.outlet_conductance, valve.critical_pressure_ratio, valve.switching_delay,
-    # pneumatics.supply_pressure, pneumatics.dead_volume (README, "Connecting real hardware").
+    # pneumatics.supply_pressure, pneumatics.dead_volume (README, "Connecting real hardware"; docs/identification.md).

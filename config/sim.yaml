@@ -1,5 +1,5 @@
 # Parameters of the whole node graph against the simulated plant (pam-actuator bringup --sim / demo).
-# Every node's parameters, with types, units and ranges, are listed in the README; only what
+# Every node's parameters, with types, units and ranges, are listed in docs/reference.md; only what
 # differs from the defaults, or what several nodes must agree on, is set here.
 /**:
   ros__parameters:
@@ -20,7 +20,7 @@
 
 /**/sensor_bridge:
   ros__parameters:
-    decimation: 2                     # topics at 250 Hz: the pressure loop reads the PDOs itself (README, performance)
+    decimation: 2                     # topics at 250 Hz: the pressure loop reads the PDOs itself (docs/performance.md)
 
 /**/valve_driver:
   ros__parameters:

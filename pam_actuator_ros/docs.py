@@ -1,8 +1,8 @@
-"""The README's interface reference, generated from the code's own declarations.
+"""The interface reference (docs/reference.md), generated from the code's own declarations.
 
-`python -m pam_actuator_ros.docs --write README.md` rewrites the part of the README between the
-reference markers; test/test_docs.py fails when the README and the code disagree, and checks the
-topic table against the publishers and subscriptions of the running graph.
+`python -m pam_actuator_ros.docs --write docs/reference.md` rewrites the part of the file between
+the reference markers; test/test_docs.py fails when it and the code disagree, and checks the topic
+table against the publishers and subscriptions of the running graph.
 """
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import re
 import sys
 from pathlib import Path
 
-BEGIN = "<!-- BEGIN GENERATED REFERENCE (python -m pam_actuator_ros.docs --write README.md) -->"
+BEGIN = "<!-- BEGIN GENERATED REFERENCE (python -m pam_actuator_ros.docs --write docs/reference.md) -->"
 END = "<!-- END GENERATED REFERENCE -->"
 
 NODE_CLASSES = {
@@ -70,17 +70,17 @@ def node_class(name: str):
 
 def reference_markdown() -> str:
     from .params import markdown_table
-    out = [BEGIN, "", "### Topics (relative to the node's namespace, default `/pam`)", "",
+    out = [BEGIN, "", "## Topics (relative to the node's namespace, default `/pam`)", "",
            "| node | dir | topic | type | meaning |", "|---|---|---|---|---|"]
     for node, d, topic, typ, meaning in TOPICS:
         out.append(f"| {node} | {d} | `{topic}` | {typ.replace('/msg/', '/')} | {meaning} |")
     out.append("| every node | pub | `/diagnostics` | diagnostic_msgs/DiagnosticArray | 1 Hz: level, message, rates, "
                "counters, `rejected.<input>` counts |")
-    out += ["", "### Parameters", ""]
+    out += ["", "## Parameters", ""]
     for name in NODE_CLASSES:
         cls = node_class(name)
         runtime = sorted(getattr(cls, "RUNTIME_PARAMS", ()))
-        out += [f"#### {name}", ""]
+        out += [f"### {name}", ""]
         if runtime:
             out += ["Changeable at run time: " + ", ".join(f"`{r}`" for r in runtime) + ".", ""]
         out += [markdown_table(cls.PARAMS), ""]
@@ -91,13 +91,13 @@ def reference_markdown() -> str:
 def replace_section(text: str, section: str) -> str:
     pattern = re.compile(re.escape(BEGIN) + ".*?" + re.escape(END), re.S)
     if not pattern.search(text):
-        raise ValueError("README has no generated-reference markers")
+        raise ValueError("no generated-reference markers in the file")
     return pattern.sub(lambda m: section, text)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--write", metavar="README", help="rewrite the reference section of this file")
+    ap.add_argument("--write", metavar="FILE", help="rewrite the reference section of this file (docs/reference.md)")
     a = ap.parse_args(argv)
     section = reference_markdown()
     if a.write:

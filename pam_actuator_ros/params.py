@@ -1,6 +1,6 @@
 """Declarative parameter tables: one row per parameter (name, type, default, unit, range, text).
 
-Nodes declare and validate their ROS parameters from these tables and the README reference is
+Nodes declare and validate their ROS parameters from these tables and docs/reference.md is
 checked against them, so code and docs cannot drift. Pure Python: no rclpy here.
 """
 from __future__ import annotations
@@ -63,7 +63,7 @@ def validate(table: Sequence[Param], values: dict[str, Any]) -> dict[str, Any]:
 
 
 def markdown_table(table: Iterable[Param]) -> str:
-    """The README's parameter reference for one node."""
+    """The parameter reference (docs/reference.md) for one node."""
     rows = ["| parameter | type | default | unit | range | description |", "|---|---|---|---|---|---|"]
     for p in table:
         rng = "/".join(map(str, p.choices)) if p.choices else ("" if p.range is None else f"{p.range[0]}…{p.range[1]}")

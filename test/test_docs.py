@@ -1,4 +1,5 @@
-"""The README's interface reference cannot drift from the code, nor the code from the graph."""
+"""The interface reference (docs/reference.md) cannot drift from the code, nor the code from the
+graph; the README cites only what the repository holds."""
 from __future__ import annotations
 
 import time
@@ -10,10 +11,22 @@ ROOT = Path(__file__).resolve().parents[1]
 IGNORED = {"/rosout", "/parameter_events", "/diagnostics"}
 
 
-def test_readme_reference_is_the_generated_one():
-    text = (ROOT / "README.md").read_text()
+def test_reference_is_the_generated_one():
+    text = (ROOT / "docs" / "reference.md").read_text()
     assert docs.replace_section(text, docs.reference_markdown()) == text, \
-        "README reference is stale: run `python -m pam_actuator_ros.docs --write README.md`"
+        "docs/reference.md is stale: run `python -m pam_actuator_ros.docs --write docs/reference.md`"
+
+
+def test_readme_is_short_and_cites_only_what_the_repository_holds():
+    import re
+    text = (ROOT / "README.md").read_text()
+    assert len(text.splitlines()) <= 250
+    for path in set(re.findall(r"\]\(([^)#:]+)(?:#[^)]*)?\)", text)):  # relative markdown links
+        assert (ROOT / path).exists(), f"README links to {path}, which the repository does not hold"
+    for doc in ["README.md", *(str(p.relative_to(ROOT)) for p in (ROOT / "docs").glob("*.md"))]:
+        body = (ROOT / doc).read_text()
+        for absent in ("design.md", "platform-notes.md", "paper.md", "the issue's"):
+            assert absent not in body, f"{doc} cites {absent!r}, which a reader does not have"
 
 
 def test_every_parameter_row_has_a_description_and_valid_default():

@@ -6,7 +6,7 @@ driver's ``max_open_time``; none without delay). Four seeds each; median and wor
 time, the worst error in the last second of the hold, and the ±20° 0.5 Hz sine RMS.
 
 Simulated time, so the numbers do not depend on the machine; they show what the tuning buys
-against latency before the node graph's own timing comes in (README, performance).
+against latency before the node graph's own timing comes in (docs/performance.md).
 """
 from __future__ import annotations
 

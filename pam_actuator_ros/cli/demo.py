@@ -40,7 +40,7 @@ def add_arguments(p):
     p.add_argument("--config", choices=("composed", "processes"), default="composed",
                    help="composed (default): valve_driver + sensor_bridge + plant in one process on an in-process "
                         "bus, the control nodes as processes; processes: every node its own process over the "
-                        "python-can-remote CAN bridge (saturates a 2-core machine together with the recorder: README)")
+                        "python-can-remote CAN bridge (saturates a 2-core machine together with the recorder: docs/performance.md)")
     p.add_argument("--lockstep", action="store_true",
                    help="the plant steps in lockstep with the controllers on a simulated /clock (use_sim_time): "
                         "results independent of the host's load; the run may be slower than real time")

@@ -1,4 +1,4 @@
-"""Parameter tables of the three control nodes (one source for node declaration, core and README).
+"""Parameter tables of the three control nodes (one source for node declaration, core and docs/reference.md).
 
 The core classes take a dict validated against these tables (``params.validate``), so the tuned
 defaults live here and nowhere else. SI units; pressures are gauge Pa.
