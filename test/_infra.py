@@ -12,3 +12,33 @@ def ready(ok, what: str):
     if not ok:
         raise GraphNotReady(what)
     return ok
+
+
+def graph_broken(graph, probe) -> str | None:
+    """Why a running NodeGraph is no longer usable (a process exited, or the plant's ground truth
+    stopped reaching ``probe`` for 3 s), or None."""
+    import time
+    try:
+        graph.check_alive()
+    except Exception as e:  # GraphError, with the node's log tail
+        return str(e)
+    since = time.monotonic()
+    if not probe.spin_until(lambda: bool(probe.valves) and probe.valves[-1][0] > since, 3.0):
+        return "no sim/valve_outputs for 3 s"
+    return None
+
+
+def rebuild_after_failure(request, graph, probe):
+    """For a module-scoped graph, after each test: if the test failed and left the graph broken,
+    the graph is stopped and started again, so the failure stays with that test instead of
+    failing every later test of the module with it (what the suite saw before: one graph that
+    stopped delivering data took a module's remaining tests with it)."""
+    rep = getattr(request.node, "rep_call", None)
+    if rep is None or not rep.failed:
+        return
+    why = graph_broken(graph, probe)
+    if why is None:
+        return
+    print(f"\n[infra] {request.node.name} left the graph broken ({why.splitlines()[0]}): rebuilding it")
+    graph.stop()
+    graph.start()

@@ -64,3 +64,12 @@ def core_stays_pure(request, monkeypatch):
     monkeypatch.setattr(subprocess.Popen, "__init__", no_process)
     if "rclpy" not in sys.modules:
         monkeypatch.setitem(sys.modules, "rclpy", None)  # `import rclpy` raises ImportError
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Each phase's report on the item (``item.rep_call``): a module's graph fixture looks at it
+    to rebuild a graph a failed test left broken (_infra.rebuild_after_failure)."""
+    outcome = yield
+    rep = outcome.get_result()
+    setattr(item, f"rep_{rep.when}", rep)

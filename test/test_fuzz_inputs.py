@@ -29,7 +29,7 @@ from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
 from pam_actuator_ros.paths import config_file  # noqa: E402
 from pam_actuator_ros.reliability.analysis import overlaps  # noqa: E402
 from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
-from _infra import ready  # noqa: E402
+from _infra import ready, rebuild_after_failure  # noqa: E402
 
 N_PER_TOPIC = 10_000
 BATCH = 100
@@ -80,6 +80,13 @@ def graph(tmp_path_factory):
     finally:
         probe.close()
         g.stop()
+
+
+@pytest.fixture(autouse=True)
+def graph_intact(request, graph):
+    """A failed test that broke the module's graph fails alone: the graph is rebuilt after it."""
+    yield
+    rebuild_after_failure(request, *graph)
 
 
 def matched_publisher(probe, msg_type, topic, depth):

@@ -1,7 +1,7 @@
 """The lockstep simulation: the node graph's control judged on simulated time (independent of the
 host's load), and the valve driver's command timeout asserted end to end on the plant's clock."""
+import contextlib
 import json
-import signal
 import subprocess
 import sys
 import textwrap
@@ -71,17 +71,22 @@ def test_lockstep_graph_meets_the_step_targets(tmp_path, config):
     assert m["safety"]["inlet_outlet_overlaps"] == 0
 
 
-@pytest.fixture
-def leaky_graph():
-    """The composed graph in lockstep, a leak on muscle 1 (the pressure loop keeps pulsing its
-    inlet at a hold), a probe holding 0.2 rad; yields (graph, probe, plant(key) -> float)."""
+@contextlib.contextmanager
+def _leaky_graph(config="composed"):
+    """The graph in lockstep (composed, or every node its own process over the CAN bridge), a leak
+    on muscle 1 (the pressure loop keeps pulsing its inlet at a hold), a probe holding 0.2 rad;
+    yields (graph, probe, plant(key) -> float)."""
     from pam_actuator_ros.bringup import NodeGraph
     from pam_actuator_ros.paths import config_file
     from pam_actuator_ros.reliability.probe import GraphProbe
-    g = NodeGraph(config_file("sim.yaml"), nodes=("composed_rig", "stiffness_manager", "feedforward",
-                                                  "position_controller"),
-                  bridge=False, overlay={"can.interface": "virtual", "can.channel": "lockstep_leak"},
-                  node_args={"simulated_plant": {"fault.leak_1": 5e-10}}, lockstep=True)
+    leak = {"simulated_plant": {"fault.leak_1": 5e-10}}
+    if config == "composed":
+        g = NodeGraph(config_file("sim.yaml"), nodes=("composed_rig", "stiffness_manager", "feedforward",
+                                                      "position_controller"),
+                      bridge=False, overlay={"can.interface": "virtual", "can.channel": "lockstep_leak"},
+                      node_args=leak, lockstep=True)
+    else:
+        g = NodeGraph(config_file("sim.yaml"), node_args=leak, lockstep=True)
     g.start()
     probe = GraphProbe()
 
@@ -97,17 +102,28 @@ def leaky_graph():
         g.stop()
 
 
+@pytest.fixture
+def leaky_graph():
+    with _leaky_graph() as g:
+        yield g
+
+
 PERIOD, HOP = 0.002, 0.0005  # PDO period, lockstep.inner_delay (simulated s)
 
 
-def test_command_timeout_closes_the_valves_on_simulated_time(leaky_graph):
-    """kill -9 of the position controller: the I/O module's outputs go all closed within
-    command_timeout (+ one sample, + the CAN hop) of the last pressure command, on the plant's
-    simulated clock; and the valves were still switching after that command (so it is the timeout
-    that closed them, not a quiet hold)."""
-    g, probe, plant = leaky_graph
-    g.procs["position_controller"].send_signal(signal.SIGKILL)
-    g.procs["position_controller"].wait(10)
+@pytest.mark.parametrize("config,killed", [("composed", "position_controller"), ("processes", "sensor_bridge")])
+def test_command_timeout_closes_the_valves_on_simulated_time(config, killed):
+    """kill -9 of the position controller, or of sensor_bridge (the controller then has no sample
+    to answer): the I/O module's outputs go all closed within command_timeout (+ one sample, + the
+    CAN hop) of the last pressure command the valve driver took, on the plant's simulated clock;
+    and the valves were still switching after that command (so it is the timeout that closed them,
+    not a quiet hold)."""
+    with _leaky_graph(config) as (g, probe, plant):
+        g.kill_node(killed)
+        _closed_by_the_command_timeout(probe, plant)
+
+
+def _closed_by_the_command_timeout(probe, plant):
     done = lambda: plant("lockstep.outputs_closed_s") > plant("lockstep.last_command_s") > 0 \
         and plant("sim_time") > plant("lockstep.last_command_s") + 0.5  # noqa: E731
     assert probe.spin_until(done, timeout=120), probe.diag.get("simulated_plant")

@@ -39,7 +39,7 @@ from pam_actuator_ros.control.params import REGULATOR_PARAMS  # noqa: E402
 from pam_actuator_ros.paths import config_file  # noqa: E402
 from pam_actuator_ros.reliability.analysis import M1_IN, M1_OUT, overlaps  # noqa: E402
 from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
-from _infra import ready  # noqa: E402
+from _infra import ready, rebuild_after_failure  # noqa: E402
 
 P_MAX_KPA = 600.0  # rig.yaml p_max (gauge)
 HOLD_ANGLE = 0.05  # rad
@@ -128,6 +128,13 @@ def wait_running(probe, hold, timeout=40.0):
     t0 = time.monotonic()
     ready(probe.spin_until(running(probe, t0), timeout, each=hold), f"loop not running: {status(probe)}")
     return time.monotonic() - t0
+
+
+@pytest.fixture(autouse=True)
+def graph_intact(request, graph):
+    """A failed test that broke the module's graph fails alone: the graph is rebuilt after it."""
+    yield
+    rebuild_after_failure(request, *graph)
 
 
 @pytest.fixture(autouse=True)

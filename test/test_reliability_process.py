@@ -24,6 +24,7 @@ from pam_actuator_ros.bus.bridge import start_bridge  # noqa: E402
 from pam_actuator_ros.paths import config_file  # noqa: E402
 from pam_actuator_ros.reliability.analysis import overlaps, peak_deviation, time_to_closed, value_at  # noqa: E402
 from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
+from _infra import rebuild_after_failure  # noqa: E402
 
 OBSERVE_S = 0.6  # window after the kill in which the valves must close
 RESUME_S = 2.0  # window after the loop is back in which the deviation is measured
@@ -46,6 +47,13 @@ def graph(tmp_path_factory):
         if out:
             with open(out, "a") as f:
                 f.write(json.dumps({"process_faults": RESULTS}) + "\n")
+
+
+@pytest.fixture(autouse=True)
+def graph_intact(request, graph):
+    """A failed test that broke the module's graph fails alone: the graph is rebuilt after it."""
+    yield
+    rebuild_after_failure(request, *graph)
 
 
 class Sine:
