@@ -399,8 +399,9 @@ def _print_summary(m, say):
     say("")
     say(f"{'segment':<10}{'t_start':>8}{'settle s':>10}{'overshoot%':>11}{'ss err°':>9}{'ss max°':>9}"
         f"{'cycle pp°':>10}{'rms°':>7}{'K err%':>8}{'drift°':>8}  feasible")
-    for s in m["segments"]:
-        say(f"{s['kind']:<10}{s['t_start']:>8.1f}{_fmt(s.get('settling_s')):>10}{_fmt(s.get('overshoot_pct'), '.1f'):>11}"
+    for i, s in enumerate(m["segments"]):
+        kind = "hold" if i == 0 and s["kind"] == "step" else s["kind"]  # the first target: no step to it
+        say(f"{kind:<10}{s['t_start']:>8.1f}{_fmt(s.get('settling_s')):>10}{_fmt(s.get('overshoot_pct'), '.1f'):>11}"
             f"{_fmt(s.get('ss_error_deg')):>9}{_fmt(s.get('ss_error_max_deg')):>9}"
             f"{_fmt(s.get('limit_cycle_pp_deg')):>10}{_fmt(s.get('rms_error_deg')):>7}"
             f"{_fmt(s.get('stiffness_error_pct'), '.1f'):>8}{_fmt(s.get('angle_drift_deg')):>8}  {s['feasible']}")

@@ -105,6 +105,7 @@ class ValveDriver(PamNode):
                                    self.get_logger().error, self.get_logger().info,
                                    p["can.retry_initial"], p["can.retry_max"])
         self.master: NmtMaster | None = None
+        self._device_state: dict[str, str] = {}  # as last logged
         self.commanded = 0  # safe pattern of the last valid command
         self.last_command_at = None
         self.written = None  # last byte written to the bus
@@ -340,6 +341,7 @@ class ValveDriver(PamNode):
         silent = [f"{n} (0x{self.master.nodes[n].id:02X})" for n in self.master.nodes
                   if self.master.heartbeat_age(n, now) > self.p["device_heartbeat_timeout"]]
         self.fault = f"no heartbeat from {', '.join(silent)}" if silent else None
+        self._log_device_states(silent)
         if self.p["configure_devices"]:
             self._configure()
         try:
@@ -349,6 +351,17 @@ class ValveDriver(PamNode):
             return
         with self._lock:
             self._apply(self.control_time())
+
+    def _log_device_states(self, silent):
+        """One INFO line per device state change (NMT state as heard, or silent), so a normal run's
+        log says when the devices went operational."""
+        for name in self.master.nodes:
+            label = f"{name} (0x{self.master.nodes[name].id:02X})"
+            state = "silent" if label in silent else self.master.state(name)
+            if self._device_state.get(name) != state:
+                if name in self._device_state or state != "silent":
+                    self.get_logger().info(f"{label}: {state}")
+                self._device_state[name] = state
 
     def _configure(self):
         for name in self.master.nodes:
@@ -412,6 +425,7 @@ class ValveDriver(PamNode):
         if self.master is not None:
             self.master.close(final_outputs=0)
             self.master = None
+            self.get_logger().info("shut down: all valves closed (0x00 written), heartbeat stopped")
 
 
 def main(args=None):
