@@ -1,18 +1,13 @@
 """ament_python package: `colcon build` installs the node scripts into lib/pam_actuator_ros
 (for `ros2 run`); a plain pip install puts the same console scripts on PATH."""
+import runpy
 from glob import glob
 
 from setuptools import find_packages, setup
 
 PACKAGE = "pam_actuator_ros"
-NODES = [
-    "valve_driver",
-    "sensor_bridge",
-    "feedforward",
-    "position_controller",
-    "stiffness_manager",
-    "simulated_plant",
-]
+# the node registry, read without importing the package
+REGISTRY = runpy.run_path(f"{PACKAGE}/nodes/registry.py")
 
 setup(
     name=PACKAGE,
@@ -35,8 +30,6 @@ setup(
     license="Apache-2.0",
     tests_require=["pytest"],
     entry_points={
-        "console_scripts": [f"{n} = {PACKAGE}.nodes.{n}:main" for n in NODES]
-        + ["composed_rig = pam_actuator_ros.nodes.composed_rig:main",
-           "pam-actuator = pam_actuator_ros.cli.main:main"],
+        "console_scripts": REGISTRY["console_scripts"](),
     },
 )

@@ -6,8 +6,7 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
-
-NODES = ["valve_driver", "sensor_bridge", "stiffness_manager", "feedforward", "position_controller"]
+from pam_actuator_ros.nodes.registry import HARDWARE_NODES  # the package's one node list
 
 
 def generate_launch_description():
@@ -16,5 +15,5 @@ def generate_launch_description():
             DeclareLaunchArgument("params_file", default_value=params)]
     nodes = [Node(package="pam_actuator_ros", executable=n, name=n, namespace=LaunchConfiguration("namespace"),
                   parameters=[LaunchConfiguration("params_file")], output="screen")
-             for n in NODES]
+             for n in HARDWARE_NODES]
     return LaunchDescription(args + nodes)

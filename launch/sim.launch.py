@@ -11,9 +11,7 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
-
-NODES = ["simulated_plant", "valve_driver", "sensor_bridge", "stiffness_manager", "feedforward",
-         "position_controller"]
+from pam_actuator_ros.nodes.registry import NODES  # the package's one node list
 
 
 def generate_launch_description():

@@ -12,17 +12,11 @@ import re
 import sys
 from pathlib import Path
 
+from .nodes.registry import NODES as NODE_CLASSES  # name -> "module:Class"
+
 BEGIN = "<!-- BEGIN GENERATED REFERENCE (python -m pam_actuator_ros.docs --write docs/reference.md) -->"
 END = "<!-- END GENERATED REFERENCE -->"
 
-NODE_CLASSES = {
-    "valve_driver": "pam_actuator_ros.nodes.valve_driver:ValveDriver",
-    "sensor_bridge": "pam_actuator_ros.nodes.sensor_bridge:SensorBridge",
-    "stiffness_manager": "pam_actuator_ros.nodes.stiffness_manager:StiffnessManagerNode",
-    "feedforward": "pam_actuator_ros.nodes.feedforward:FeedForwardNode",
-    "position_controller": "pam_actuator_ros.nodes.position_controller:PositionControllerNode",
-    "simulated_plant": "pam_actuator_ros.nodes.simulated_plant:SimulatedPlant",
-}
 
 # (node, direction, relative topic, type, meaning); every node also publishes /diagnostics
 TOPICS = [

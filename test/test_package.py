@@ -12,9 +12,10 @@ from pathlib import Path
 
 import pytest
 
+from pam_actuator_ros.nodes.registry import NODES as REGISTRY
+
 ROOT = Path(__file__).resolve().parents[1]
-NODES = ["valve_driver", "sensor_bridge", "feedforward", "position_controller", "stiffness_manager",
-         "simulated_plant"]
+NODES = list(REGISTRY)
 
 
 def test_package_xml_format3_with_ros_dependencies():

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import yaml
 
-# start order: the plant (devices on the bus) first, the controller last
-NODE_ORDER = ("simulated_plant", "valve_driver", "sensor_bridge", "stiffness_manager", "feedforward",
-              "position_controller")
-HARDWARE_NODES = tuple(n for n in NODE_ORDER if n != "simulated_plant")
+from ..nodes.registry import HARDWARE_NODES, NODES  # noqa: F401  (HARDWARE_NODES: for cli.bringup)
+
+NODE_ORDER = tuple(NODES)  # start order: the plant (devices on the bus) first, the controller last
+
 # stop order: the valve driver first (it writes "all closed" on SIGINT), then the command source;
 # composed_rig hosts the valve driver, so it goes first too
 STOP_ORDER = ("composed_rig", "valve_driver", "position_controller", "feedforward", "stiffness_manager", "sensor_bridge",

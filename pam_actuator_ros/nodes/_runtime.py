@@ -43,9 +43,9 @@ ROS_OWN_PARAMS = frozenset({"use_sim_time", "start_type_description_service"})
 
 def package_parameter_names() -> set[str]:
     """Every parameter name some node of the package declares (from the node classes' tables)."""
-    from ..docs import NODE_CLASSES
+    from .registry import NODES
     names = {p.name for p in MODEL_PARAMS}
-    for path in NODE_CLASSES.values():
+    for path in NODES.values():
         mod, cls = path.split(":")
         names.update(p.name for p in getattr(importlib.import_module(mod), cls).PARAMS)
     return names

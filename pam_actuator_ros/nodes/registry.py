@@ -1,0 +1,24 @@
+"""The package's nodes, written once: name -> "module:Class", in start order (the plant first, the
+controller last). Console scripts (setup.py), bringup, the launch files, the reference docs and
+the tests derive from it. Imports nothing, so setup.py and launch files can read it cheaply."""
+
+NODES = {
+    "simulated_plant": "pam_actuator_ros.nodes.simulated_plant:SimulatedPlant",
+    "valve_driver": "pam_actuator_ros.nodes.valve_driver:ValveDriver",
+    "sensor_bridge": "pam_actuator_ros.nodes.sensor_bridge:SensorBridge",
+    "stiffness_manager": "pam_actuator_ros.nodes.stiffness_manager:StiffnessManagerNode",
+    "feedforward": "pam_actuator_ros.nodes.feedforward:FeedForwardNode",
+    "position_controller": "pam_actuator_ros.nodes.position_controller:PositionControllerNode",
+}
+#: what runs on the rig: every node but the simulated plant
+HARDWARE_NODES = tuple(n for n in NODES if n != "simulated_plant")
+#: executables besides the nodes: the composed rig (valve_driver + sensor_bridge + plant in one
+#: process) and the user-facing CLI
+EXTRA_SCRIPTS = {"composed_rig": "pam_actuator_ros.nodes.composed_rig:main",
+                 "pam-actuator": "pam_actuator_ros.cli.main:main"}
+
+
+def console_scripts() -> list[str]:
+    """setup.py's entry points: one per node (its module's main) plus the extras."""
+    return ([f"{n} = {path.split(':')[0]}:main" for n, path in NODES.items()]
+            + [f"{n} = {target}" for n, target in EXTRA_SCRIPTS.items()])
