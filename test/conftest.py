@@ -14,6 +14,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+# the PyPI Fast DDS has no DDS-Security plugins (docs/security.md): the suite runs, and must pass,
+# with security off; a shell that enabled it would make every node fail to start here
+if os.environ.get("ROS_SECURITY_ENABLE", "").lower() == "true":
+    raise pytest.UsageError("ROS_SECURITY_ENABLE=true: this venv's Fast DDS has no security plugins (docs/security.md)")
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 os.environ.setdefault("MPLBACKEND", "Agg")
 

@@ -234,6 +234,44 @@ def test_two_actuators_share_one_bus_with_distinct_node_ids(bringup):
     b.assert_no_orphans()
 
 
+def test_respawn_starts_a_killed_node_again(bringup):
+    """--respawn: kill -9 of feedforward is logged, the node starts again with its parameters (a
+    new process) and the graph runs on; a normal stop still ends everything with exit 0. Without
+    --respawn the same kill stops the whole graph (exit 1, the node named)."""
+    b = bringup("--sim", "--composed", "--respawn", "--respawn-delay", "0.3")
+    by_role = b.snapshot(4)
+    probe, topics, ok = drive_and_wait_for_data("/pam")
+    try:
+        ready(ok, b.output())
+        old = by_role["feedforward"][0]
+        old.kill()
+        assert wait_for(lambda: "node feedforward started again" in b.output(), 15), b.output()
+        assert "node feedforward exited with code -9" in b.output()
+        new = b.snapshot(4)["feedforward"]
+        assert [p.pid for p in new] != [old.pid] and new[0].is_running()
+        n = len(topics["js"])
+        assert wait_for(lambda: len(topics["js"]) > n + 50, 10)  # the graph runs on
+        from diagnostic_msgs.msg import DiagnosticArray  # the new feedforward reports
+        seen = []
+        probe.node.create_subscription(DiagnosticArray, "/diagnostics",
+                                       lambda m: seen.extend(st.name for st in m.status), 10)
+        assert wait_for(lambda: "/pam/feedforward" in seen, 10)
+        rc, _ = b.stop(signal.SIGINT)
+    finally:
+        probe.close()
+    assert rc == 0, b.output()
+    b.assert_no_orphans()
+
+
+def test_without_respawn_a_killed_node_stops_the_graph(bringup):
+    b = bringup("--sim", "--composed")
+    by_role = b.snapshot(4)
+    by_role["feedforward"][0].kill()
+    rc, _ = b.stop(None, timeout=30)
+    assert rc == 1 and "node feedforward exited with code -9" in b.output(), b.output()
+    b.assert_no_orphans()
+
+
 def test_duration_ends_the_graph_with_exit_0(bringup):
     b = bringup("--hardware", "--duration", "2")
     b.snapshot(5)

@@ -5,6 +5,10 @@ Cases, each on a moving target (5° at 0.5 Hz) that keeps the valves switching:
 - ``kill_<node>``: kill -9 of a node, then it is started again (the graph is not restarted);
 - ``stop_position_controller``: SIGSTOP of the controller (its commands stop: the valve driver's
   command timeout), then SIGCONT.
+- ``respawn_<node>``: at a 10° hold, kill -9 of a node, which the graph starts again after
+  ``RESPAWN_DELAY_S`` (what `bringup --respawn` does): time until the node reports again, peak
+  deviation of the true angle from the hold, time to valves closed (if they close), and the
+  settling time of a 10° step made right after it is back (is the restarted node in charge?).
 "Closed" is the first all-closed sample on the plant's ``sim/valve_outputs`` after which the
 outputs stay closed for ``HOLD_S``; a trial where they do not close within ``WAIT_S`` counts as
 not closed. Killing feedforward or stiffness_manager does not close the valves: the controller
@@ -27,6 +31,8 @@ from .hoststeal import StealMeter
 
 HOLD_S = 0.3
 WAIT_S = 3.0
+RESPAWN_DELAY_S = 0.5
+HOLD_DEG, STEP_DEG = 10.0, 20.0
 KILLED = {"processes": ("valve_driver", "sensor_bridge", "position_controller", "feedforward", "stiffness_manager"),
           "composed": ("composed_rig", "position_controller", "feedforward", "stiffness_manager")}
 
@@ -56,6 +62,43 @@ def _percentiles(ms: list) -> dict:
         out.update(median_ms=round(float(np.median(a)), 1), p90_ms=round(float(np.percentile(a, 90)), 1),
                    max_ms=round(float(a.max()), 1))
     return out
+
+
+def _summary(rows: list) -> dict:
+    """Per respawn case: the worst of each figure over the trials (None where never seen)."""
+    out = {"trials": len(rows)}
+    for key in rows[0] if rows else ():
+        vals = [r[key] for r in rows if r[key] is not None]
+        out[f"{key}_max"] = round(max(vals), 3) if vals else None
+    return out
+
+
+def respawn_trial(graph, probe, name) -> dict:
+    """Hold 10°, kill -9 ``name``, start it again after RESPAWN_DELAY_S; then a 10° step."""
+    target = {"deg": HOLD_DEG}
+
+    def drive(now):
+        probe.target(math.radians(target["deg"]))
+    probe.spin_for(2.0, each=drive)  # settled at the hold
+    t_kill = time.monotonic()
+    graph.kill_node(name)
+    while not graph.respawn(RESPAWN_DELAY_S, say=lambda line: None):
+        probe.spin_for(0.02, each=drive)
+    back = probe.spin_until(lambda: probe.diag.get(name, (0, "", {}, 0.0))[3] > t_kill + RESPAWN_DELAY_S,
+                            10.0, each=drive)
+    t_back = time.monotonic()
+    probe.spin_for(1.0, each=drive)
+    hold = [abs(math.degrees(a) - HOLD_DEG) for t, a in probe.angle if t > t_kill]
+    closed = _closed_ms(probe.valves, t_kill, time.monotonic())
+    target["deg"], t_step = STEP_DEG, time.monotonic()
+    probe.spin_for(1.5, each=drive)
+    outside = [t for t, a in probe.angle if t > t_step and abs(math.degrees(a) - STEP_DEG) > 0.5]
+    settle = (max(outside) - t_step) if outside and max(outside) < time.monotonic() - 0.3 else (0.0 if not outside else None)
+    target["deg"] = HOLD_DEG
+    probe.spin_for(1.5, each=drive)
+    del probe.angle[:-100], probe.valves[:-100]
+    return {"back_s": round(t_back - t_kill, 3) if back else None, "peak_deviation_deg": max(hold, default=None),
+            "closed_ms": closed, "step_settle_s": settle}
 
 
 def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
@@ -105,6 +148,9 @@ def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
                 graph.start_node(name)
                 probe.spin_for(3.0, each=drive)
             results[f"kill_{name}"] = _percentiles([trial(kill, restart) for _ in range(trials)])
+        for name in KILLED[config]:
+            results[f"respawn_{name}"] = _summary([respawn_trial(graph, probe, name)
+                                                   for _ in range(max(1, min(trials, 5)))])
         pc = graph.procs["position_controller"]
 
         def resume():

@@ -5,6 +5,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import yaml
@@ -107,6 +108,7 @@ class NodeGraph:
         self.channel = None
         self._overlay_file = None
         self._logs = {}
+        self._exited_at: dict[str, float] = {}  # node -> when respawn() saw it exited
 
     # --- start ------------------------------------------------------------------------------
     def start(self):
@@ -144,6 +146,10 @@ class NodeGraph:
         return cmd
 
     def start_node(self, name: str):
+        """Start (or start again) one node with the graph's parameters; its log is appended to."""
+        old = self._logs.pop(name, None)
+        if old:
+            old.close()
         out = subprocess.DEVNULL
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -155,6 +161,25 @@ class NodeGraph:
                                             stderr=subprocess.STDOUT, start_new_session=True,
                                             preexec_fn=(lambda: os.nice(inc)) if inc else None)
         return self.procs[name]
+
+    def exited(self) -> dict[str, int]:
+        """Nodes whose process has ended: name -> exit code."""
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+
+    def respawn(self, delay: float, say=print) -> list[str]:
+        """launch_ros' respawn: start again, with its parameters, every node that exited at least
+        ``delay`` s ago; each exit and start is said once. Returns the nodes started now."""
+        now, started = time.monotonic(), []
+        for name, code in self.exited().items():
+            seen = self._exited_at.setdefault(name, now)
+            if seen == now:
+                say(f"[bringup] {self.namespace}: node {name} exited with code {code}; starting it again in {delay:g} s")
+            if now - seen >= delay:
+                self.start_node(name)
+                del self._exited_at[name]
+                started.append(name)
+                say(f"[bringup] {self.namespace}: node {name} started again")
+        return started
 
     def check_alive(self):
         """Raise GraphError naming the first node that exited, with its log's tail."""

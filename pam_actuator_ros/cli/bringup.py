@@ -5,6 +5,9 @@
 --composed: the hardware-facing nodes and the plant in one process on an in-process bus.
 --actuators N: N actuators side by side, namespaces /pam/arm_1 … /pam/arm_N, distinct node-IDs.
 --plant-file FILE: the simulated plant's parameter file (--sim only), e.g. plants/plant_slow_valves.yaml.
+--respawn [--respawn-delay S]: a node that exits is started again (launch_ros' respawn); without it
+any exit stops the graph: a rig half running is worse than one stopped, and the valve driver and
+the I/O module close the valves meanwhile either way.
 Shutdown closes the valves first (valve driver), then stops the other nodes; exit code 0.
 """
 from __future__ import annotations
@@ -40,6 +43,11 @@ def add_arguments(p):
                    help="serve the topics to Foxglove Studio (ws://127.0.0.1:PORT, foxglove-sdk)")
     p.add_argument("--foxglove-port", type=int, default=8765, help="port of the Foxglove server (0: any free port)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until Ctrl-C)")
+    p.add_argument("--respawn", action="store_true",
+                   help="start a node that exits again (launch_ros' respawn), with its parameters; without it "
+                        "any exit stops the whole graph")
+    p.add_argument("--respawn-delay", type=float, default=0.5, metavar="S",
+                   help="with --respawn: seconds between a node's exit and its new start (launch_ros' respawn_delay)")
 
 
 def plant_file_arg(name: str | None) -> Path | None:
@@ -125,9 +133,12 @@ def run(args) -> int:
             live = _start_live(args, graphs[0].env)
         t_end = None if args.duration is None else time.monotonic() + args.duration
         while not stop["now"] and (t_end is None or time.monotonic() < t_end):
-            time.sleep(0.2)
+            time.sleep(0.05 if args.respawn else 0.2)
             for g in graphs:
-                g.check_alive()
+                if args.respawn:
+                    g.respawn(args.respawn_delay, say=lambda line: print(line, flush=True))
+                else:
+                    g.check_alive()
     except GraphError as e:
         print(f"[bringup] error: {e}", flush=True)
         return 1

@@ -40,7 +40,9 @@ class FeedForwardNode(PamNode):
         self.atm = self.act.rig.atmospheric_pressure_pa
         k0 = next(q.default for q in STIFFNESS_PARAMS if q.name == "default_stiffness")
         self.cmd = StiffnessCommand(method="stiffness", mode="stiffness", value=k0, k_requested=k0)
-        self.angle = 0.0
+        # no target yet: nothing published, so a (re)started feed-forward never sends the arm to 0;
+        # the controller holds the measured state, or its last set-point, until a target comes
+        self.angle = None
         self.last = None
         self.published = RateMeter()
         self.have_command = False
@@ -58,15 +60,18 @@ class FeedForwardNode(PamNode):
         try:
             self.angle = finite(msg.data, "target_angle", -self.max_angle, self.max_angle)
         except InputError as e:
-            return self.reject(e.key, f"{e}; keeping {self.angle:.4g} rad")
+            return self.reject(e.key, f"{e}; keeping {self._angle_text()}")
         self._publish()
+
+    def _angle_text(self):
+        return "no target" if self.angle is None else f"{self.angle:.4g} rad"
 
     def _on_joint_command(self, msg):
         try:
             self.angle = joint_position(msg.name, msg.position, self.p["joint_name"], "joint_command",
                                         self.max_angle)
         except InputError as e:
-            return self.reject(e.key, f"{e}; keeping {self.angle:.4g} rad")
+            return self.reject(e.key, f"{e}; keeping {self._angle_text()}")
         self._publish()
 
     def _on_command(self, msg):
@@ -78,6 +83,8 @@ class FeedForwardNode(PamNode):
         self._publish()
 
     def _publish(self):
+        if self.angle is None:
+            return
         r = self.core.compute(self.cmd, self.angle)
         self.last = r
         if r.clamped:
@@ -93,7 +100,7 @@ class FeedForwardNode(PamNode):
         rate = self.published.rate()
         r = self.last
         if r is None:
-            return WARN, "no set-point yet", {}
+            return WARN, "no target yet: publishing no set-point (the controller holds its last one)", {}
         vals = {"publish_rate_hz": rate, "target_angle": self.angle, "p1_set_point_kpa_gauge": r.p1 / 1e3, "p2_set_point_kpa_gauge": r.p2 / 1e3,
                 "stiffness_expected": r.stiffness, "method": self.cmd.method, "torque_feasible": r.torque_feasible,
                 "stiffness_command_received": self.have_command}
