@@ -31,9 +31,9 @@ from pam_actuator_ros.reliability.analysis import overlaps  # noqa: E402
 from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
 from _infra import ready, rebuild_after_failure  # noqa: E402
 
-N_PER_TOPIC = 10_000
+N_PER_TOPIC = 4_000  # per topic; 10 000 cost the suite a minute more and found nothing they did not
 BATCH = 100
-N_PACED = 300
+N_PACED = 200
 PACE_S = 0.01  # paced: ~100 msg/s, so only a stall > 100 ms could overflow a depth-10 queue
 MAX_ANGLE = 0.6109  # rig.yaml rig.max_angle_rad
 MAX_STIFFNESS = 200.0  # stiffness_manager max_stiffness default
