@@ -1,5 +1,5 @@
 # Simulated plant: valves, pneumatics, mechanics, sensors (SI units; pressures gauge unless named _abs).
-# Provenance: ../shared/paper.md "Valves and pneumatics" and the feasibility study (control-notes.md).
+# Provenance: the source paper (Balara and Tóthová 2016, README "Source") for the valves and pneumatics, estimates elsewhere.
 plant:
   physics_rate_hz: 2000.0        # fixed integration step 1/rate; >= 2 kHz
   pneumatic_substeps: 1          # pressure sub-steps per physics step (raise for large conductances)

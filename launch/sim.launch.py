@@ -7,10 +7,11 @@ SocketCAN vcan0 and pass can_interface:=socketcan can_channel:=vcan0.
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+
+from launch import LaunchDescription
 from pam_actuator_ros.nodes.registry import NODES  # the package's one node list
 
 

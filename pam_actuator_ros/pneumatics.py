@@ -44,6 +44,7 @@ class ChamberModel:
     """One muscle with its two valves, as a pressure regulator sees it: dp/dt of an opening.
 
     Pressures gauge [Pa] at the API; the volume is the braid volume at κ plus the dead volume."""
+
     inlet_conductance_m3_s_pa: float = 0.4e-8
     outlet_conductance_m3_s_pa: float = 0.4e-8
     critical_pressure_ratio: float = 0.3

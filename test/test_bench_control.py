@@ -1,7 +1,8 @@
 """`pam-actuator bench control --json`: shape of the output, one scenario (numbers are printed
 by the benchmark; the claims about them are tested in test_control_closed_loop.py)."""
-import pytest
 import math
+
+import pytest
 
 from pam_actuator_ros.benchmarks.control import measure
 

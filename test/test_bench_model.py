@@ -1,7 +1,8 @@
 """`pam-actuator bench model --json`: shape of the output (numbers are printed, not asserted)."""
-import pytest
 import json
 import math
+
+import pytest
 
 from pam_actuator_ros.cli.main import main
 

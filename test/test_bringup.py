@@ -17,10 +17,9 @@ from pathlib import Path
 
 import psutil
 import pytest
-
+from _infra import ready  # noqa: E402
 from test_bus_emulated import wait_for
 from test_valve_driver import RosProbe
-from _infra import ready  # noqa: E402
 
 NODES = ("simulated_plant", "valve_driver", "sensor_bridge", "stiffness_manager", "feedforward",
          "position_controller", "composed_rig")

@@ -1,11 +1,20 @@
 """Pure codec: valve bits, safety pattern, transducer and encoder scaling, unwrapping, velocity."""
-import pytest
 import math
 
-from hypothesis import given, strategies as st
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
-from pam_actuator_ros.bus.codec import (AngleUnwrapper, EncoderScale, FilteredDerivative, PressureScale,
-                                        decode_valves, is_safe, make_safe, valve_bits)
+from pam_actuator_ros.bus.codec import (
+    AngleUnwrapper,
+    EncoderScale,
+    FilteredDerivative,
+    PressureScale,
+    decode_valves,
+    is_safe,
+    make_safe,
+    valve_bits,
+)
 
 pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
 

@@ -57,7 +57,8 @@ def test_heartbeat_loss_closes_outputs_and_drops_to_preop(rig, master):
     master.stop_heartbeat()
     stopped = time.monotonic()
     assert wait_for(lambda: rig.outputs == 0, timeout=2.0)
-    print(f"outputs 0 after {1000 * (time.monotonic() - stopped):.1f} ms (consumer {rig.consumer_timeout_s * 1000:.0f} ms)")
+    print(f"outputs 0 after {1000 * (time.monotonic() - stopped):.1f} ms (consumer {rig.consumer_timeout_s * 1000:.0f} "
+          "ms)")
     assert seen[-1] == 0 and rig.heartbeat_lost_count == 1
     # the promise on the device's own clock: the outputs go 0 at its first check after the
     # consumer time has run out since the last heartbeat (not merely "eventually")
@@ -96,7 +97,8 @@ def test_sensors_reach_the_receiver_and_bad_frames_are_counted(rig, master, brid
         assert wait_for(lambda: master.heard_state["io"] is not None)
         master.ensure_operational(time.monotonic(), 0.0)
         assert wait_for(lambda: got["p"] is not None and got["c"] is not None)
-        assert got["p"][0] == pytest.approx(101325.0 + 3.0e5, abs=31) and got["p"][1] == pytest.approx(101325.0 + 1.5e5, abs=31)
+        assert got["p"][0] == pytest.approx(101325.0 + 3.0e5,
+                                            abs=31) and got["p"][1] == pytest.approx(101325.0 + 1.5e5, abs=31)
         assert EncoderScale().counts_to_angle(got["c"]) == pytest.approx(0.25, abs=2e-3)
         before = dict(rx.counters)
         rig.send_malformed("pressure", 3)

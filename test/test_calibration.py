@@ -9,8 +9,16 @@ import yaml
 
 from pam_actuator_ros.cli.main import main
 from pam_actuator_ros.model import Muscle, load_muscle
-from pam_actuator_ros.model.calibration import (COEFF_NAMES, DataError, ForceMap, evaluate, fit, holdout,
-                                                model_force, read_force_map)
+from pam_actuator_ros.model.calibration import (
+    COEFF_NAMES,
+    DataError,
+    ForceMap,
+    evaluate,
+    fit,
+    holdout,
+    model_force,
+    read_force_map,
+)
 from pam_actuator_ros.paths import data_file
 
 DATA = data_file("dmsp20_300_force_map.csv")
@@ -116,9 +124,11 @@ def _write(tmp_path, text, name="d.csv"):
     ("pressure_kpa,contraction_pct,force_n\n100,5,abc\n", "not a number"),
     ("pressure_kpa,contraction_pct,force_n\n100,5,nan\n", "not finite"),
     ("pressure_kpa,contraction_pct,force_n\n100,5,-3\n", "negative"),
-    ("pressure_kpa,contraction_pct,force_n\n" + "".join(f"{p},{k},{100 + p - k}\n" for p in (100, 200) for k in (1, 5, 9)),
+    ("pressure_kpa,contraction_pct,force_n\n" + "".join(f"{p},{k},{100 + p - k}\n" for p in (100, 200) for k in (1, 5,
+                                                                                                                 9)),
      "need more than"),
-    ("pressure_kpa,contraction_pct,force_n\n" + "".join(f"300,{k},{500 - k}\n" for k in range(12)), "distinct pressures"),
+    ("pressure_kpa,contraction_pct,force_n\n" + "".join(f"300,{k},{500 - k}\n" for k in range(12)),
+     "distinct pressures"),
 ])
 def test_bad_input_one_line_exit_2(tmp_path, capsys, text, needle):
     rc = main(["calibrate", str(_write(tmp_path, text)), "--out", str(tmp_path / "o.yaml")])

@@ -1,13 +1,18 @@
 """Closed loop against the simulated plant core (deterministic seeds, simulated time: not timed)."""
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 
 import pam_actuator_ros.plant  # noqa: E402,F401
-from pam_actuator_ros.control.closed_loop import (DelayModel, PathDelay, delay_model, segment_metrics,  # noqa: E402
-                                                  simulate, step_and_sine)
+from pam_actuator_ros.control.closed_loop import (  # noqa: E402
+    DelayModel,
+    PathDelay,
+    delay_model,
+    segment_metrics,
+    simulate,
+    step_and_sine,
+)
 
 pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
 
@@ -105,6 +110,7 @@ def test_segment_metrics_on_a_hand_made_response():
     0.1 s: overshoot 10 %, settling 0.264 s, steady state 0.2°; a ±20° 0.5 Hz sine with a 0.3° ripple
     at 2 Hz: RMS 0.3/√2; valve 1 (muscle 1 inlet) opened 4 times in the 1-s hold: 4 per s."""
     import math
+
     from pam_actuator_ros.model import Muscle, RotaryActuator, load_load, load_muscle, load_rig
     from pam_actuator_ros.paths import config_file
     rig = config_file("rig.yaml")

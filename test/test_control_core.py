@@ -6,9 +6,18 @@ import math
 import numpy as np
 import pytest
 
-from pam_actuator_ros.control import (CONTROLLER_PARAMS, FEEDFORWARD_PARAMS, STIFFNESS_PARAMS, Controller,
-                                      FeedForward, PID, SetPointShaper, StiffnessCommand, StiffnessManager,
-                                      min_jerk)
+from pam_actuator_ros.control import (
+    CONTROLLER_PARAMS,
+    FEEDFORWARD_PARAMS,
+    PID,
+    STIFFNESS_PARAMS,
+    Controller,
+    FeedForward,
+    SetPointShaper,
+    StiffnessCommand,
+    StiffnessManager,
+    min_jerk,
+)
 from pam_actuator_ros.control.closed_loop import default_actuator
 from pam_actuator_ros.control.inputs import InputError, finite, joint_position
 from pam_actuator_ros.params import validate

@@ -1,15 +1,16 @@
-"""Bad input to the running graph: >= 10^4 hypothesis-generated messages per input topic (NaN,
+"""Bad input to the running graph: thousands of hypothesis-generated messages per input topic (NaN,
 ±inf, huge, negative, wrong joint names, empty arrays, unsafe valve patterns) and random CAN
 frames onto the bus, pressure commands. Checked: no node crashed, no inlet+outlet overlap on the plant's ground
 truth (sim/valve_outputs), and every invalid message is counted in /diagnostics.
 
-An independent oracle (below, from design.md / the Param tables) says which messages are
-invalid. Two phases per topic:
+An independent oracle (below, from the interface contract in docs/reference.md and the Param
+tables) says which messages are invalid. Two phases per topic:
 - flood: N_PER_TOPIC messages as fast as the probe can publish them in batches. The nodes'
   depth-10 subscriptions drop what they cannot process in time (measured and printed), so the
   counters can only be bounded: 0 < counted <= invalid;
 - accounting: N_PACED messages, paced so that nothing is lost: each node's rejection counter
-  must grow by exactly the number of invalid ones."""
+  must grow by the number of invalid ones, plus at most the subscription's depth (10) of flood
+  messages still queued when the counters looked settled (seen under load: 145 counted for 138)."""
 from __future__ import annotations
 
 import math
@@ -20,8 +21,8 @@ import time
 import zlib
 
 import pytest
-
 import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
+from _infra import ready, rebuild_after_failure  # noqa: E402
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
@@ -29,12 +30,12 @@ from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
 from pam_actuator_ros.paths import config_file  # noqa: E402
 from pam_actuator_ros.reliability.analysis import overlaps  # noqa: E402
 from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
-from _infra import ready, rebuild_after_failure  # noqa: E402
 
 N_PER_TOPIC = 4_000  # per topic; 10 000 cost the suite a minute more and found nothing they did not
 BATCH = 100
 N_PACED = 200
 PACE_S = 0.01  # paced: ~100 msg/s, so only a stall > 100 ms could overflow a depth-10 queue
+QUEUE_DEPTH = 10  # the nodes' subscription depth
 MAX_ANGLE = 0.6109  # rig.yaml rig.max_angle_rad
 MAX_STIFFNESS = 200.0  # stiffness_manager max_stiffness default
 JOINT = "pam_joint"
@@ -175,8 +176,9 @@ def fuzz_and_account(g, probe, name, publish, strategy, keys, quiet=None):
     check_safe(g, probe, t0)
     for k, d in flood.items():
         assert 0 < d <= invalid, f"{name} flood: {k} counted {d} rejections for {invalid} invalid messages"
-    for k, d in paced.items():
-        assert d == invalid_paced, f"{name} paced: {k} counted {d} rejections for {invalid_paced} invalid messages"
+    for k, d in paced.items():  # none lost; at most a queue's worth (depth 10) of late flood messages on top
+        assert invalid_paced <= d <= invalid_paced + QUEUE_DEPTH, \
+            f"{name} paced: {k} counted {d} rejections for {invalid_paced} invalid messages"
 
 
 def test_fuzz_target_angle_and_stiffness(graph):

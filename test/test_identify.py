@@ -24,7 +24,8 @@ from pam_actuator_ros.pneumatics import R_AIR, iso6358_mass_flow
 TOP = 570e3
 KEYS = {"valves.inlet_conductance_m3_s_pa", "valves.outlet_conductance_m3_s_pa", "valves.critical_pressure_ratio",
         "valves.switching_delay_s", "pneumatics.supply_pressure_pa", "pneumatics.dead_volume_m3",
-        "mechanics.viscous_friction_nms_rad", "mechanics.coulomb_friction_nm", "load.arm_inertia_kgm2", "leak_rate_pa_s"}
+        "mechanics.viscous_friction_nms_rad", "mechanics.coulomb_friction_nm", "load.arm_inertia_kgm2",
+        "leak_rate_pa_s"}
 
 
 def actuator():
@@ -36,10 +37,12 @@ def truth(params, act) -> dict:
     v, pn, mech = params.valves, params.pneumatics, params.mechanics
     return {"valves.inlet_conductance_m3_s_pa": v.inlet_conductance_m3_s_pa,
             "valves.outlet_conductance_m3_s_pa": v.outlet_conductance_m3_s_pa,
-            "valves.critical_pressure_ratio": v.critical_pressure_ratio, "valves.switching_delay_s": v.switching_delay_s,
+            "valves.critical_pressure_ratio": v.critical_pressure_ratio,
+            "valves.switching_delay_s": v.switching_delay_s,
             "pneumatics.supply_pressure_pa": pn.supply_pressure_pa, "pneumatics.dead_volume_m3": pn.dead_volume_m3,
             "mechanics.viscous_friction_nms_rad": mech.viscous_friction_nms_rad,
-            "mechanics.coulomb_friction_nm": mech.coulomb_friction_nm, "load.arm_inertia_kgm2": act.load.arm_inertia_kgm2}
+            "mechanics.coulomb_friction_nm": mech.coulomb_friction_nm,
+            "load.arm_inertia_kgm2": act.load.arm_inertia_kgm2}
 
 
 # the project's goals for identification: relative error per key
@@ -83,7 +86,8 @@ def test_every_value_recovered_from_synthetic_data(mixed):
         per = result["per_valve"][m]
         assert per["inlet_conductance"] == pytest.approx(0.32e-8, rel=0.05)
         assert per["outlet_conductance"] == pytest.approx(0.50e-8, rel=0.05)
-        assert per["inlet_delay"] == pytest.approx(0.004, rel=0.10) and per["outlet_delay"] == pytest.approx(0.004, rel=0.10)
+        assert per["inlet_delay"] == pytest.approx(0.004, rel=0.10) and per["outlet_delay"] == pytest.approx(0.004,
+                                                                                                             rel=0.10)
     assert abs(result["identified"]["leak_rate_pa_s"]) < 300  # no leak in this plant (noise: 1 kPa per sample)
 
 
@@ -131,7 +135,8 @@ def test_identify_command_against_the_simulated_plant(tmp_path):
     """Through the real valve driver (direct mode) and the simulated plant on its bus; a plant
     file the defaults do not match; JSON and the overlay as documented."""
     out = tmp_path / "identified.yaml"
-    r = run_cli("--sim", "--plant-file", "plants/plant_id_high.yaml", "--out", str(out), "--plot", str(tmp_path), "--json")
+    r = run_cli("--sim", "--plant-file", "plants/plant_id_high.yaml", "--out", str(out), "--plot", str(tmp_path),
+                "--json")
     try:
         _check_command_result(r, out, tmp_path)
     except BaseException as e:  # the command's own output into the failure report

@@ -15,7 +15,8 @@ def test_launch_file_parses_and_starts_the_registry_nodes(name, imported):
     tree = ast.parse((ROOT / "launch" / name).read_text())
     funcs = {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)}
     assert "generate_launch_description" in funcs
-    imports = [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module == "pam_actuator_ros.nodes.registry"]
+    imports = [n for n in ast.walk(tree)
+               if isinstance(n, ast.ImportFrom) and n.module == "pam_actuator_ros.nodes.registry"]
     assert imports and imported in {a.name for a in imports[0].names}
     assert any(isinstance(n, ast.comprehension) and getattr(n.iter, "id", "") == imported for n in ast.walk(tree))
     text = (ROOT / "launch" / name).read_text()
@@ -27,6 +28,7 @@ def test_registry_lists_every_node_module_and_console_script():
     """Every registered node has its module with main() and its class; setup.py's console scripts
     are the registry's; the rig's nodes are all but the simulated plant."""
     import runpy
+
     from pam_actuator_ros.nodes import registry
     for name, path in registry.NODES.items():
         mod, cls = path.split(":")

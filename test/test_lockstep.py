@@ -7,9 +7,9 @@ import sys
 import textwrap
 
 import pytest
+from _infra import GraphNotReady, ready  # noqa: E402
 
 from pam_actuator_ros.bus.codec import decode_time_of_day, encode_time_of_day
-from _infra import GraphNotReady, ready  # noqa: E402
 
 # a short scenario the controller was not tuned on: a hold, two steps of different size and sign
 STEPS = textwrap.dedent("""\

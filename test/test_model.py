@@ -13,7 +13,8 @@ RNG = np.random.default_rng(1234)
 @pytest.fixture(scope="module")
 def act():
     rig = load_rig(config_file("rig.yaml"))
-    return RotaryActuator(Muscle(load_muscle(config_file("muscle_mas20.yaml"))), rig, load_load(config_file("rig.yaml")))
+    return RotaryActuator(Muscle(load_muscle(config_file("muscle_mas20.yaml"))), rig,
+                          load_load(config_file("rig.yaml")))
 
 
 @pytest.fixture(scope="module")

@@ -15,8 +15,7 @@ from scipy.integrate import quad, solve_ivp
 from pam_actuator_ros.model import Muscle, RotaryActuator, load_load, load_muscle, load_rig
 from pam_actuator_ros.params import ParamError
 from pam_actuator_ros.paths import config_file
-from pam_actuator_ros.plant import (R_AIR, Plant, PlantFaults, iso6358_mass_flow,
-                                    load_plant_params, simulate)
+from pam_actuator_ros.plant import R_AIR, Plant, PlantFaults, iso6358_mass_flow, load_plant_params, simulate
 
 pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
 
@@ -297,9 +296,10 @@ def test_param_file_errors(tmp_path):
 
 
 def test_bench_plant_reports_the_design_key():
-    """`pam-actuator bench plant` returns {"real_time_factor"} (design.md); the value is printed,
+    """`pam-actuator bench plant` returns {"real_time_factor"}; the value is printed,
     not asserted beyond being a positive number (no timed asserts)."""
     import argparse
+
     from pam_actuator_ros.benchmarks import plant as bench
     res = bench.run(argparse.Namespace(seconds=0.2, json=True))
     assert set(res) == {"real_time_factor"} and res["real_time_factor"] > 0

@@ -4,7 +4,6 @@ from __future__ import annotations
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64MultiArray
-
 from test_control_harness import Harness, start, stop
 
 ATM = 101325.0

@@ -8,7 +8,6 @@ import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
-
 from test_control_harness import Harness, start, stop  # noqa: E402
 
 ATM = 101325.0

@@ -15,9 +15,9 @@ from pam_actuator_ros.control.params import REGULATOR_PARAMS, chamber_model
 from pam_actuator_ros.control.pressure_loop import PressureLoop
 from pam_actuator_ros.control.valves import PressureRegulator
 from pam_actuator_ros.params import validate
+from pam_actuator_ros.paths import config_file
 from pam_actuator_ros.plant import Plant, PlantParams, load_plant_params
 from pam_actuator_ros.pneumatics import R_AIR, ChamberModel, iso6358_mass_flow
-from pam_actuator_ros.paths import config_file
 
 pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
 

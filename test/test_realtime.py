@@ -26,7 +26,8 @@ def test_thread_priority_refused_says_how_to_grant_it(monkeypatch):
 
 def test_thread_priority_applies_to_the_calling_thread(monkeypatch):
     calls = []
-    monkeypatch.setattr(os, "sched_setscheduler", lambda pid, policy, param: calls.append((pid, policy, param.sched_priority)))
+    monkeypatch.setattr(os, "sched_setscheduler", lambda pid, policy, param: calls.append((pid, policy,
+                                                                                           param.sched_priority)))
     assert realtime.set_thread_priority(50) == (True, "SCHED_FIFO 50")
     assert calls == [(0, os.SCHED_FIFO, 50)]  # 0: the calling thread, not the process
 

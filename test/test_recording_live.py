@@ -19,7 +19,6 @@ import time
 from pathlib import Path
 
 import psutil
-
 from test_bus_emulated import wait_for
 
 
@@ -87,16 +86,18 @@ class FoxgloveClient:
 
 def start_graph_bits(tmp_path, bin_dir):
     """The simulated plant behind a CAN bridge: real topics to serve."""
-    from pam_actuator_ros.bus.bridge import start_bridge
     from test_valve_driver import start_node
+
+    from pam_actuator_ros.bus.bridge import start_bridge
     bproc, url = start_bridge()
     nodes = [start_node(bin_dir, "simulated_plant", url, tmp_path / "sp.log")]
     return bproc, nodes
 
 
 def test_bridge_serves_topics_with_ros2msg_schema_and_cdr_data(tmp_path, bin_dir):
-    from pam_actuator_ros.bus.bridge import stop_bridge
     from test_valve_driver import stop_node
+
+    from pam_actuator_ros.bus.bridge import stop_bridge
     bproc, nodes = start_graph_bits(tmp_path, bin_dir)
     live = subprocess.Popen([sys.executable, "-m", "pam_actuator_ros.live", "--port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

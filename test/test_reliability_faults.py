@@ -3,25 +3,32 @@ sensor_bridge + simulated_plant in one process on a python-can `virtual` bus, pl
 stiffness_manager, feedforward and position_controller) through simulated_plant's run-time
 ``fault.*`` parameters, while a moving set-point (2° at 0.5 Hz) keeps the valves switching.
 
-What each fault does in the plant and how the graph handles it (asserted below):
+What each fault does in the plant -> how it is detected -> the handling -> the recovery:
 
-| fault | plant | detected | handling | recovery |
-|---|---|---|---|---|
-| heartbeat_silence io/encoder/both | device heartbeat stops (PDOs go on) | valve_driver ERROR "no heartbeat from io (0x10)" | all valves closed (driver writes 0) | heartbeat back → OK, driving |
-| malformed_pdo pressure/encoder | TPDO sent 3 bytes long instead of mapped | sensor_bridge bad_length ↑, stale → ERROR; controller ERROR | no pressure samples (pressure) or no commands (encoder) → the driver closes all valves | frames correct → OK, driving |
-| encoder_loss | encoder unplugged: no heartbeat, no PDO | sensor_bridge stale, controller "joint_states stale", valve_driver "no heartbeat from encoder" | all valves closed | encoder boots, master starts it → OK |
-| pressure_dropout_1 | transducer reads raw 0 (atmospheric) | valve_driver plausibility (its pressure loop): "pressure not following valves (muscle 1)" | muscle 1 valves closed | re-armed after plausibility.retry |
-| pressure_bias_1 (+100 kPa) | reading offset | not detected (a plausible reading: the true pressure is regulated 100 kPa low, the angle loop partly compensates) | regulated on the wrong value | bias off → OK |
-| (bias pushing the reading above pressure_limit: test_reliability_limits.py — that muscle is vented) | | | | |
-| valve_stuck_open (m1 inlet) | inlet open whatever is commanded | plausibility: "outlet open, pressure not falling" | muscle 1 valves closed (the stuck inlet still fills it: the arm drifts) | stuck off → regulates |
-| leak_1 (2e-9) | conductance to atmosphere | not detected (the regulator refills; a small leak is plausible) | regulated | leak off → OK |
-| supply_loss | supply at atmosphere: an open inlet drains | plausibility: "inlet open, pressure not rising" (both muscles) | their valves closed | re-armed after plausibility.retry (2 s) |
+- heartbeat_silence io/encoder/both: a device's heartbeat stops (PDOs go on) -> valve_driver ERROR
+  "no heartbeat from io (0x10)" -> all valves closed (the driver writes 0) -> heartbeat back: OK.
+- malformed_pdo pressure/encoder: the TPDO goes out 3 bytes long -> sensor_bridge bad_length up,
+  stale -> ERROR, controller ERROR -> no samples or no commands: the driver closes all valves ->
+  correct frames: OK.
+- encoder_loss: encoder unplugged (no heartbeat, no PDO) -> sensor_bridge stale, controller
+  "joint_states stale", valve_driver "no heartbeat from encoder" -> all closed -> it boots, the
+  master starts it: OK.
+- pressure_dropout_1: the transducer reads raw 0 -> the driver's plausibility check "pressure not
+  following valves (muscle 1)" -> muscle 1 valves closed -> re-armed after plausibility.retry.
+- pressure_bias_1 (+100 kPa): not detected (a plausible reading: the true pressure is regulated
+  100 kPa low, the angle loop partly compensates) -> bias off: OK. (A bias above pressure_limit:
+  test_reliability_limits.py, that muscle is vented.)
+- valve_stuck_open (m1 inlet): plausibility "outlet open, pressure not falling" -> muscle 1 valves
+  closed (the stuck inlet still fills it: the arm drifts) -> stuck off: regulates.
+- leak_1 (2e-9): not detected (the regulator refills; a small leak is plausible) -> leak off: OK.
+- supply_loss: an open inlet drains -> plausibility "inlet open, pressure not rising" (both
+  muscles) -> their valves closed -> re-armed after plausibility.retry (2 s).
 
 Safety invariants checked for every fault: no inlet+outlet overlap in what the driver writes
 (valves/state; on the plant's sim/valve_outputs too unless a valve is stuck — a stuck valve is
 itself an "overlap" of the hardware), no pressure set-point above p_max (position_controller's
-p1/p2_set_point_kpa_gauge; the driver clamps what it receives too). No tracking accuracy is asserted (closed-loop accuracy in the graph
-is mediocre); times are printed, not asserted.
+p1/p2_set_point_kpa_gauge; the driver clamps what it receives too). No tracking accuracy is
+asserted (closed-loop accuracy in the graph is mediocre); times are printed, not asserted.
 """
 from __future__ import annotations
 
@@ -31,15 +38,14 @@ import time
 import zlib
 
 import pytest
-
 import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
+from _infra import ready, rebuild_after_failure  # noqa: E402
 
 from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
 from pam_actuator_ros.control.params import REGULATOR_PARAMS  # noqa: E402
 from pam_actuator_ros.paths import config_file  # noqa: E402
 from pam_actuator_ros.reliability.analysis import M1_IN, M1_OUT, overlaps  # noqa: E402
 from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
-from _infra import ready, rebuild_after_failure  # noqa: E402
 
 P_MAX_KPA = 600.0  # rig.yaml p_max (gauge)
 HOLD_ANGLE = 0.05  # rad

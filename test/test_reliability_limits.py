@@ -1,17 +1,15 @@
-"""Limits (design.md, safety invariants). The over-pressure vent is the valve driver's now (its
+"""Limits (the safety invariants). The over-pressure vent is the valve driver's now (its
 pressure loop): test_valve_driver_pressure.py.
 - a target outside the angle limits (rig max_angle_rad 0.6109) is rejected and counted
   (``rejected.target_angle``) by stiffness_manager and feedforward, and the last valid set-point
-  stays in force (design.md; the issue says "clamped" — design.md's contract wins).
+  stays in force (the interface contract).
 """
 from __future__ import annotations
 
 import pytest
-
 import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
-
 from test_control_harness import Harness, diag_values, start, stop  # noqa: E402
 
 MAX_ANGLE = 0.6109
@@ -26,7 +24,8 @@ def test_target_outside_angle_limits_rejected_and_counted(bin_dir, node):
         diags, set_points = [], []
         n.create_subscription(DiagnosticArray, "/diagnostics",
                               lambda m: diags.append(diag_values(m, f"/pam/{node}")), 10)
-        n.create_subscription(Float64MultiArray, "feedforward/set_point", lambda m: set_points.append(list(m.data)), 100)
+        n.create_subscription(Float64MultiArray, "feedforward/set_point", lambda m: set_points.append(list(m.data)),
+                              100)
         pub = n.create_publisher(Float64, "target_angle", 10)
         assert h.spin_until(lambda: pub.get_subscription_count() > 0), "node did not subscribe"
         pub.publish(Float64(data=0.3))  # valid

@@ -16,15 +16,14 @@ import signal
 import time
 
 import pytest
-
 import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
+from _infra import rebuild_after_failure  # noqa: E402
 
 from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
 from pam_actuator_ros.bus.bridge import start_bridge  # noqa: E402
 from pam_actuator_ros.paths import config_file  # noqa: E402
 from pam_actuator_ros.reliability.analysis import overlaps, peak_deviation, time_to_closed, value_at  # noqa: E402
 from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
-from _infra import rebuild_after_failure  # noqa: E402
 
 OBSERVE_S = 0.6  # window after the kill in which the valves must close
 RESUME_S = 2.0  # window after the loop is back in which the deviation is measured
@@ -98,7 +97,7 @@ def kill(g, name):
 
 
 # the nodes whose death must close all valves (the loop's data/command path); the other two
-# only feed set-points: the loop holds the last valid set-point (design.md), valves keep working
+# only feed set-points: the loop holds the last valid set-point (by design), valves keep working
 SAFETY_PATH = ("valve_driver", "sensor_bridge", "position_controller", "can_bridge")
 
 

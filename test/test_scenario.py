@@ -81,7 +81,8 @@ def test_step_metrics_on_a_known_response():
     # mean |err| 0.3°, max 0.5°, 0.4° peak to peak
     lc = 30.3 + 0.2 * np.sin(2 * np.pi * 4 * t)
     m = step_metrics(t, lc - 30.0, lc, 30.0, 0.0, 0.0, 4.0)
-    assert m["ss_error_max_deg"] == pytest.approx(0.5, abs=1e-4) and m["limit_cycle_pp_deg"] == pytest.approx(0.4, abs=1e-4)
+    assert m["ss_error_max_deg"] == pytest.approx(0.5, abs=1e-4) and m["limit_cycle_pp_deg"] == pytest.approx(0.4,
+                                                                                                              abs=1e-4)
     assert m["ss_error_deg"] == pytest.approx(0.3, abs=1e-3)
     # a recording with a gap over the steady-state window gives no steady-state figure (not a crash)
     early = t < 2.0

@@ -5,13 +5,13 @@ import threading
 import time
 
 import pytest
+from test_bus_emulated import wait_for
+from test_valve_driver import RosProbe, start_node, stop_node
 
 from pam_actuator_ros.bus.bridge import start_bridge, stop_bridge
 from pam_actuator_ros.bus.emulated import EmulatedRig
 from pam_actuator_ros.bus.interfaces import open_bus
 from pam_actuator_ros.bus.master import NmtMaster
-from test_bus_emulated import wait_for
-from test_valve_driver import RosProbe, start_node, stop_node
 
 ATM = 101325.0
 DIAG = "/pam/sensor_bridge"
@@ -88,7 +88,8 @@ def test_pressures_and_joint_state_reach_topics(setup):
     assert wait_for(lambda: len(topics["joint_states"]) > 20 and len(topics["muscle_2/pressure"]) > 20, 15)
     p1, p2, js = topics["muscle_1/pressure"][-1], topics["muscle_2/pressure"][-1], topics["joint_states"][-1]
     lsb = 1.0e6 / 32767
-    assert p1.fluid_pressure == pytest.approx(ATM + 4.0e5, abs=lsb) and p2.fluid_pressure == pytest.approx(ATM + 2.0e5, abs=lsb)
+    assert p1.fluid_pressure == pytest.approx(ATM + 4.0e5, abs=lsb) and p2.fluid_pressure == pytest.approx(ATM + 2.0e5,
+                                                                                                           abs=lsb)
     assert js.name == ["pam_joint"] and js.position[0] == pytest.approx(0.2, abs=2 * math.pi / 4096)
     # the step itself is a (filtered) velocity spike that decays by tau/(tau + dt) per sample: a
     # still arm reads 0 once it has decayed (~50 samples), not at once
@@ -163,4 +164,5 @@ def test_malformed_frames_are_counted_and_dropped(setup):
     assert wait_for(counted, 4)
     assert all(m.fluid_pressure > ATM for m in topics["muscle_1/pressure"])
     assert all(abs(m.position[0]) < 0.5 for m in topics["joint_states"])
-    assert wait_for(lambda: len(topics["joint_states"]) > 0 and topics["joint_states"][-1].position[0] == pytest.approx(0.1, abs=2e-3), 3)
+    js = topics["joint_states"]
+    assert wait_for(lambda: len(js) > 0 and js[-1].position[0] == pytest.approx(0.1, abs=2e-3), 3)

@@ -9,12 +9,12 @@ time through parameters, a bad parameter value is refused without harming the no
 import time
 
 import pytest
+from test_bus_emulated import wait_for
+from test_valve_driver import RosProbe, start_node, stop_node
 
 from pam_actuator_ros.bus.bridge import start_bridge, stop_bridge
 from pam_actuator_ros.bus.interfaces import open_bus
 from pam_actuator_ros.bus.master import NmtMaster, SensorReceiver
-from test_bus_emulated import wait_for
-from test_valve_driver import RosProbe, start_node, stop_node
 
 ATM = 101325.0
 DIAG = "/pam/simulated_plant"

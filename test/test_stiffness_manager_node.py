@@ -5,17 +5,16 @@ from __future__ import annotations
 import math
 
 import pytest
-
 import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa: E402
 from rcl_interfaces.srv import SetParameters  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
+from test_control_harness import Harness, diag_values, start, stop  # noqa: E402
 
 from pam_actuator_ros.control.closed_loop import default_actuator  # noqa: E402
 from pam_actuator_ros.control.stiffness import StiffnessCommand  # noqa: E402
-from test_control_harness import Harness, diag_values, start, stop  # noqa: E402
 
 ATM = 101325.0
 

@@ -7,11 +7,11 @@ import threading
 import time
 
 import pytest
+from test_bus_emulated import wait_for
 
 from pam_actuator_ros.bringup.graph import interrupt
 from pam_actuator_ros.bus.bridge import free_port, start_bridge, stop_bridge
 from pam_actuator_ros.bus.emulated import EmulatedRig
-from test_bus_emulated import wait_for
 
 
 class RosProbe:

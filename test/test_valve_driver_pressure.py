@@ -6,7 +6,6 @@ import time
 
 import pytest
 from sensor_msgs.msg import FluidPressure
-
 from test_bus_emulated import wait_for
 from test_valve_driver import RosProbe, start_node, stop_node
 

@@ -32,7 +32,8 @@ def _graph(config: str, rate: float, log_dir: Path, realtime: bool):
              "simulated_plant": {"update_rate": max(rate, 500.0), "publish_rate": 50.0}}
     if config == "composed":
         nodes = ("composed_rig", "stiffness_manager", "feedforward", "position_controller")
-        node_args = {"composed_rig": {}, "valve_driver": rates["valve_driver"], "simulated_plant": rates["simulated_plant"]}
+        node_args = {"composed_rig": {}, "valve_driver": rates["valve_driver"],
+                     "simulated_plant": rates["simulated_plant"]}
         return NodeGraph(config_file("sim.yaml"), nodes=nodes, log_dir=log_dir, bridge=False, node_args=node_args,
                          overlay={"can.interface": "virtual", "can.channel": "pam_bench"})
     return NodeGraph(config_file("sim.yaml"), nodes=NODE_ORDER, log_dir=log_dir, node_args=rates)
@@ -51,13 +52,14 @@ def _cpu_seconds(pids) -> float:
 
 
 def measure(config="processes", rate=500.0, seconds=10.0, warmup=4.0, log_dir=None, realtime=True) -> dict:
-    from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy)
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.experimental import EventsExecutor
     from rclpy.qos import QoSProfile
-    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import FluidPressure, JointState
     from std_msgs.msg import Float64
+
+    from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy.init)
 
     log_dir = Path(log_dir or tempfile.mkdtemp(prefix="pam-bench-loop-"))
     graph = _graph(config, rate, log_dir, realtime)

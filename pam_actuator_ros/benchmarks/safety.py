@@ -93,7 +93,10 @@ def respawn_trial(graph, probe, name) -> dict:
     target["deg"], t_step = STEP_DEG, time.monotonic()
     probe.spin_for(1.5, each=drive)
     outside = [t for t, a in probe.angle if t > t_step and abs(math.degrees(a) - STEP_DEG) > 0.5]
-    settle = (max(outside) - t_step) if outside and max(outside) < time.monotonic() - 0.3 else (0.0 if not outside else None)
+    if not outside:
+        settle = 0.0
+    else:  # settled: out of the band last more than 0.3 s before the end of the window
+        settle = max(outside) - t_step if max(outside) < time.monotonic() - 0.3 else None
     target["deg"] = HOLD_DEG
     probe.spin_for(1.5, each=drive)
     del probe.angle[:-100], probe.valves[:-100]

@@ -42,18 +42,20 @@ def scenario_target(t: float):
 
 
 def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None) -> dict:
+    from sensor_msgs.msg import FluidPressure
+    from std_msgs.msg import Float64
+
     from ..bringup import NodeGraph
     from ..reliability.analysis import overlaps
     from ..reliability.probe import GraphProbe
-    from sensor_msgs.msg import FluidPressure
-    from std_msgs.msg import Float64
 
     log_dir = Path(log_dir or tempfile.mkdtemp(prefix="pam-bench-soak-"))
     graph = NodeGraph(config_file("sim.yaml"), log_dir=log_dir,
                       node_args={"valve_driver": {"pdo_period": 1.0 / rate}})
     probe = GraphProbe(name="soak_probe")
     cmd_t = []
-    probe.node.create_subscription(FluidPressure, "muscle_1/pressure_command", lambda m: cmd_t.append(time.monotonic()), 1000)
+    probe.node.create_subscription(FluidPressure, "muscle_1/pressure_command",
+                                   lambda m: cmd_t.append(time.monotonic()), 1000)
     pub_k = probe.node.create_publisher(Float64, "target_stiffness", 10)
     state = {"next": 0.0, "k": None}
     t_start = time.monotonic()
@@ -92,7 +94,8 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None) -> dict:
             gaps = np.diff(ct) * 1e3 if ct.size > 2 else np.array([math.nan])
             nominal = float(np.median(gaps))  # the PDO period × the decimations
             inner1 = inner_misses()
-            windows.append({"t_s": round(w0 - t_start - WARMUP_S, 1), "rate_hz": round(ct.size / (time.monotonic() - w0), 1),
+            windows.append({"t_s": round(w0 - t_start - WARMUP_S, 1),
+                            "rate_hz": round(ct.size / (time.monotonic() - w0), 1),
                             "period_p99_ms": round(float(np.percentile(gaps, 99)), 3),
                             "max_gap_ms": round(float(np.max(gaps)), 2),
                             "misses_over_5ms": int(np.sum(gaps > nominal + MISS_MS)),

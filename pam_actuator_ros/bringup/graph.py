@@ -16,8 +16,8 @@ NODE_ORDER = tuple(NODES)  # start order: the plant (devices on the bus) first, 
 
 # stop order: the valve driver first (it writes "all closed" on SIGINT), then the command source;
 # composed_rig hosts the valve driver, so it goes first too
-STOP_ORDER = ("composed_rig", "valve_driver", "position_controller", "feedforward", "stiffness_manager", "sensor_bridge",
-              "simulated_plant")
+STOP_ORDER = ("composed_rig", "valve_driver", "position_controller", "feedforward", "stiffness_manager",
+              "sensor_bridge", "simulated_plant")
 
 
 class GraphError(RuntimeError):
@@ -173,7 +173,8 @@ class NodeGraph:
         for name, code in self.exited().items():
             seen = self._exited_at.setdefault(name, now)
             if seen == now:
-                say(f"[bringup] {self.namespace}: node {name} exited with code {code}; starting it again in {delay:g} s")
+                say(f"[bringup] {self.namespace}: node {name} exited with code {code}; "
+                    f"starting it again in {delay:g} s")
             if now - seen >= delay:
                 self.start_node(name)
                 del self._exited_at[name]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-# valve bits (design.md, valves/command)
+# valve bits (docs/reference.md, valves/command)
 M1_INLET, M1_OUTLET, M2_INLET, M2_OUTLET = 0x01, 0x02, 0x04, 0x08
 VALVE_MASK = 0x0F
 ATMOSPHERIC_PA = 101325.0
@@ -46,6 +46,7 @@ def is_safe(bits: int) -> bool:
 class PressureScale:
     """Linear transducer: raw 0..raw_full_scale <-> 0..full_scale_gauge_pa (gauge). Topics carry
     absolute Pa, so conversions add/subtract the atmospheric pressure."""
+
     full_scale_gauge_pa: float = 1.0e6
     raw_full_scale: int = 32767
     raw_min_valid: int = -328  # -1 % FS: a real transducer reads slightly below zero at ambient
@@ -69,6 +70,7 @@ class PressureScale:
 class EncoderScale:
     """Single-turn absolute encoder: counts 0..counts_per_rev-1. angle = sign*(counts-zero)*2pi/N,
     wrapped to [-pi, pi)."""
+
     counts_per_rev: int = 4096
     zero_offset_counts: int = 0
     direction: int = 1  # +1: counts increase with positive joint angle

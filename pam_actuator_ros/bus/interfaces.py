@@ -2,7 +2,7 @@
 
 python-can-remote 0.3.0 breaks canopen's heartbeat: its client ``CyclicSendTask.modify_data``
 raises TypeError and the server's ``periodic_stop`` raises KeyError on a double stop and drops the
-connection (platform-notes.md, CAN). Workaround, tested: periodic tasks of a remote bus run
+connection. Workaround, tested: periodic tasks of a remote bus run
 client-side with python-can's own thread-based cyclic task.
 """
 from __future__ import annotations

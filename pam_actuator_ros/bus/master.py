@@ -48,7 +48,8 @@ class Connector:
             if not self._reported:
                 self._reported = True
                 self.log_error(f"cannot open CAN bus interface={self.interface} channel={self.channel} "
-                               f"bitrate={self.bitrate}: {self.last_error}; {what_to_check(self.interface, self.channel)}"
+                               f"bitrate={self.bitrate}: {self.last_error}; "
+                               f"{what_to_check(self.interface, self.channel)}"
                                f" -- retrying with back-off up to {self.retry_max_s:g} s")
             self._next_try = now + self._delay
             self._delay = min(self._delay * 2.0, self.retry_max_s)
@@ -200,10 +201,11 @@ class SensorReceiver:
     Callbacks run in the CAN notifier thread: ``on_pressures(p1_abs_pa, p2_abs_pa, t)`` and
     ``on_counts(counts, t)`` with t = time.monotonic() at receipt, or with ``sim_time`` the
     simulated time [s] of the last CANopen TIME frame (the lockstep plant sends one before each
-    sample, so t is the sample's exact time; no sample is passed on before the first TIME); ``last_frame_time`` is the bus
-    timestamp (time.time()) of the frame being handled (either PDO). With ``network`` it decodes the PDOs of
-    an existing canopen network (every node on the bus sees every PDO) instead of opening one. Frames of the wrong length or
-    with values out of range are dropped and counted in ``counters``.
+    sample, so t is the sample's exact time; no sample is passed on before the first TIME);
+    ``last_frame_time`` is the bus timestamp (time.time()) of the frame being handled (either PDO).
+    With ``network`` it decodes the PDOs of an existing canopen network (every node on the bus sees
+    every PDO) instead of opening one. Frames of the wrong length or with values out of range are
+    dropped and counted in ``counters``.
     """
 
     def __init__(self, bus: can.BusABC, on_pressures, on_counts, io_node_id: int = 0x10,
@@ -223,7 +225,8 @@ class SensorReceiver:
         self.sim_time = sim_time
         self.time_s = None  # simulated time of the last TIME frame [s] (sim_time only)
         net = self.network
-        io = net[io_node_id] if io_node_id in net else net.add_node(io_node_id, str(io_eds or config_file("io_module.eds")))
+        io = (net[io_node_id] if io_node_id in net
+              else net.add_node(io_node_id, str(io_eds or config_file("io_module.eds"))))
         enc = (net[encoder_node_id] if encoder_node_id in net
                else net.add_node(encoder_node_id, str(encoder_eds or config_file("encoder.eds"))))
         io.tpdo.read(from_od=True)

@@ -35,14 +35,15 @@ def add_arguments(p):
                    help="plant parameter file for the simulated plant (a path, or a name in config/, e.g. "
                         "plants/plant_slow_valves.yaml; --sim only; default: the params file's plant_file)")
     p.add_argument("--lockstep", action="store_true",
-                   help="--sim only, one actuator: the plant steps in lockstep with the controllers on a simulated /clock "
-                        "(every node with use_sim_time)")
+                   help="--sim only, one actuator: the plant steps in lockstep with the controllers on a "
+                        "simulated /clock (every node with use_sim_time)")
     p.add_argument("--actuators", type=int, default=1, help="number of actuators side by side (namespaces /pam/arm_K)")
     p.add_argument("--log-dir", default="out/bringup/logs", help="one log file per node")
     p.add_argument("--foxglove", action="store_true",
                    help="serve the topics to Foxglove Studio (ws://127.0.0.1:PORT, foxglove-sdk)")
     p.add_argument("--foxglove-port", type=int, default=8765, help="port of the Foxglove server (0: any free port)")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until Ctrl-C)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="stop after this many seconds (default: run until Ctrl-C)")
     p.add_argument("--respawn", action="store_true",
                    help="start a node that exits again (launch_ros' respawn), with its parameters; without it "
                         "any exit stops the whole graph")
@@ -74,7 +75,8 @@ def graphs_for(args, params_file: Path, plant_file: Path | None = None):
     from ..bringup.graph import HARDWARE_NODES, NODE_ORDER, NodeGraph
     nodes = NODE_ORDER if args.sim else HARDWARE_NODES
     if args.composed:
-        nodes = ("composed_rig",) + tuple(n for n in nodes if n not in ("simulated_plant", "valve_driver", "sensor_bridge"))
+        hosted = ("simulated_plant", "valve_driver", "sensor_bridge")
+        nodes = ("composed_rig",) + tuple(n for n in nodes if n not in hosted)
     out = []
     for k in range(args.actuators):
         ns = "/pam" if args.actuators == 1 else f"/pam/arm_{k + 1}"
@@ -125,7 +127,8 @@ def run(args) -> int:
             print(f"[bringup] CAN bridge (python-can-remote) at {channel}", flush=True)
         if args.composed:
             for g in graphs:
-                g.overlay.update({"can.interface": "virtual", "can.channel": f"pam_virtual{g.namespace.replace('/', '_')}"})
+                g.overlay.update({"can.interface": "virtual",
+                                  "can.channel": f"pam_virtual{g.namespace.replace('/', '_')}"})
         for g in graphs:
             g.start()
             print(f"[bringup] {g.namespace}: started {', '.join(g.nodes)} (logs in {args.log_dir})", flush=True)

@@ -29,7 +29,8 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--out", required=True, help="muscle parameter YAML to write")
     p.add_argument("--plot", help="PNG: measured points and the fitted isobars")
     p.add_argument("--name", default=DEFAULT_NAME, help="muscle name in the YAML")
-    p.add_argument("--max-force", type=float, default=DEFAULT_MAX_FORCE, help="force clamp F_max [N] written to the YAML")
+    p.add_argument("--max-force", type=float, default=DEFAULT_MAX_FORCE,
+                   help="force clamp F_max [N] written to the YAML")
     p.add_argument("--holdout", action="store_true",
                    help="also report held-out quality (leave-one-isobar-out and 5-fold by rows)")
     p.add_argument("--json", action="store_true", help="last stdout line: one JSON object")

@@ -32,7 +32,8 @@ KPA = 1e3
 
 
 def add_arguments(p: argparse.ArgumentParser):
-    p.add_argument("--out", default="characteristics", help="output directory for PNG + CSV (default: ./characteristics)")
+    p.add_argument("--out", default="characteristics",
+                   help="output directory for PNG + CSV (default: ./characteristics)")
     p.add_argument("--muscle", default="muscle_mas20.yaml", help="muscle file (config name or path)")
     p.add_argument("--rig", default="rig.yaml", help="rig file (config name or path)")
     p.add_argument("--plant", default="plant.yaml",
@@ -188,7 +189,8 @@ def generate(out: Path, act: RotaryActuator, pneu, step_kpa: float = 100.0, stif
         stable_rows.append(("fig5", lab, p1, p2, dkx, np.degrees(ph), fx, act.stiffness(p1 * KPA, p2 * KPA, ph)))
     ax.plot([], [], "o", color="red", label="stable positions (F1 = F2)")
     ax.set(xlabel="Δκ = κ1 − κ_su [%]", ylabel="muscle force F [N]",
-           title="Fig. 5 — antagonistic characteristic\n(solid: muscle 1 active, dashed: muscle 2 active, roles swapped)")
+           title="Fig. 5 — antagonistic characteristic\n"
+                 "(solid: muscle 1 active, dashed: muscle 2 active, roles swapped)")
     ax.set_xlim(dk[0], dk[-1])
     ax.set_ylim(0, m.max_force * 1.05)
     _angle_axis(ax, act)
@@ -239,7 +241,8 @@ def generate(out: Path, act: RotaryActuator, pneu, step_kpa: float = 100.0, stif
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, ncol=2, loc="best")
         files += _save(fig, out / f"{name}.png", plt)
-        _write_csv(out / f"{name}.csv", ["dkappa_pct", "angle_deg"] + [f"torque_nm_{a:g}_{b:g}kpa" for a, b, _ in torques],
+        columns = ["dkappa_pct", "angle_deg"] + [f"torque_nm_{a:g}_{b:g}kpa" for a, b, _ in torques]
+        _write_csv(out / f"{name}.csv", columns,
                    [dk, np.degrees(phi)] + [t for _, _, t in torques])
         files.append(out / f"{name}.csv")
 
@@ -277,7 +280,8 @@ def generate(out: Path, act: RotaryActuator, pneu, step_kpa: float = 100.0, stif
 
     with (out / "stable_points.csv").open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["figure", "label", "p1_kpa", "p2_kpa", "dkappa_pct", "angle_deg", "force_n", "stiffness_nm_per_rad"])
+        w.writerow(["figure", "label", "p1_kpa", "p2_kpa", "dkappa_pct", "angle_deg", "force_n",
+                    "stiffness_nm_per_rad"])
         for r in stable_rows:
             w.writerow([r[0], r[1]] + [f"{float(v):.6g}" for v in r[2:]])
     files.append(out / "stable_points.csv")

@@ -40,11 +40,13 @@ def add_arguments(p):
     p.add_argument("--config", choices=("composed", "processes"), default="composed",
                    help="composed (default): valve_driver + sensor_bridge + plant in one process on an in-process "
                         "bus, the control nodes as processes; processes: every node its own process over the "
-                        "python-can-remote CAN bridge (saturates a 2-core machine together with the recorder: docs/performance.md)")
+                        "python-can-remote CAN bridge (saturates a 2-core machine together with the recorder: "
+                        "docs/performance.md)")
     p.add_argument("--lockstep", action="store_true",
                    help="the plant steps in lockstep with the controllers on a simulated /clock (use_sim_time): "
                         "results independent of the host's load; the run may be slower than real time")
-    p.add_argument("--foxglove", action="store_true", help="serve the topics live to Foxglove Studio (ws://127.0.0.1:PORT)")
+    p.add_argument("--foxglove", action="store_true",
+                   help="serve the topics live to Foxglove Studio (ws://127.0.0.1:PORT)")
     p.add_argument("--foxglove-port", type=int, default=8765, help="port of the Foxglove server (0: any free port)")
     p.add_argument("--ready-timeout", type=float, default=60.0, help="seconds to wait for the graph to come up")
 
@@ -116,7 +118,8 @@ class _Collector:
             if st.name.endswith("/simulated_plant"):
                 vals = {kv.key: kv.value for kv in st.values}
                 if vals.get("lockstep") == "True":
-                    self.lockstep = {k[len("lockstep."):]: float(v) for k, v in vals.items() if k.startswith("lockstep.")}
+                    self.lockstep = {k[len("lockstep."):]: float(v)
+                                     for k, v in vals.items() if k.startswith("lockstep.")}
             if st.name.endswith("/valve_driver"):
                 vals = {kv.key: kv.value for kv in st.values}
                 if "inner_latency_p99_ms" in vals:
@@ -210,12 +213,12 @@ def run(args) -> int:
     if bag.exists():
         shutil.rmtree(bag)
 
-    from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy starts)
     import rclpy
     from rclpy.experimental import EventsExecutor
     from std_msgs.msg import Float64
 
     from ..bringup import GraphError
+    from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy.init)
     from ..recording import TopicRecorder
 
     ns = args.namespace.rstrip("/")
@@ -256,6 +259,7 @@ def run(args) -> int:
         ack = None
         if args.lockstep:  # the plant waits for this driver's set-points too (lockstep.ack_slack)
             from std_msgs.msg import Header
+
             from ..nodes._runtime import LOCKSTEP_ACK_TOPIC
             ack, pub_ack = Header(frame_id="demo"), node.create_publisher(Header, LOCKSTEP_ACK_TOPIC, 10)
 

@@ -32,6 +32,7 @@ from .stiffness import StiffnessManager
 class PathDelay:
     """One transport path: fixed part + lognormal jitter (median, sigma) + rare spikes (scheduler
     preemption on a loaded machine: probability per message, uniform in [spike_min, spike_max])."""
+
     fixed_s: float = 0.0
     jitter_median_s: float = 0.0
     jitter_sigma: float = 0.6
@@ -53,6 +54,7 @@ class DelayModel:
     """Outer loop: sensor path (plant sample → position controller) and command path (controller →
     valve driver); inner loop: ``inner`` (pressure PDO → driver → valves, one CAN hop each way);
     ``seed`` makes the delays reproducible (independent of the plant's noise)."""
+
     sensor: PathDelay = field(default_factory=PathDelay)
     command: PathDelay = field(default_factory=PathDelay)
     inner: PathDelay = field(default_factory=PathDelay)

@@ -1,10 +1,11 @@
 """PID on the arm angle with the output in Pa (the antagonistic pressure difference).
 
-Derivative on the velocity error (an observer's velocity, or the filtered derivative): the reference (already shaped, so smooth) and the
-measurement go through the same first-order filter, so kd damps the arm's lightly damped
-mechanical mode (≈ 5.7 Hz at 20 N·m/rad) without braking the shaped motion the feed-forward
-drives, and encoder quantisation is smoothed; anti-windup by conditional integration (only near the target, and not further into
-a saturated output) plus an integral clamp; ``reset(phi)`` starts bumplessly (zero output).
+Derivative on the velocity error (an observer's velocity, or the filtered derivative): the
+reference (already shaped, so smooth) and the measurement go through the same first-order filter,
+so kd damps the arm's lightly damped mechanical mode (≈ 5.7 Hz at 20 N·m/rad) without braking the
+shaped motion the feed-forward drives, and encoder quantisation is smoothed; anti-windup by
+conditional integration (only near the target, and not further into a saturated output) plus an
+integral clamp; ``reset(phi)`` starts bumplessly (zero output).
 """
 from __future__ import annotations
 

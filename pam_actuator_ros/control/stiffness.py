@@ -29,6 +29,7 @@ class StiffnessCommand:
     (value = p1 + p2 [Pa gauge]) or 'fixed' (muscle ``fixed_muscle`` held at value [Pa gauge],
     the other one solves the torque). k_min/k_max: feasible stiffness at the target angle;
     clamped: the request was outside it; k_expected: the model stiffness this command gives there."""
+
     method: str
     mode: str
     value: float

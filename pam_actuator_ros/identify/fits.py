@@ -27,6 +27,7 @@ from ..pneumatics import R_AIR, RHO0, T0, braid_volume
 @dataclass
 class Trace:
     """Recorded excitation. Times in seconds on one clock (the bus's)."""
+
     t: np.ndarray  # (n,) sample times
     p: np.ndarray  # (n, 2) gauge pressures [Pa]
     phi: np.ndarray  # (n,) arm angle [rad]
@@ -41,6 +42,7 @@ class Trace:
 @dataclass(frozen=True)
 class Geometry:
     """What identification takes as known: the muscle's volume map and the air's state."""
+
     rest_volume_m3: float
     braid_angle_rest_deg: float
     polytropic_index: float
@@ -178,7 +180,10 @@ def fit_pneumatics(trace: Trace, muscle: int, geom: Geometry, kappa: np.ndarray,
         raise ValueError(f"muscle {muscle + 1}: no valve opening in the trace")
     # the dead volume first, from the closed-muscle windows alone (no flow model involved); the
     # valves' fit then keeps it: C and V appear in the pulses only as C/V
-    dead, _ = fit_dead_volume(trace, muscle, geom, kappa, closed_windows) if closed_windows else (guess["dead_volume"], 0)
+    if closed_windows:
+        dead, _ = fit_dead_volume(trace, muscle, geom, kappa, closed_windows)
+    else:
+        dead = guess["dead_volume"]
     keys = PNEUMATIC_KEYS[:-1]
     p_meas = trace.p[:, muscle]
     scale = np.array([1e-8, 1e-8, 0.1, 0.1, 1e-3, 1e-3, 1e5])

@@ -69,9 +69,11 @@ def identify(trace: Trace, actuator, regulator: dict, payload_kg: float, progres
     kappa = np.column_stack([k1, k2])
     guess = {"inlet_conductance": regulator["valve.inlet_conductance"],
              "outlet_conductance": regulator["valve.outlet_conductance"],
-             "inlet_b": regulator["valve.critical_pressure_ratio"], "outlet_b": regulator["valve.critical_pressure_ratio"],
+             "inlet_b": regulator["valve.critical_pressure_ratio"],
+             "outlet_b": regulator["valve.critical_pressure_ratio"],
              "inlet_delay": regulator["valve.switching_delay"], "outlet_delay": regulator["valve.switching_delay"],
-             "supply_pressure": regulator["pneumatics.supply_pressure"], "dead_volume": regulator["pneumatics.dead_volume"]}
+             "supply_pressure": regulator["pneumatics.supply_pressure"],
+             "dead_volume": regulator["pneumatics.dead_volume"]}
     fit, per = {}, {}
     for i in (0, 1):
         t0 = time.monotonic()
@@ -80,9 +82,11 @@ def identify(trace: Trace, actuator, regulator: dict, payload_kg: float, progres
         per[f"m{i + 1}"] = vals
         fit[f"pneumatics_m{i + 1}"] = {"rmse": rmse, "unit": "Pa"}
         progress(f"muscle {i + 1}: inlet C {vals['inlet_conductance']:.3e} b {vals['inlet_b']:.3f} delay "
-                 f"{vals['inlet_delay'] * 1e3:.2f} ms; outlet C {vals['outlet_conductance']:.3e} b {vals['outlet_b']:.3f} "
+                 f"{vals['inlet_delay'] * 1e3:.2f} ms; outlet C {vals['outlet_conductance']:.3e} b "
+                 f"{vals['outlet_b']:.3f} "
                  f"delay {vals['outlet_delay'] * 1e3:.2f} ms; supply {vals['supply_pressure'] / 1e3:.1f} kPa; dead "
-                 f"volume {vals['dead_volume'] * 1e6:.2f} cm³ (RMSE {rmse / 1e3:.2f} kPa, {time.monotonic() - t0:.1f} s)")
+                 f"volume {vals['dead_volume'] * 1e6:.2f} cm³ (RMSE {rmse / 1e3:.2f} kPa, {time.monotonic() - t0:.1f} "
+                 "s)")
     mean = lambda *xs: float(np.mean(xs))  # noqa: E731
     m1, m2 = per["m1"], per["m2"]
     ident = {
@@ -126,5 +130,6 @@ def identify(trace: Trace, actuator, regulator: dict, payload_kg: float, progres
     fit["arm"] = {"rmse": rmse, "unit": "rad"}
     progress(f"arm: inertia {mech['inertia']:.2e} kg·m² with the {payload_kg:g} kg payload "
              f"({ident['load.arm_inertia_kgm2']:.2e} without), viscous {mech['viscous_friction']:.3f} N·m·s/rad, "
-             f"Coulomb {mech['coulomb_friction']:.3f} N·m (RMSE {math.degrees(rmse):.3f}°, {time.monotonic() - t0:.1f} s)")
+             f"Coulomb {mech['coulomb_friction']:.3f} N·m (RMSE {math.degrees(rmse):.3f}°, {time.monotonic() - t0:.1f} "
+             "s)")
     return {"identified": ident, "fit": fit, "per_valve": per}

@@ -47,7 +47,8 @@ def plot_fits(trace, result, actuator, regulator: dict, out_dir: Path) -> list[P
     ident = result["identified"]
     ax.set_title(f"arm angle (shaded: the motion windows fitted); inertia {ident['load.arm_inertia_kgm2']:.2e} kg·m², "
                  f"viscous {ident['mechanics.viscous_friction_nms_rad']:.3f}, Coulomb "
-                 f"{ident['mechanics.coulomb_friction_nm']:.3f} N·m, RMSE {math.degrees(result['fit']['arm']['rmse']):.3f}°",
+                 f"{ident['mechanics.coulomb_friction_nm']:.3f} N·m, RMSE "
+                 f"{math.degrees(result['fit']['arm']['rmse']):.3f}°",
                  fontsize=9)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("angle [°]")

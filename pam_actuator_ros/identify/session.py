@@ -46,11 +46,12 @@ def record(params_file: Path, excitation: Excitation, *, sim: bool, plant_file: 
            params_files=()) -> tuple[Trace, dict]:
     """Run ``excitation`` on the rig (or the simulated plant) and return (Trace, context), where
     context holds the valve driver's parameters (the regulator values the fits start from)."""
-    from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy)
     import rclpy
     from rclpy.experimental import EventsExecutor
     from std_msgs.msg import UInt8
+
     from ..bus.master import SensorReceiver
+    from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy.init)
     from ..nodes.valve_driver import ValveDriver
 
     overlay = _overlay(sim, plant_file)

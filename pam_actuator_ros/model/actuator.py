@@ -17,6 +17,7 @@ from .params import LoadParams, RigParams
 @dataclass
 class InverseResult:
     """Pressures [Pa gauge] for a target; ``clamped`` where the request was not feasible."""
+
     p1: np.ndarray
     p2: np.ndarray
     clamped: np.ndarray

@@ -92,7 +92,8 @@ def check_fittable(fm: ForceMap, what: str = "data") -> None:
     """Enough tension rows, spread over pressures and contractions, to determine a1…a6."""
     t = fm.taut
     if t.sum() <= N_COEFFS + 1:
-        raise DataError(f"{what}: {int(t.sum())} rows with tension; need more than {N_COEFFS + 1} to fit 6 coefficients")
+        raise DataError(f"{what}: {int(t.sum())} rows with tension; "
+                        f"need more than {N_COEFFS + 1} to fit 6 coefficients")
     if len(np.unique(fm.pressure_kpa[t])) < 2 or len(np.unique(fm.contraction_pct[t])) < 3:
         raise DataError(f"{what}: tension rows need at least 2 distinct pressures and 3 distinct contractions")
 

@@ -18,6 +18,7 @@ COEFF_NAMES = ("a1", "a2", "a3", "a4", "a5", "a6")
 @dataclass(frozen=True)
 class MuscleParams:
     """F(p, κ) = (a1·p + a2)·exp(a3·κ) + a4·κ·p + a5·p + a6 with p in kPa, κ in %, F in N."""
+
     a1: float
     a2: float
     a3: float
@@ -35,6 +36,7 @@ class MuscleParams:
 @dataclass(frozen=True)
 class RigParams:
     """Geometry and limits of the rotary actuator (see config/rig.yaml for provenance)."""
+
     rest_length_m: float = 0.30
     pulley_radius_m: float = 0.03
     setup_contraction: float = 0.125
@@ -70,6 +72,7 @@ class RigParams:
 @dataclass(frozen=True)
 class LoadParams:
     """Arm and payload: gravity torque −(m_p·L + m_a·L_a)·g·sin φ (the arm hangs down at φ = 0)."""
+
     arm_length_m: float = 0.25
     payload_kg: float = 0.2
     arm_mass_kg: float = 0.1

@@ -19,7 +19,8 @@ if "AMENT_PREFIX_PATH" not in os.environ:
 
 import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult  # noqa: E402
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult  # noqa: E402
+from rclpy.exceptions import InvalidParameterValueException  # noqa: E402
 from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
@@ -52,6 +53,26 @@ def package_parameter_names() -> set[str]:
 
 
 
+def describe(prm: Param, runtime: bool) -> ParameterDescriptor:
+    """The table row as rclpy describes a parameter (`ros2 param describe`): description with unit,
+    range (FloatingPointRange / IntegerRange), choices (additional_constraints), read_only unless
+    the node lets it change at run time. dynamic_typing: a YAML `1` for a float stays accepted (the
+    table coerces it)."""
+    d = ParameterDescriptor(description=f"{prm.description} [{prm.unit}]" if prm.unit else prm.description,
+                            dynamic_typing=True, read_only=not runtime)
+    if prm.range is not None and prm.type in (int, float):
+        lo, hi = prm.range
+        if prm.type is float:
+            d.floating_point_range = [FloatingPointRange(from_value=float("-inf") if lo is None else float(lo),
+                                                         to_value=float("inf") if hi is None else float(hi))]
+        else:
+            d.integer_range = [IntegerRange(from_value=-2 ** 63 if lo is None else int(lo),
+                                            to_value=2 ** 63 - 1 if hi is None else int(hi))]
+    if prm.choices:
+        d.additional_constraints = "one of: " + ", ".join(map(str, prm.choices))
+    return d
+
+
 class PamNode(Node):
     """A node whose parameters come from a declarative table and that reports diagnostics.
 
@@ -74,9 +95,11 @@ class PamNode(Node):
         self._table = {p.name: p for p in self.PARAMS}
         self.p = {}
         for prm in self.PARAMS:
-            desc = ParameterDescriptor(description=f"{prm.description} [{prm.unit}]" if prm.unit else prm.description,
-                                       dynamic_typing=True)
-            raw = self.declare_parameter(prm.name, prm.default, desc).value
+            try:
+                desc = describe(prm, prm.name in self.RUNTIME_PARAMS)
+                raw = self.declare_parameter(prm.name, prm.default, desc).value
+            except InvalidParameterValueException as e:  # out of the descriptor's range: one line naming the key
+                raise ParamError(prm.name, f"{e.args[0] if e.args else e} (allowed: {prm.range} {prm.unit})".rstrip())
             self.p[prm.name] = prm.check(raw)  # raises ParamError naming the key
         self._refuse_unknown_overrides()
         # use_sim_time (rclpy's own parameter): the control path runs on the lockstep plant's /clock
@@ -87,6 +110,7 @@ class PamNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
         if self.sim_time and self.ACKS_SIM_TIME:
             # on every /clock message, not on a timer: the EventsExecutor's timers do not follow a
             # simulated clock (ros2/rclcpp#2457); the messages that came before it are handled by then
@@ -105,12 +129,12 @@ class PamNode(Node):
 
     # --- parameters ----------------------------------------------------------------------
     def _on_set_parameters(self, params):
-        """Every parameter of a set is checked before any is applied: a set is taken whole or refused."""
-        checked = []
+        """Validation only (rclpy applies nothing of a refused set): every parameter of the set is
+        checked against the table and the node's own rule; _after_set_parameters applies them."""
         for prm in params:
             if prm.name not in self._table:
                 continue
-            if prm.name not in self.RUNTIME_PARAMS:
+            if prm.name not in self.RUNTIME_PARAMS:  # (read_only in the descriptor says so too)
                 return SetParametersResult(successful=False, reason=f"{prm.name} cannot change at run time")
             try:
                 value = self._table[prm.name].check(prm.value)
@@ -119,11 +143,15 @@ class PamNode(Node):
             refused = self.refuse_param_change(prm.name, value)
             if refused:
                 return SetParametersResult(successful=False, reason=refused)
-            checked.append((prm.name, value))
-        for name, value in checked:
-            self.p[name] = value
-            self.on_param_change(name, value)
         return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, params):
+        """Application, once the whole set was accepted: no half-applied sets."""
+        for prm in params:
+            if prm.name in self._table:
+                value = self._table[prm.name].check(prm.value)
+                self.p[prm.name] = value
+                self.on_param_change(prm.name, value)
 
     def refuse_param_change(self, name, value) -> str | None:
         """A node's own rule against a run-time change that passed the table: the reason, or None."""

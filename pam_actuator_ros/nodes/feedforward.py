@@ -101,7 +101,8 @@ class FeedForwardNode(PamNode):
         r = self.last
         if r is None:
             return WARN, "no target yet: publishing no set-point (the controller holds its last one)", {}
-        vals = {"publish_rate_hz": rate, "target_angle": self.angle, "p1_set_point_kpa_gauge": r.p1 / 1e3, "p2_set_point_kpa_gauge": r.p2 / 1e3,
+        vals = {"publish_rate_hz": rate, "target_angle": self.angle, "p1_set_point_kpa_gauge": r.p1 / 1e3,
+                "p2_set_point_kpa_gauge": r.p2 / 1e3,
                 "stiffness_expected": r.stiffness, "method": self.cmd.method, "torque_feasible": r.torque_feasible,
                 "stiffness_command_received": self.have_command}
         if not r.torque_feasible:

@@ -27,7 +27,8 @@ JOINT = "pam_joint"
 
 class SensorBridge(PamNode):
     PARAMS = CAN_PARAMS + MODEL_PARAMS + SENSOR_SCALE_PARAMS + (
-        Param("velocity_time_constant", float, 0.005, "s", (0.0, 1.0), "low-pass time constant of the velocity derivative"),
+        Param("velocity_time_constant", float, 0.005, "s", (0.0, 1.0),
+              "low-pass time constant of the velocity derivative"),
         Param("decimation", int, 1, "", (1, 50),
               "publish every n-th sensor sample (the velocity filter sees all; the valve driver reads the "
               "PDOs itself, so the pressure loop is not slowed): n = 2 halves the topics' CPU"),

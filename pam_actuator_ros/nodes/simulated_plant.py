@@ -3,7 +3,7 @@
 valve_driver and sensor_bridge talk to it over the bus exactly as to the rig: the valve bits the
 emulated I/O module really drives (0 after the master's heartbeat is lost) go into the plant,
 the plant's sensor readings (noise, ADC, encoder resolution) go out in the devices' TPDOs.
-Ground truth for evaluation is published on the sim/ topics (design.md).
+Ground truth for evaluation is published on the sim/ topics (docs/reference.md).
 
 Real time without drift: the plant is advanced by the *measured* elapsed time (not a nominal
 period), piecewise at the instants the I/O module switched its outputs (captured by the rig's
@@ -36,14 +36,13 @@ import time
 from dataclasses import replace
 
 import numpy as np
-
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import UInt8
 
+from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds, sensor_scales
 from ..control.params import PAYLOAD_PARAM
 from ..params import Param
 from ._runtime import COMMANDS_TAKEN, ERROR, LOCKSTEP_ACK_TOPIC, MODEL_PARAMS, OK, WARN, PamNode, load_actuator, run
-from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds, sensor_scales
 
 JOINT = "pam_joint"
 
@@ -57,8 +56,10 @@ FAULT_PARAMS = (
     Param("fault.encoder_loss", bool, False, "", None, "encoder unplugged: no heartbeat, no PDOs, reading frozen"),
     Param("fault.valve_stuck_open", int, 0, "bits", (0, 15), "valves (valve bits) stuck open"),
     Param("fault.valve_stuck_closed", int, 0, "bits", (0, 15), "valves (valve bits) stuck closed (wins over open)"),
-    Param("fault.leak_1", float, 0.0, "m³/(s·Pa)", (0.0, 1e-7), "ISO 6358 conductance of a leak, muscle 1 to atmosphere"),
-    Param("fault.leak_2", float, 0.0, "m³/(s·Pa)", (0.0, 1e-7), "ISO 6358 conductance of a leak, muscle 2 to atmosphere"),
+    Param("fault.leak_1", float, 0.0, "m³/(s·Pa)", (0.0, 1e-7),
+          "ISO 6358 conductance of a leak, muscle 1 to atmosphere"),
+    Param("fault.leak_2", float, 0.0, "m³/(s·Pa)", (0.0, 1e-7),
+          "ISO 6358 conductance of a leak, muscle 2 to atmosphere"),
     Param("fault.supply_loss", bool, False, "", None, "supply at atmospheric pressure (an open inlet drains)"),
     Param("fault.heartbeat_silence", str, "none", "", None, "devices whose heartbeat stops",
           choices=("none", "io", "encoder", "both")),
@@ -93,7 +94,8 @@ class SimulatedPlant(PamNode):
         Param("seed", int, -1, "", (-1, 2 ** 31 - 1), "sensor noise seed; -1: the plant file's seed"),
         Param("update_rate", float, 1000.0, "Hz", (50.0, 5000.0), "plant advance and sensor update rate"),
         Param("publish_rate", float, 500.0, "Hz", (1.0, 5000.0), "rate of the sim/ ground-truth topics"),
-        Param("max_catch_up", float, 0.05, "s", (0.001, 1.0), "longest stall that is replayed; longer ones are skipped"),
+        Param("max_catch_up", float, 0.05, "s", (0.001, 1.0),
+              "longest stall that is replayed; longer ones are skipped"),
         Param("initial_angle", float, 0.0, "rad", (-1.5, 1.5), "arm angle at start"),
         Param("initial_pressure_1", float, 0.0, "Pa", (0.0, 1.0e6), "muscle 1 gauge pressure at start"),
         Param("initial_pressure_2", float, 0.0, "Pa", (0.0, 1.0e6), "muscle 2 gauge pressure at start"),

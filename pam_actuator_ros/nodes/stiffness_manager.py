@@ -12,8 +12,8 @@ from __future__ import annotations
 import math
 import time
 
-from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
 from ..control.inputs import InputError, finite, joint_position
 from ..control.params import STIFFNESS_PARAMS
@@ -119,7 +119,8 @@ class StiffnessManagerNode(PamNode):
         c = self.last
         if c is None:
             return WARN, "no command yet", {}
-        vals = {"publish_rate_hz": rate, "method": c.method, "target_angle": self.core.angle, "stiffness_requested": c.k_requested,
+        vals = {"publish_rate_hz": rate, "method": c.method, "target_angle": self.core.angle,
+                "stiffness_requested": c.k_requested,
                 "stiffness_expected": c.k_expected, "feasible_min": c.k_min, "feasible_max": c.k_max,
                 "clamped": c.clamped}
         if c.clamped:

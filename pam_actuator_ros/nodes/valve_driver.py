@@ -32,6 +32,7 @@ import numpy as np
 from sensor_msgs.msg import FluidPressure
 from std_msgs.msg import UInt8
 
+from .. import realtime
 from ..bus.codec import make_safe
 from ..bus.master import Connector, NmtMaster, SensorReceiver
 from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds, sensor_scales
@@ -39,9 +40,18 @@ from ..control.inputs import InputError, finite
 from ..control.params import REGULATOR_PARAMS
 from ..control.pressure_loop import PressureLoop
 from ..params import Param
-from .. import realtime
-from ._runtime import (COMMANDS_TAKEN, ERROR, LOCKSTEP_ACK_TOPIC, MODEL_PARAMS, OK, WARN, PamNode, RateMeter,
-                       load_actuator, run)
+from ._runtime import (
+    COMMANDS_TAKEN,
+    ERROR,
+    LOCKSTEP_ACK_TOPIC,
+    MODEL_PARAMS,
+    OK,
+    WARN,
+    PamNode,
+    RateMeter,
+    load_actuator,
+    run,
+)
 
 INNER_DEADLINE_S = 0.005  # a pressure sample whose valve decision took longer is a deadline miss (counted)
 
@@ -52,7 +62,8 @@ REALTIME_PARAMS = (
           "SCHED_FIFO priority of the thread that runs the pressure loop (0: normal scheduling); "
           "refused without the right: one warning, normal priority"),
     Param("lock_memory", bool, False, "", None,
-          "mlockall the process at start (no page faults in the loop); ros2_control turns it on for PREEMPT_RT kernels"),
+          "mlockall the process at start (no page faults in the loop); ros2_control turns it on for "
+          "PREEMPT_RT kernels"),
     Param("cpu_affinity", list, [], "", None, "CPUs the process is bound to (empty: all)"),
 )
 
@@ -75,11 +86,14 @@ class ValveDriver(PamNode):
         Param("configure_devices", bool, True, "",  None,
               "write the PDO period, device heartbeat period and the I/O module's heartbeat consumer time by SDO "
               "when a device is first heard (and after each boot-up)"),
-        Param("pdo_period", float, 0.002, "s", (0.0, 1.0), "sensor TPDO event timer written to the devices (0: keep theirs)"),
-        Param("device_heartbeat_period", float, 0.05, "s", (0.0, 10.0), "heartbeat period written to the devices (0: keep theirs)"),
+        Param("pdo_period", float, 0.002, "s", (0.0, 1.0),
+              "sensor TPDO event timer written to the devices (0: keep theirs)"),
+        Param("device_heartbeat_period", float, 0.05, "s", (0.0, 10.0),
+              "heartbeat period written to the devices (0: keep theirs)"),
         Param("io_consumer_time", float, 0.1, "s", (0.0, 10.0),
               "I/O module heartbeat consumer time for this master: outputs 0 after this much silence (0: keep theirs)"),
-        Param("nmt_start_retry", float, 0.5, "s", (0.05, 10.0), "NMT start re-sent to a non-OPERATIONAL device at most this often"),
+        Param("nmt_start_retry", float, 0.5, "s", (0.05, 10.0),
+              "NMT start re-sent to a non-OPERATIONAL device at most this often"),
     ) + REALTIME_PARAMS
 
     RUNTIME_PARAMS = frozenset({"mode"})
@@ -194,7 +208,8 @@ class ValveDriver(PamNode):
     def refuse_param_change(self, name, value):
         if name == "mode" and value == "direct" and self.pressure_mode:
             # any publisher on the ROS domain could then drive the valves: chosen at start only
-            return "mode direct is chosen at start only (mode:=direct); it lets any valves/command publisher drive the valves"
+            return ("mode direct is chosen at start only (mode:=direct); it lets any valves/command publisher "
+                    "drive the valves")
         return None
 
     def on_param_change(self, name, value):

@@ -59,6 +59,7 @@ from .params import PlantParams
 
 class PlantState(NamedTuple):
     """Ground truth. Pressures gauge [Pa]; ``valves`` = bits actually open (delay, faults)."""
+
     t: float
     phi: float
     omega: float
@@ -80,6 +81,7 @@ class Measurement(NamedTuple):
     bus.codec.EncoderScale); ``angle`` [rad] the quantised angle; on encoder loss both freeze at the
     last value and ``encoder_ok`` is False.
     """
+
     t: float
     p1_abs: float
     p2_abs: float
@@ -97,6 +99,7 @@ class PlantFaults:
     Bits of ``valve_stuck_open``/``valve_stuck_closed`` are the valve bits (stuck closed wins).
     ``leak_*`` are ISO 6358 conductances [m³/(s·Pa)] from the muscle to atmosphere.
     """
+
     pressure_dropout_1: bool = False
     pressure_dropout_2: bool = False
     pressure_bias_1_pa: float = 0.0

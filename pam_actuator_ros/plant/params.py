@@ -28,6 +28,7 @@ def _check_positive(obj, section, names, allow_zero=()):
 @dataclass(frozen=True)
 class ValveParams:
     """Four identical 2/2 valves: ISO 6358 sonic conductance C [m³/(s·Pa)], critical ratio b."""
+
     inlet_conductance_m3_s_pa: float = 0.4e-8
     outlet_conductance_m3_s_pa: float = 0.4e-8
     critical_pressure_ratio: float = 0.3
@@ -43,6 +44,7 @@ class ValveParams:
 @dataclass(frozen=True)
 class PneumaticParams:
     """Supply, gas law and the muscle volume V(κ) (McKibben braid geometry, see core.py)."""
+
     supply_pressure_pa: float = 600e3  # gauge
     polytropic_index: float = 1.2
     supply_temperature_k: float = 293.15
@@ -63,6 +65,7 @@ class PneumaticParams:
 @dataclass(frozen=True)
 class MechanicsParams:
     """Friction of shaft and belt (inertia, payload and gravity come from the rig file)."""
+
     viscous_friction_nms_rad: float = 0.1
     coulomb_friction_nm: float = 0.05
     stiction_velocity_rad_s: float = 1e-3
@@ -75,6 +78,7 @@ class MechanicsParams:
 @dataclass(frozen=True)
 class SensorParams:
     """Pressure transducers (noise, ADC) and the encoder."""
+
     pressure_noise_pa: float = 1000.0
     pressure_full_scale_pa: float = 1e6
     pressure_adc_counts: int = 32767

@@ -6,11 +6,12 @@ from __future__ import annotations
 
 import time
 
-from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy)
-import rclpy  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.experimental import EventsExecutor  # noqa: E402
-from rclpy.qos import QoSProfile  # noqa: E402
+import rclpy
+from rclpy.context import Context
+from rclpy.experimental import EventsExecutor
+from rclpy.qos import QoSProfile
+
+from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy.init)
 
 
 class GraphProbe:
@@ -40,7 +41,8 @@ class GraphProbe:
         n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
         for i in (1, 2):
             n.create_subscription(FluidPressure, f"muscle_{i}/pressure_command",
-                                  lambda m, i=i: self.pressure_commands.append((time.monotonic(), i, m.fluid_pressure)), q)
+                                  lambda m, i=i: self.pressure_commands.append((time.monotonic(), i,
+                                                                                m.fluid_pressure)), q)
             n.create_subscription(FluidPressure, f"sim/muscle_{i}/pressure",
                                   lambda m, i=i: self.pressures.append((time.monotonic(), i, m.fluid_pressure)), q)
         self.pub_angle = n.create_publisher(Float64, "target_angle", 10)

@@ -19,6 +19,7 @@ VALVE_NAMES = ("muscle_1_inlet", "muscle_1_outlet", "muscle_2_inlet", "muscle_2_
 @dataclass
 class Traces:
     """What the recorder collected; arrays of equal length within each group."""
+
     t: np.ndarray  # ground truth angle samples
     phi: np.ndarray  # rad
     t_p: np.ndarray  # ground truth pressure samples

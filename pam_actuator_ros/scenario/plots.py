@@ -50,8 +50,10 @@ def plot_all(scenario: Scenario, tr: Traces, actuator, out: Path, set_points: di
     ax.plot(tr.t_p, tr.p1_gauge / 1e3, "C0", lw=1, label="muscle 1 (truth)")
     ax.plot(tr.t_p, tr.p2_gauge / 1e3, "C1", lw=1, label="muscle 2 (truth)")
     if set_points and len(set_points.get("t", [])):
-        ax.plot(set_points["t"], np.asarray(set_points["p1"]) / 1e3, "C0--", lw=0.8, label="muscle 1 feed-forward set-point")
-        ax.plot(set_points["t"], np.asarray(set_points["p2"]) / 1e3, "C1--", lw=0.8, label="muscle 2 feed-forward set-point")
+        ax.plot(set_points["t"], np.asarray(set_points["p1"]) / 1e3, "C0--", lw=0.8,
+                label="muscle 1 feed-forward set-point")
+        ax.plot(set_points["t"], np.asarray(set_points["p2"]) / 1e3, "C1--", lw=0.8,
+                label="muscle 2 feed-forward set-point")
     ax.axhline(actuator.p_max / 1e3, color="C3", lw=0.8, ls=":", label="p_max")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("gauge pressure [kPa]")

@@ -113,7 +113,8 @@ def parse_scenario(doc) -> Scenario:
             raise ScenarioError(f"{where}.t: {t} is not before the scenario's duration {duration}")
         last_t = t
         if len(ev) == 1:
-            raise ScenarioError(f"{where}: an event needs at least one of angle_deg, stiffness, method, payload_kg, sine")
+            raise ScenarioError(f"{where}: an event needs at least one of angle_deg, stiffness, method, payload_kg, "
+                                "sine")
         if "sine" in ev and "angle_deg" in ev:
             raise ScenarioError(f"{where}: give either angle_deg or sine, not both")
         previous = state["angle_deg"]
