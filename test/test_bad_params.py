@@ -2,6 +2,7 @@
 the key, never a traceback (ROS params via -p and --params-file; muscle, rig and plant files)."""
 from __future__ import annotations
 
+import re
 import subprocess
 from pathlib import Path
 
@@ -115,3 +116,19 @@ def test_params_file_section_matching_no_node_is_refused(tmp_path):
     ok.write_text("/pam/arm_1/valve_driver:\n  ros__parameters: {command_timeout: 0.2}\n"
                   "position_controller:\n  ros__parameters: {}\n")
     check_sections(ok, NODE_ORDER)
+
+
+@pytest.mark.parametrize("section,key,needle", [
+    ("/**/valve_driver", "command_timout",
+     "valve_driver has no parameter 'command_timout'; did you mean 'command_timeout'?"),
+    ("/**", "stale_timout", "no node of pam_actuator_ros has parameter 'stale_timout'"),
+    ("/**/feedforward", "command_timeout", "feedforward has no parameter 'command_timeout'"),  # another node's key
+])
+def test_params_file_key_no_node_declares_is_refused_before_start(tmp_path, section, key, needle):
+    """bringup and demo check every key before any node starts (a node started by hand finds a
+    misspelled key too, but only once the graph is up)."""
+    from pam_actuator_ros.bringup.graph import NODE_ORDER, ParamsFileError, check_sections
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(f"{section}:\n  ros__parameters: {{{key}: 0.5}}\n")
+    with pytest.raises(ParamsFileError, match=re.escape(needle)):
+        check_sections(bad, NODE_ORDER)

@@ -42,13 +42,15 @@ MODEL_PARAMS = (
 ROS_OWN_PARAMS = frozenset({"use_sim_time", "start_type_description_service"})
 
 
-def package_parameter_names() -> set[str]:
-    """Every parameter name some node of the package declares (from the node classes' tables)."""
+def parameter_names(node: str | None = None) -> set[str]:
+    """The parameter names one node declares (its class's table), or with None every name some
+    node of the package declares."""
     from .registry import NODES
     names = {p.name for p in MODEL_PARAMS}
-    for path in NODES.values():
-        mod, cls = path.split(":")
-        names.update(p.name for p in getattr(importlib.import_module(mod), cls).PARAMS)
+    for name, path in NODES.items():
+        if node is None or name == node:
+            mod, cls = path.split(":")
+            names.update(p.name for p in getattr(importlib.import_module(mod), cls).PARAMS)
     return names
 
 
@@ -168,7 +170,7 @@ class PamNode(Node):
                    if n not in self._table and n not in ROS_OWN_PARAMS and not n.startswith("qos_overrides.")]
         if not unknown:
             return
-        known = package_parameter_names()
+        known = parameter_names()
         for name in sorted(unknown):
             if name not in known:
                 hint = difflib.get_close_matches(name, list(self._table) + sorted(known), n=1)
