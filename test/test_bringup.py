@@ -8,6 +8,7 @@ process; --actuators 2 runs two namespaces on one bus with distinct node-IDs see
 """
 from __future__ import annotations
 
+import math
 import re
 import signal
 import subprocess
@@ -260,6 +261,40 @@ def test_respawn_starts_a_killed_node_again(bringup):
         probe.close()
     assert rc == 0, b.output()
     b.assert_no_orphans()
+
+
+def test_command_sets_targets_and_parameters_without_the_ros2_cli(bringup):
+    """`pam-actuator command` against a running graph: the arm goes to the commanded angle; method
+    and payload are set on their nodes; an out-of-range payload is refused with the node's reason
+    (exit 1); --watch prints the measured state."""
+    from sensor_msgs.msg import JointState
+    b = bringup("--sim", "--composed")
+    b.snapshot(4)
+    probe = RosProbe(ns="/pam")
+    truth = probe.subscribe(JointState, "sim/joint_states")
+    cmd = [str(Path(sys.executable).parent / "pam-actuator"), "command"]
+    try:
+        ready(wait_for(lambda: len(truth) > 20, 40), b.output())
+        r = subprocess.run(cmd + ["--angle", "12", "--stiffness", "22", "--method", "antagonistic",
+                                  "--payload", "0.2"], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert "stiffness_manager: method = antagonistic" in r.stdout
+        assert "position_controller: payload_kg = 0.2" in r.stdout and "target_angle 12° published" in r.stdout
+        assert wait_for(lambda: abs(math.degrees(truth[-1].position[0]) - 12.0) < 1.0, 10), truth[-1].position
+        r = subprocess.run(cmd + ["--payload", "30"], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 1 and "feedforward: payload_kg refused" in r.stdout, r.stdout + r.stderr
+        w = subprocess.Popen(cmd + ["--watch"], stdout=subprocess.PIPE, text=True)
+        try:
+            lines = [w.stdout.readline() for _ in range(10)]  # 2 per second; the first before DDS matched
+            assert all(ln.startswith("angle ") for ln in lines), lines
+            assert any("valves 0x" in ln and "°" in ln for ln in lines), lines
+        finally:
+            w.send_signal(signal.SIGINT)
+            w.wait(10)
+        rc, _ = b.stop(signal.SIGINT)
+    finally:
+        probe.close()
+    assert rc == 0, b.output()
 
 
 def test_without_respawn_a_killed_node_stops_the_graph(bringup):

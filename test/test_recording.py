@@ -91,6 +91,21 @@ def test_recording_is_an_mcap_rosbag2_with_all_topics(demo_run):
     assert sum(counts.values()) == meta["message_count"]
 
 
+def test_bag_info_lists_the_recording(demo_run, capsys):
+    """`pam-actuator bag-info`: duration, total and per-topic counts as the bag's metadata has them."""
+    from pam_actuator_ros.cli.main import main
+    _, out = demo_run
+    bag = out / "recording"
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert main(["bag-info", str(bag)]) == 0
+    text = capsys.readouterr().out
+    assert f"messages: {meta['message_count']}" in text and "recording.mcap" in text
+    for t in meta["topics_with_message_count"]:
+        name, count = t["topic_metadata"]["name"], t["message_count"]
+        assert any(ln.split()[:2] == [name, str(count)] for ln in text.splitlines()), (name, count, text)
+    assert main(["bag-info", str(out)]) == 2  # not a bag: one line, exit 2
+
+
 def test_malformed_scenario_is_one_line_exit_2(tmp_path):
     bad = dict(SCENARIO, events=[{"t": 0.0, "angle_deg": "up"}])
     (tmp_path / "bad.yaml").write_text(yaml.safe_dump(bad))

@@ -69,6 +69,11 @@ def test_set_point_chain(bin_dir):
         assert h.spin_until(lambda: fut.done()) and fut.result().results[0].successful
         assert h.spin_until(lambda: sps and sps[-1][3] == 2.0)
         assert sps[-1][2] - ATM == pytest.approx(580e3)
+        # passive_spring sets the stiffness itself: the request is not followed, and the node says so
+        assert h.spin_until(lambda: cmds and cmds[-1].method == "passive_spring")
+        assert abs(cmds[-1].k_expected - 18.0) > 1.8, cmds[-1]
+        assert h.spin_until(lambda: "sets the stiffness itself" in diags.get("/pam/stiffness_manager", (0, ""))[1]
+                            and diags["/pam/stiffness_manager"][2].get("request_honoured") == "False")
         # an infeasible stiffness is clamped and reported with the feasible range
         req.parameters[0].value.string_value = "stiffness"
         fut = cli.call_async(req)

@@ -19,6 +19,7 @@ class PressureCommander:
 
     def __init__(self, probe):
         self.set_points = None
+        self.age = 0.0  # the stamp is this much in the past [s]
         self.pubs = [probe.node.create_publisher(FluidPressure, f"muscle_{i}/pressure_command", 10) for i in (1, 2)]
         probe.node.create_timer(0.01, self._send)
         self.node = probe.node
@@ -26,7 +27,8 @@ class PressureCommander:
     def _send(self):
         if self.set_points is None:
             return
-        stamp = self.node.get_clock().now().to_msg()
+        from rclpy.duration import Duration
+        stamp = (self.node.get_clock().now() - Duration(nanoseconds=int(self.age * 1e9))).to_msg()
         for pub, p in zip(self.pubs, self.set_points):
             msg = FluidPressure(fluid_pressure=p + ATM)
             msg.header.stamp = stamp
@@ -180,3 +182,16 @@ def test_pressure_commands_are_clamped_to_p_max_and_the_pressure_limit(rig, bin_
         cmd.set_points = None
         probe.close()
         stop_node(proc)
+
+
+def test_a_command_older_than_the_timeout_is_ignored(rig, pressure_driver):
+    """A pressure command whose stamp (the sample it answers) is older than command_timeout when it
+    is handled (it waited in a queue while a process was starved) does not count as fresh."""
+    probe, cmd, seen = pressure_driver
+    rig.set_pressures(300e3 + ATM, 300e3 + ATM)
+    cmd.age = 0.3
+    cmd.set_points = (400e3, 300e3)
+    assert wait_for(lambda: int(probe.diag.get(DIAG, (0, "", {}))[2].get("rejected.late_pressure_command", 0)) > 10, 5)
+    assert rig.outputs == 0 and not any(seen)  # never opened
+    cmd.age = 0.0  # fresh again: regulated
+    assert wait_for(lambda: rig.outputs == 0x01, 5)

@@ -1,4 +1,4 @@
-"""`pam-actuator <subcommand>`: demo, calibrate, characteristics, bringup, identify, bench.
+"""`pam-actuator <subcommand>`: demo, calibrate, characteristics, bringup, identify, bench, command, bag-info.
 
 Each subcommand lives in its own module with ``add_arguments(parser)`` and ``run(args) -> int``;
 they are imported lazily so `pam-actuator calibrate` does not pay for rclpy.
@@ -17,7 +17,9 @@ SUBCOMMANDS = {
     "characteristics": "plot the paper's characteristics (Fig. 3, 5, 6, 7) from the configured model",
     "bringup": "start the node graph (--sim or --hardware)",
     "identify": "measure the rig's valves, volumes and arm; write them as a parameter overlay",
-    "bench": "benchmarks: model, can, plant, control, loop, soak",
+    "bench": "benchmarks: model, can, plant, control, loop, soak, safety",
+    "command": "command a running graph (angle, stiffness, method, payload) and watch it, without the ros2 CLI",
+    "bag-info": "topics, counts and duration of a recording (rosbag2), without the ros2 CLI",
 }
 
 
@@ -35,7 +37,7 @@ def main(argv=None) -> int:
         p = sub.add_parser(name, help=help_text, description=help_text)
         # only import the module being run (plus cheap argument definitions for --help)
         if argv and argv[0] == name:
-            modules[name] = importlib.import_module(f"pam_actuator_ros.cli.{name}")
+            modules[name] = importlib.import_module(f"pam_actuator_ros.cli.{name.replace('-', '_')}")
             modules[name].add_arguments(p)
     args = parser.parse_args(argv)
     try:

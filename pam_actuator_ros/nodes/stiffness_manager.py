@@ -123,8 +123,15 @@ class StiffnessManagerNode(PamNode):
                 "stiffness_requested": c.k_requested,
                 "stiffness_expected": c.k_expected, "feasible_min": c.k_min, "feasible_max": c.k_max,
                 "clamped": c.clamped}
+        # passive_spring and stiff fix one muscle's pressure: the stiffness follows from the method
+        honoured = math.isfinite(c.k_expected) and abs(c.k_expected - c.k_requested) <= 0.1 * max(c.k_requested, 1e-9)
+        vals["request_honoured"] = honoured
         if c.clamped:
             return WARN, f"stiffness clamped to the feasible range {c.k_min:.3g}…{c.k_max:.3g} N·m/rad", vals
+        if not honoured and c.mode == "fixed":
+            return WARN, (f"method {c.method} sets the stiffness itself: {c.k_expected:.3g} N·m/rad for "
+                          f"{c.k_requested:.3g} requested (target_stiffness is followed by the stiffness and "
+                          f"antagonistic methods)"), vals
         return OK, "running", vals
 
 

@@ -246,6 +246,13 @@ class ValveDriver(PamNode):
             p_abs = finite(msg.fluid_pressure, key, 0.0, 1e7)
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping the last set-point")
+        age = self._command_age(msg.header.stamp)
+        if age > self.p["command_timeout"]:
+            # a command that waited in the queue while this process was starved is stale, however
+            # late it is handled: it must not count as fresh (seen: valves regulated on commands
+            # handled 0.5 s after the controller was killed)
+            return self.reject("late_pressure_command", f"muscle_{i + 1}/pressure_command {1e3 * age:.0f} ms old "
+                                                        f"(> command_timeout): ignored")
         gauge = p_abs - self.atm
         top = min(self.act.p_max, self.p["pressure_limit"])  # above the limit it would only be vented
         if not 0.0 <= gauge <= top:
@@ -260,7 +267,7 @@ class ValveDriver(PamNode):
                 if self.loop.set_points is None:
                     self.get_logger().info("pressure commands: regulating")
                 self.loop.set_point(*self.pressure_command)
-                self.last_command_at = self.control_time()
+                self.last_command_at = self.control_time() - age  # the timeout counts from the sample it answers
                 self.timed_out = False
                 self.held = False
         if self.sim_time:  # lockstep: the plant's next sample waits until both commands are taken here
@@ -295,6 +302,16 @@ class ValveDriver(PamNode):
                 self.inner_latency.append(lat)
                 if lat > INNER_DEADLINE_S:
                     self.count("inner_deadline_misses")
+
+    def _command_age(self, stamp) -> float:
+        """Age [s] of a pressure command by its stamp (the sensor sample it answers, system clock
+        of this host). 0 under use_sim_time (lockstep: the plant waits for it), with no stamp, or
+        when the stamp is implausible (> 5 s off: another host's clock) — then arrival counts."""
+        t = stamp.sec + stamp.nanosec * 1e-9
+        if self.sim_time or t <= 0.0:
+            return 0.0
+        age = time.time() - t
+        return age if 0.0 < age < 5.0 else 0.0
 
     def _command_fresh(self, now) -> bool:
         return self.last_command_at is not None and now - self.last_command_at <= self.p["command_timeout"]
