@@ -15,3 +15,14 @@ def test_bench_control_reports_every_scenario_and_tuning():
                         for m in ("settle_s_median", "settle_s_worst", "hold_err_deg_worst", "sine_rms_deg_median")}
     assert all(v is None or (isinstance(v, float) and math.isfinite(v) and v >= 0) for v in out.values())
     assert out["target.sim_yaml.sine_rms_deg_median"] > 0
+
+
+def test_bench_safety_closed_time_by_hand():
+    """bench safety's "all closed and staying so for 0.3 s" on hand-made output samples."""
+    from pam_actuator_ros.benchmarks.safety import _closed_ms
+    s = [(0.9, 5), (1.05, 5), (1.10, 0), (1.2, 0), (1.5, 0)]
+    assert _closed_ms(s, 1.0, now=1.5) == pytest.approx(100.0)  # closed at 1.10 s, held since
+    assert _closed_ms(s, 1.0, now=1.3) is None  # held only 0.2 s so far
+    reopened = s[:3] + [(1.2, 1), (1.25, 0), (1.6, 0)]
+    assert _closed_ms(reopened, 1.0, now=1.6) == pytest.approx(250.0)  # the closing that lasted
+    assert _closed_ms([(1.1, 4), (1.5, 4)], 1.0, now=2.0) is None  # never closed

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..paths import config_file
+from ..reliability.analysis import time_to_closed
 from .hoststeal import StealMeter
 
 HOLD_S = 0.3
@@ -38,20 +39,12 @@ KILLED = {"processes": ("valve_driver", "sensor_bridge", "position_controller", 
 
 
 def _closed_ms(valves, t_fault, now) -> float | None:
-    """ms from t_fault to the first 0 sample followed by zeros only for HOLD_S (None: not closed)."""
-    start = None
-    for t, b in valves:
-        if t <= t_fault:
-            continue
-        if b:
-            start = None
-        elif start is None:
-            start = t
-        if start is not None and t - start >= HOLD_S:
-            return (start - t_fault) * 1e3
-    if start is not None and now - start >= HOLD_S:
-        return (start - t_fault) * 1e3
-    return None
+    """ms from t_fault until the outputs went 0 for good (reliability.analysis.time_to_closed), once
+    they have stayed 0 for HOLD_S up to ``now``; None before that, or if they never close."""
+    settled, _ = time_to_closed([(t, b) for t, b in valves if t > t_fault - 0.5], t_fault)
+    if settled is None or now - (t_fault + settled) < HOLD_S:
+        return None
+    return settled * 1e3
 
 
 def _percentiles(ms: list) -> dict:
