@@ -38,6 +38,15 @@ def role(proc: psutil.Process) -> str | None:
     return "bridge" if "can_remote" in " ".join(cmd) else None
 
 
+def _gone(proc: psutil.Process) -> bool:
+    """Exited (or a zombie); a process that vanishes between the two questions counts as gone
+    (psutil.NoSuchProcess: seen beside two CPU hogs in a fresh-clone run)."""
+    try:
+        return not proc.is_running() or proc.status() == psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return True
+
+
 class Bringup:
     """`pam-actuator bringup ...` in a subprocess, its stdout in a file."""
 
@@ -78,7 +87,7 @@ class Bringup:
         gone_at: dict[int, float] = {}
         while time.monotonic() - t0 < timeout:
             for c in self.children:
-                if c.pid not in gone_at and (not c.is_running() or c.status() == psutil.STATUS_ZOMBIE):
+                if c.pid not in gone_at and _gone(c):
                     gone_at[c.pid] = time.monotonic() - t0
             if self.proc.poll() is not None and len(gone_at) == len(self.children):
                 break
@@ -88,7 +97,7 @@ class Bringup:
         return rc, gone_at
 
     def assert_no_orphans(self):
-        alive = [c for c in self.children if c.is_running() and c.status() != psutil.STATUS_ZOMBIE]
+        alive = [c for c in self.children if not _gone(c)]
         for c in alive:  # leave nothing behind even when the test fails
             c.kill()
         assert not alive, f"orphaned processes: {[(c.pid, role(c)) for c in alive]}"
