@@ -61,7 +61,7 @@ import canopen
 from ..paths import config_file
 from .codec import TIME_COB_ID, EncoderScale, PressureScale, encode_time_of_day
 from .interfaces import open_bus
-from .master import _ErrorSink
+from .master import _ErrorSink, notifier_fault
 
 OPERATIONAL = "OPERATIONAL"
 
@@ -372,8 +372,7 @@ class EmulatedRig:
 
     def broken(self) -> str | None:
         """None, or why the bus connection is broken (receive thread died, e.g. bridge gone)."""
-        exc = self.network.notifier.exception if self.network.notifier is not None else None
-        return None if exc is None else f"{type(exc).__name__}: {exc}"
+        return notifier_fault(self.network)
 
     def close(self):
         self._stop.set()

@@ -88,6 +88,12 @@ def _network(bus: can.BusABC) -> canopen.Network:
     return net
 
 
+def notifier_fault(net: canopen.Network) -> str | None:
+    """None, or why the network's CAN notifier thread died (the bus connection is broken)."""
+    exc = net.notifier.exception if net.notifier is not None else None
+    return None if exc is None else f"{type(exc).__name__}: {exc}"
+
+
 def close_network(net: canopen.Network, bus: can.BusABC):
     try:
         if net.notifier is not None:
@@ -182,8 +188,7 @@ class NmtMaster:
 
     def broken(self) -> str | None:
         """None, or why the bus connection is broken (notifier thread died)."""
-        exc = self.network.notifier.exception if self.network.notifier is not None else None
-        return None if exc is None else f"{type(exc).__name__}: {exc}"
+        return notifier_fault(self.network)
 
     def close(self, final_outputs: int | None = 0):
         try:
@@ -280,8 +285,7 @@ class SensorReceiver:
         self.on_counts(counts, t)
 
     def broken(self) -> str | None:
-        exc = self.network.notifier.exception if self.network.notifier is not None else None
-        return None if exc is None else f"{type(exc).__name__}: {exc}"
+        return notifier_fault(self.network)
 
     def close(self):
         if self._own_network:

@@ -128,7 +128,8 @@ class _Collector:
 
 
 def _stamp_ns(msg) -> int:
-    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+    from ..nodes._runtime import stamp_ns
+    return stamp_ns(msg.header.stamp)
 
 
 def _parameter_client(node, target_node: str):
@@ -260,7 +261,7 @@ def run(args) -> int:
         if args.lockstep:  # the plant waits for this driver's set-points too (lockstep.ack_slack)
             from std_msgs.msg import Header
 
-            from ..nodes._runtime import LOCKSTEP_ACK_TOPIC
+            from ..nodes._runtime import END_OF_TIME_NS, LOCKSTEP_ACK_TOPIC, set_stamp
             ack, pub_ack = Header(frame_id="demo"), node.create_publisher(Header, LOCKSTEP_ACK_TOPIC, 10)
 
         # wait for measured and ground-truth data to flow
@@ -294,7 +295,7 @@ def run(args) -> int:
             while not synced and time.monotonic() < deadline:
                 executor.spin_once(timeout_sec=0.01)
                 now_ns = node.get_clock().now().nanoseconds
-                ack.stamp.sec, ack.stamp.nanosec = divmod(now_ns, 1_000_000_000)
+                set_stamp(ack.stamp, now_ns)
                 pub_ack.publish(ack)
                 start_ns = now_ns if start_ns is None else start_ns
                 synced = now_ns - start_ns > 100_000_000
@@ -340,12 +341,12 @@ def run(args) -> int:
                 graph.check_alive()
             if ack is not None and now_ns != acked_ns:  # set-points up to now are out
                 acked_ns = now_ns
-                ack.stamp.sec, ack.stamp.nanosec = divmod(now_ns, 1_000_000_000)
+                set_stamp(ack.stamp, now_ns)
                 pub_ack.publish(ack)
             executor.spin_once(timeout_sec=0.001)
         wall_s = time.monotonic() - wall_start
         if ack is not None:  # the driver's part is over: the plant no longer waits for it
-            ack.stamp.sec, ack.stamp.nanosec = 2 ** 31 - 1, 0
+            set_stamp(ack.stamp, END_OF_TIME_NS)
             pub_ack.publish(ack)
         if args.lockstep:
             say(f"[demo] lockstep: {scenario.duration:.1f} s simulated in {wall_s:.1f} s of wall time")

@@ -40,6 +40,17 @@ MODEL_PARAMS = (
 )
 
 ROS_OWN_PARAMS = frozenset({"use_sim_time", "start_type_description_service"})
+END_OF_TIME_NS = (2 ** 31 - 1) * 1_000_000_000  # an acknowledgement past any run (builtin_interfaces sec is int32)
+
+
+def stamp_ns(stamp) -> int:
+    """A builtin_interfaces/Time (a header stamp, a Clock's clock) in integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def set_stamp(stamp, ns: int) -> None:
+    """Write integer nanoseconds into a builtin_interfaces/Time in place."""
+    stamp.sec, stamp.nanosec = divmod(int(ns), 1_000_000_000)
 
 
 def parameter_names(node: str | None = None) -> set[str]:
@@ -124,7 +135,7 @@ class PamNode(Node):
 
     def _acknowledge(self, clock=None, end: bool = False):
         if end:
-            self._ack.stamp.sec, self._ack.stamp.nanosec = 2 ** 31 - 1, 0
+            set_stamp(self._ack.stamp, END_OF_TIME_NS)
         else:
             self._ack.stamp = clock.clock
         self._ack_pub.publish(self._ack)

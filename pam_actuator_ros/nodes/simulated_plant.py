@@ -42,7 +42,19 @@ from std_msgs.msg import UInt8
 from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds, sensor_scales
 from ..control.params import PAYLOAD_PARAM
 from ..params import Param
-from ._runtime import COMMANDS_TAKEN, ERROR, LOCKSTEP_ACK_TOPIC, MODEL_PARAMS, OK, WARN, PamNode, load_actuator, run
+from ._runtime import (
+    COMMANDS_TAKEN,
+    ERROR,
+    LOCKSTEP_ACK_TOPIC,
+    MODEL_PARAMS,
+    OK,
+    WARN,
+    PamNode,
+    load_actuator,
+    run,
+    set_stamp,
+    stamp_ns,
+)
 
 JOINT = "pam_joint"
 
@@ -315,11 +327,11 @@ class SimulatedPlant(PamNode):
 
     def _on_ack(self, msg):
         if msg.frame_id == COMMANDS_TAKEN:
-            return self._on_commands_taken(msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec)
+            return self._on_commands_taken(stamp_ns(msg.stamp))
         with self._answer:
             if msg.frame_id not in self._acks:
                 self.get_logger().info(f"lockstep: {msg.frame_id} acknowledges simulated time: waiting for it too")
-            self._acks[msg.frame_id] = [msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec, True, 0]
+            self._acks[msg.frame_id] = [stamp_ns(msg.stamp), True, 0]
             self._answer.notify_all()
 
     def _wait_for_acks(self, t_ns):
@@ -385,7 +397,7 @@ class SimulatedPlant(PamNode):
                 self._advance_sim(t_ns * 1e-9)
                 self._sample_ns = t_ns
                 self.lockstep_counts["steps"] += 1
-                self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(t_ns, 1_000_000_000)
+                set_stamp(self._clock_msg.clock, t_ns)
                 self.pub_clock.publish(self._clock_msg)
                 due = t_ns * 1e-9 >= self._next_pub_sim
                 if due or self.plant.effective_valves() != self._last_outputs:

@@ -51,6 +51,8 @@ from ._runtime import (
     RateMeter,
     load_actuator,
     run,
+    set_stamp,
+    stamp_ns,
 )
 
 INNER_DEADLINE_S = 0.005  # a pressure sample whose valve decision took longer is a deadline miss (counted)
@@ -271,9 +273,9 @@ class ValveDriver(PamNode):
                 self.timed_out = False
                 self.held = False
         if self.sim_time:  # lockstep: the plant's next sample waits until both commands are taken here
-            self._command_stamps[i] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            self._command_stamps[i] = stamp_ns(msg.header.stamp)
             if None not in self.pressure_command:
-                self._taken.stamp.sec, self._taken.stamp.nanosec = divmod(min(self._command_stamps), 1_000_000_000)
+                set_stamp(self._taken.stamp, min(self._command_stamps))
                 self._taken_pub.publish(self._taken)
 
     # --- the pressure loop: runs in the CAN receive thread, on each pressure PDO ---------------
@@ -307,7 +309,7 @@ class ValveDriver(PamNode):
         """Age [s] of a pressure command by its stamp (the sensor sample it answers, system clock
         of this host). 0 under use_sim_time (lockstep: the plant waits for it), with no stamp, or
         when the stamp is implausible (> 5 s off: another host's clock) — then arrival counts."""
-        t = stamp.sec + stamp.nanosec * 1e-9
+        t = stamp_ns(stamp) * 1e-9
         if self.sim_time or t <= 0.0:
             return 0.0
         age = time.time() - t
