@@ -255,7 +255,11 @@ def run(args) -> int:
         recorder.on(f"{ns}/muscle_1/pressure_command", col.on_cmd)
         recorder.on("/diagnostics", col.on_diagnostics)
         recorder.on(f"{ns}/feedforward/set_point", col.on_set_point)
-        pub_angle = node.create_publisher(Float64, "target_angle", 10)
+        # the target as a stamped joint_command: the controller shapes from the stamp (the scenario's
+        # time), not from when the set-point reached it
+        from sensor_msgs.msg import JointState
+        pub_angle = node.create_publisher(JointState, "joint_command", 10)
+        joint_command = JointState(name=["pam_joint"], position=[0.0])
         pub_k = node.create_publisher(Float64, "target_stiffness", 10)
         ack = None
         if args.lockstep:  # the plant waits for this driver's set-points too (lockstep.ack_slack)
@@ -291,12 +295,16 @@ def run(args) -> int:
         if ack is not None:
             # lockstep: let the plant fall in step with this process's clock (its /clock backlog worked
             # off, the plant waiting on its acks) for 0.1 s of simulated time before the scenario starts
-            synced, start_ns, deadline = False, None, time.monotonic() + 10.0
+            # (an ack only when the clock moved: acks in a busy loop flooded the plant's executor,
+            # which then published no samples, so the clock stood still and the flood went on)
+            synced, start_ns, acked_ns, deadline = False, None, None, time.monotonic() + 10.0
             while not synced and time.monotonic() < deadline:
                 executor.spin_once(timeout_sec=0.01)
                 now_ns = node.get_clock().now().nanoseconds
-                set_stamp(ack.stamp, now_ns)
-                pub_ack.publish(ack)
+                if now_ns != acked_ns:
+                    acked_ns = now_ns
+                    set_stamp(ack.stamp, now_ns)
+                    pub_ack.publish(ack)
                 start_ns = now_ns if start_ns is None else start_ns
                 synced = now_ns - start_ns > 100_000_000
         first = scenario.segments[0]
@@ -324,7 +332,9 @@ def run(args) -> int:
                         _set_remote_parameter(node, target, "payload_kg", seg.payload_kg)
             if t >= next_pub:
                 next_pub = t + 0.01  # set-points at 100 Hz: the controller shapes between them
-                pub_angle.publish(Float64(data=math.radians(scenario.angle_deg(t))))
+                joint_command.position[0] = math.radians(scenario.angle_deg(t))
+                joint_command.header.stamp = node.get_clock().now().to_msg()
+                pub_angle.publish(joint_command)
                 if seg.stiffness != last_k or t >= next_k:  # on change, else at 5 Hz (late joiners)
                     last_k, next_k = seg.stiffness, t + 0.2
                     pub_k.publish(Float64(data=float(seg.stiffness)))
@@ -373,6 +383,9 @@ def run(args) -> int:
                 p2_gauge=np.interp(p1[:, 0], p2[:, 0], p2[:, 1]), t_valves=v[:, 0], valves=v[:, 1].astype(int),
                 t_cmd=np.array(col.cmd), latency_s=np.array(col.latency))
     metrics = evaluate(scenario, tr, actuator)
+    # the ground truth as recorded, for one's own analysis (and to compare runs sample by sample)
+    np.savez_compressed(out / "traces.npz", t=tr.t, phi_rad=tr.phi, t_p=tr.t_p, p1_gauge_pa=tr.p1_gauge,
+                        p2_gauge_pa=tr.p2_gauge, t_valves=tr.t_valves, valves=tr.valves)
     metrics["exit_codes"] = codes
     metrics["loop"]["host_cpu_steal_pct"] = steal.percent()  # hypervisor steal during the run: context
     metrics["lockstep"] = bool(args.lockstep)
@@ -388,7 +401,7 @@ def run(args) -> int:
                     set_points={"t": sp[:, 0], "p1": sp[:, 1], "p2": sp[:, 2]} if len(sp) else None)
     _print_summary(metrics, say)
     say(f"[demo] plots:     {', '.join(str(f) for f in figs)}")
-    say(f"[demo] metrics:   {out / 'metrics.json'}")
+    say(f"[demo] metrics:   {out / 'metrics.json'} (traces: {out / 'traces.npz'})")
     if not args.no_bag:
         say(f"[demo] recording: {bag} (rosbag2, MCAP storage: ros2 bag info / Foxglove / PlotJuggler)")
     if args.json:

@@ -127,6 +127,8 @@ class Controller:
         """A new (valid) set-point: target angle [rad] and feed-forward gauge pressures [Pa]."""
         p1 = min(max(p1, 0.0), self.p_max)
         p2 = min(max(p2, 0.0), self.p_max)
+        if (float(angle), p1, p2) == self.set_point_value and int(passive_muscle) == self.passive:
+            return  # re-published unchanged: no news (as an increment of 0 it would reset the trends)
         self._track_rate(t, float(angle), p1, p2)
         self.set_point_value = (float(angle), p1, p2)
         self.passive = int(passive_muscle)

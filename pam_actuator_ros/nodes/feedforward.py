@@ -3,11 +3,13 @@
 Subscribes target_angle (std_msgs/Float64, rad), joint_command (sensor_msgs/JointState,
 position = target angle) and stiffness/command (Float64MultiArray from stiffness_manager).
 Publishes feedforward/set_point (std_msgs/Float64MultiArray, internal) with
-data = [target_angle_rad, p1_abs_pa, p2_abs_pa, passive_muscle, stiffness_expected, clamped]:
-pressures ABSOLUTE Pa like the muscle_*/pressure topics, always within atm … atm + p_max;
-passive_muscle 0 = both active, 1/2 = that muscle is the passive spring. Published on every
-input and at publish_rate. Until a stiffness command arrives it uses the stiffness method with
-the stiffness manager's default stiffness.
+data = [target_angle_rad, p1_abs_pa, p2_abs_pa, passive_muscle, stiffness_expected, clamped,
+input_stamp_s]: pressures ABSOLUTE Pa like the muscle_*/pressure topics, always within atm … atm +
+p_max; passive_muscle 0 = both active, 1/2 = that muscle is the passive spring; input_stamp_s the
+ROS time [s] of the input it answers (a joint_command's header stamp, else the arrival of the
+target or stiffness command), so the controller shapes from when the target was given, not from
+when it got there. Published on every input and at publish_rate. Until a stiffness command
+arrives it uses the stiffness method with the stiffness manager's default stiffness.
 """
 from __future__ import annotations
 
@@ -20,10 +22,10 @@ from ..control.feedforward import FeedForward
 from ..control.inputs import InputError, finite, joint_position
 from ..control.params import FEEDFORWARD_PARAMS, STIFFNESS_PARAMS
 from ..control.stiffness import StiffnessCommand
-from ._runtime import MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run
+from ._runtime import MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run, stamp_ns
 
 SET_POINT_LABELS = ("target_angle_rad", "p1_abs_pa", "p2_abs_pa", "passive_muscle", "stiffness_expected",
-                    "clamped")
+                    "clamped", "input_stamp_s")
 SET_POINT_LABEL = "feedforward_set_point:" + ",".join(SET_POINT_LABELS)
 
 
@@ -43,6 +45,7 @@ class FeedForwardNode(PamNode):
         # no target yet: nothing published, so a (re)started feed-forward never sends the arm to 0;
         # the controller holds the measured state, or its last set-point, until a target comes
         self.angle = None
+        self.stamp_s = 0.0  # ROS time of the input the set-point answers
         self.last = None
         self.published = RateMeter()
         self.have_command = False
@@ -54,14 +57,14 @@ class FeedForwardNode(PamNode):
 
     def on_param_change(self, name, value):
         self.core.p[name] = value
-        self._publish()
+        self._publish(self._now_s())
 
     def _on_angle(self, msg):
         try:
             self.angle = finite(msg.data, "target_angle", -self.max_angle, self.max_angle)
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping {self._angle_text()}")
-        self._publish()
+        self._publish(self._now_s())
 
     def _angle_text(self):
         return "no target" if self.angle is None else f"{self.angle:.4g} rad"
@@ -72,7 +75,8 @@ class FeedForwardNode(PamNode):
                                         self.max_angle)
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping {self._angle_text()}")
-        self._publish()
+        stamp = stamp_ns(msg.header.stamp) * 1e-9
+        self._publish(stamp if stamp > 0 else self._now_s())  # an unstamped command: when it came
 
     def _on_command(self, msg):
         try:
@@ -80,9 +84,15 @@ class FeedForwardNode(PamNode):
         except ValueError as e:
             return self.reject("stiffness_command", f"stiffness/command: {e}")
         self.have_command = True
-        self._publish()
+        self._publish(self._now_s())
 
-    def _publish(self):
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _publish(self, stamp_s: float | None = None):
+        """The set-point for the current inputs; ``stamp_s``: a new input's time (else the last one's)."""
+        if stamp_s is not None:
+            self.stamp_s = max(self.stamp_s, stamp_s)
         if self.angle is None:
             return
         r = self.core.compute(self.cmd, self.angle)
@@ -90,9 +100,10 @@ class FeedForwardNode(PamNode):
         if r.clamped:
             self.count("clamped_outputs")
         msg = Float64MultiArray()
-        msg.layout.dim = [MultiArrayDimension(label=SET_POINT_LABEL, size=6, stride=6)]
+        n = len(SET_POINT_LABELS)
+        msg.layout.dim = [MultiArrayDimension(label=SET_POINT_LABEL, size=n, stride=n)]
         msg.data = [self.angle, r.p1 + self.atm, r.p2 + self.atm, float(r.passive_muscle), r.stiffness,
-                    1.0 if r.clamped else 0.0]
+                    1.0 if r.clamped else 0.0, self.stamp_s]
         self.pub.publish(msg)
         self.published.tick()
 

@@ -71,9 +71,20 @@ class PositionControllerNode(PamNode):
             p1 = finite(d[1], "set_point", 0.0, 1e7) - self.atm
             p2 = finite(d[2], "set_point", 0.0, 1e7) - self.atm
             passive = int(finite(d[3], "set_point", 0, 2))
+            stamp = finite(d[6], "set_point", 0.0, math.inf) if len(d) >= 7 else 0.0
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping the last set-point")
-        self.core.set_point(self.control_time(), angle, p1, p2, passive)
+        self.core.set_point(self._input_time(stamp), angle, p1, p2, passive)
+
+    def _input_time(self, stamp_s: float) -> float:
+        """Control time of the input a set-point answers: its stamp under sim time (on the sample
+        grid, whenever this process got to it), else now minus its age (0 … 1 s; 0 unstamped)."""
+        now = self.control_time()
+        if stamp_s <= 0.0:
+            return now
+        if self.sim_time:
+            return min(stamp_s, now)
+        return now - min(max(self.get_clock().now().nanoseconds * 1e-9 - stamp_s, 0.0), 1.0)
 
     def _fresh(self, now):
         to = self.p["watchdog_timeout"]
