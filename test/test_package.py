@@ -78,3 +78,19 @@ def test_colcon_installed_executable_starts(colcon_install, node):
     where = subprocess.run([sys.executable, "-c", "import pam_actuator_ros; print(pam_actuator_ros.__file__)"],
                            env=env, cwd=cwd, capture_output=True, text=True, timeout=30).stdout.strip()
     assert Path(where).resolve().is_relative_to(colcon_install.resolve()), where
+
+
+def test_importing_the_nodes_leaves_the_environment_alone():
+    """The network defaults are set by the processes that start rclpy (run(), the CLI tools),
+    not as a side effect of an import: a library user's environment stays theirs."""
+    code = ("import os\n"
+            "for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'AMENT_PREFIX_PATH'): os.environ.pop(k, None)\n"
+            "from pam_actuator_ros.nodes import _runtime, position_controller  # noqa\n"
+            "assert 'ROS_AUTOMATIC_DISCOVERY_RANGE' not in os.environ, 'set at import'\n"
+            "_runtime.network_defaults()\n"
+            "assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'\n"
+            "os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SUBNET'\n"
+            "_runtime.network_defaults()\n"
+            "assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET', 'a user setting was overridden'\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]

@@ -59,10 +59,10 @@ def measure(config="processes", rate=500.0, seconds=10.0, warmup=4.0, log_dir=No
     from sensor_msgs.msg import FluidPressure, JointState
     from std_msgs.msg import Float64
 
-    from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy.init)
-
     log_dir = Path(log_dir or tempfile.mkdtemp(prefix="pam-bench-loop-"))
     graph = _graph(config, rate, log_dir, realtime)
+    from ..nodes._runtime import network_defaults
+    network_defaults()
     rclpy.init(args=["pam_bench_loop"])
     node = rclpy.create_node("bench_loop_probe", namespace="/pam")
     ex = EventsExecutor()

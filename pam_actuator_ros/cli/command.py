@@ -66,7 +66,8 @@ def run(args) -> int:
     from rclpy.experimental import EventsExecutor
     from std_msgs.msg import Float64
 
-    from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy.init)
+    from ..nodes._runtime import network_defaults
+    network_defaults()
     rclpy.init()
     node = rclpy.create_node("pam_command", namespace=args.namespace)
     executor = EventsExecutor()

@@ -219,7 +219,6 @@ def run(args) -> int:
     from std_msgs.msg import Float64
 
     from ..bringup import GraphError
-    from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy.init)
     from ..recording import TopicRecorder
 
     ns = args.namespace.rstrip("/")
@@ -229,6 +228,8 @@ def run(args) -> int:
     if plant_file:
         say(f"[demo] plant file {plant_file}")
     graph = make_graph(args, params_file, plant_file)
+    from ..nodes._runtime import network_defaults
+    network_defaults()
     rclpy.init(args=["pam_demo"])
     from rclpy.parameter import Parameter
     # in lockstep the scenario runs on the plant's /clock: its set-points follow simulated time

@@ -51,7 +51,6 @@ def record(params_file: Path, excitation: Excitation, *, sim: bool, plant_file: 
     from std_msgs.msg import UInt8
 
     from ..bus.master import SensorReceiver
-    from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy.init)
     from ..nodes.valve_driver import ValveDriver
 
     overlay = _overlay(sim, plant_file)
@@ -59,6 +58,8 @@ def record(params_file: Path, excitation: Excitation, *, sim: bool, plant_file: 
     for f in params_files:
         args += ["--params-file", str(f)]
     args += ["--params-file", str(overlay)]
+    from ..nodes._runtime import network_defaults
+    network_defaults()
     rclpy.init(args=args)
     nodes, rx = [], None
     stop = threading.Event()

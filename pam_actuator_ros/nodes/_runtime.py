@@ -10,19 +10,23 @@ import sys
 import time
 from typing import Callable, Sequence
 
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
 from ..params import Param, ParamError
 
-# DDS must not multicast on the LAN unless the user asked for it (README: two hosts).
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-if "AMENT_PREFIX_PATH" not in os.environ:
-    os.environ["AMENT_PREFIX_PATH"] = sys.prefix
 
-import rclpy  # noqa: E402
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult  # noqa: E402
-from rclpy.exceptions import InvalidParameterValueException  # noqa: E402
-from rclpy.executors import ExternalShutdownException  # noqa: E402
-from rclpy.node import Node  # noqa: E402
+def network_defaults():
+    """Call before rclpy.init in every process of the package: DDS must not multicast on the LAN
+    unless the user asked for it (README: two hosts), and a pip install's ament index is its venv."""
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if "AMENT_PREFIX_PATH" not in os.environ:
+        os.environ["AMENT_PREFIX_PATH"] = sys.prefix
+
 
 DEFAULT_NAMESPACE = "/pam"
 #: lockstep (simulated_plant): std_msgs/Header, frame_id the participant, stamp the simulated time
@@ -280,6 +284,7 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    network_defaults()
     try:
         rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     except _rclpy.RCLError as e:  # e.g. an unparsable --params-file: one line, no traceback

@@ -11,8 +11,6 @@ from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
 from rclpy.qos import QoSProfile
 
-from ..nodes import _runtime  # noqa: F401  (network defaults before rclpy.init)
-
 
 class GraphProbe:
     def __init__(self, namespace: str = "/pam", name: str = "reliability_probe"):
@@ -21,6 +19,8 @@ class GraphProbe:
         from std_msgs.msg import Float64, UInt8
         self.ns = namespace.rstrip("/")
         self.ctx = Context()
+        from ..nodes._runtime import network_defaults
+        network_defaults()
         rclpy.init(context=self.ctx)
         self.node = rclpy.create_node(name, namespace=namespace, context=self.ctx)
         self.ex = EventsExecutor(context=self.ctx)
