@@ -132,3 +132,24 @@ def test_params_file_key_no_node_declares_is_refused_before_start(tmp_path, sect
     bad.write_text(f"{section}:\n  ros__parameters: {{{key}: 0.5}}\n")
     with pytest.raises(ParamsFileError, match=re.escape(needle)):
         check_sections(bad, NODE_ORDER)
+
+
+@pytest.mark.parametrize("error, code, traceback", [
+    ("ParamError('pid.kp', 'must be >= 0')", 2, False),  # the user's to fix: one line
+    ("FileNotFoundError('config/nowhere.yaml')", 2, False),
+    ("ValueError('a bug in a constructor')", 1, True),  # a bug: its traceback, not a one-liner
+    ("ZeroDivisionError('division by zero')", 1, True),
+])
+def test_only_user_errors_become_one_line(error, code, traceback):
+    import sys
+    script = ("import sys\n"
+              "from pam_actuator_ros.nodes._runtime import run\n"
+              "from pam_actuator_ros.params import ParamError  # noqa: F401\n"
+              "def factory():\n"
+              f"    raise {error}\n"
+              "sys.exit(run(factory, args=['test_node']))\n")
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert r.returncode == code, r.stderr[-2000:]
+    assert ("Traceback (most recent call last)" in r.stderr) == traceback, r.stderr[-2000:]
+    if not traceback:
+        assert r.stderr.strip().count("\n") == 0 and r.stderr.startswith("[ERROR]"), r.stderr

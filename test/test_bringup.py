@@ -8,6 +8,7 @@ process; --actuators 2 runs two namespaces on one bus with distinct node-IDs see
 """
 from __future__ import annotations
 
+import argparse
 import math
 import re
 import signal
@@ -21,6 +22,10 @@ import pytest
 from _infra import ready  # noqa: E402
 from test_bus_emulated import wait_for
 from test_valve_driver import RosProbe
+
+from pam_actuator_ros.cli import bringup as bringup_cli
+from pam_actuator_ros.cli import demo as demo_cli
+from pam_actuator_ros.paths import config_file
 
 NODES = ("simulated_plant", "valve_driver", "sensor_bridge", "stiffness_manager", "feedforward",
          "position_controller", "composed_rig")
@@ -346,3 +351,24 @@ def test_hardware_without_can0_reports_once_and_stops_cleanly(bringup):
     errors = [ln for ln in vd_log.read_text().splitlines() if "ERROR" in ln]
     assert len(errors) == 1, errors
     assert "can0" in errors[0] and "ip link" in errors[0], errors[0]
+
+
+# (here, not in the pure tier: building a graph checks the params file against the nodes' tables,
+# which live in the node modules and import rclpy)
+def test_plant_file_resolves_by_name_and_reaches_the_plant_in_every_layout(tmp_path):
+    plant = bringup_cli.plant_file_arg("plants/plant_fast_valves.yaml")
+    assert plant.is_absolute() and plant == config_file("plants/plant_fast_valves.yaml").resolve()
+    sim = config_file("sim.yaml")
+    for composed in (False, True):
+        args = argparse.Namespace(sim=True, composed=composed, actuators=2, log_dir=str(tmp_path))
+        graphs = bringup_cli.graphs_for(args, sim, plant)
+        for g in graphs:
+            assert ("composed_rig" in g.nodes) == composed
+            assert g.overlay_doc()["/**/simulated_plant"]["ros__parameters"]["plant_file"] == str(plant)
+        # arm 2 keeps its own node-IDs next to the plant file
+        assert graphs[1].overlay_doc()["/**/simulated_plant"]["ros__parameters"]["can.io_node_id"] == 0x11
+    for config in ("composed", "processes"):
+        args = argparse.Namespace(namespace="/pam", out=str(tmp_path), config=config)
+        g = demo_cli.make_graph(args, sim, plant)
+        assert g.overlay_doc()["/**/simulated_plant"]["ros__parameters"] == {"plant_file": str(plant)}
+        assert "/**/simulated_plant" not in demo_cli.make_graph(args, sim, None).overlay_doc()

@@ -1,22 +1,20 @@
 """`--plant-file` of demo and bringup --sim, the plant variants and the extra scenarios (fast, no ROS).
 
 What is proven: a missing or bad plant file, or --plant-file with --hardware, is refused with one
-line and exit 2 before anything starts; the file reaches the simulated_plant node through a
-``/**/simulated_plant`` overlay section, also when the plant lives in composed_rig; every
+line and exit 2 before anything starts (that the file reaches the simulated_plant node in every
+layout is in test_bringup.py: building a graph imports the nodes' tables, so ROS); every
 scenario under config/scenarios/ loads and stays within ±35° and 30 s; the two plant variants load
 and differ from config/plant.yaml exactly in the keys their headers name; the demo evaluates with
 the muscle_file/rig_file its params file names.
 """
 from __future__ import annotations
 
-import argparse
 import math
 from dataclasses import asdict
 from pathlib import Path
 
 import pytest
 
-from pam_actuator_ros.cli import bringup as bringup_cli
 from pam_actuator_ros.cli import demo as demo_cli
 from pam_actuator_ros.cli.main import main
 from pam_actuator_ros.paths import config_file
@@ -53,25 +51,6 @@ def test_hardware_refuses_plant_file(capsys, tmp_path):
     err = _one_line_error(capsys, ["bringup", "--hardware", "--plant-file", "plants/plant_fast_valves.yaml",
                                    "--log-dir", str(tmp_path)])
     assert "--plant-file needs --sim" in err
-
-
-def test_plant_file_resolves_by_name_and_reaches_the_plant_in_every_layout(tmp_path):
-    plant = bringup_cli.plant_file_arg("plants/plant_fast_valves.yaml")
-    assert plant.is_absolute() and plant == (ROOT / "config/plants/plant_fast_valves.yaml").resolve()
-    sim = config_file("sim.yaml")
-    for composed in (False, True):
-        args = argparse.Namespace(sim=True, composed=composed, actuators=2, log_dir=str(tmp_path))
-        graphs = bringup_cli.graphs_for(args, sim, plant)
-        for g in graphs:
-            assert ("composed_rig" in g.nodes) == composed
-            assert g.overlay_doc()["/**/simulated_plant"]["ros__parameters"]["plant_file"] == str(plant)
-        # arm 2 keeps its own node-IDs next to the plant file
-        assert graphs[1].overlay_doc()["/**/simulated_plant"]["ros__parameters"]["can.io_node_id"] == 0x11
-    for config in ("composed", "processes"):
-        args = argparse.Namespace(namespace="/pam", out=str(tmp_path), config=config)
-        g = demo_cli.make_graph(args, sim, plant)
-        assert g.overlay_doc()["/**/simulated_plant"]["ros__parameters"] == {"plant_file": str(plant)}
-        assert "/**/simulated_plant" not in demo_cli.make_graph(args, sim, None).overlay_doc()
 
 
 @pytest.mark.parametrize("name", ["small_steps", "large_steps", "sines"])

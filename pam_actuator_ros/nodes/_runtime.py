@@ -271,7 +271,8 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
     SIGINT/SIGTERM; returns the process exit code.
 
     EventsExecutor is spun with a timeout: in this rclpy wheel an untimed spin burns a core and
-    ignores signals. A bad parameter ends the process with one line naming the key (exit 2).
+    ignores signals. A bad parameter or a missing file ends the process with one line naming it
+    (exit 2); any other exception while building the node is a bug and keeps its traceback.
     """
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     from rclpy.signals import SignalHandlerOptions
@@ -295,7 +296,7 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
         try:
             made = factory()
             nodes = list(made) if isinstance(made, (list, tuple)) else [made]
-        except (ParamError, FileNotFoundError, ValueError) as e:
+        except (ParamError, FileNotFoundError) as e:  # the user's to fix: one line (a bug keeps its traceback)
             print(f"[ERROR] {e}", file=sys.stderr)
             return 2
         from rclpy.experimental import EventsExecutor
