@@ -77,6 +77,31 @@ def test_heartbeat_loss_closes_outputs_and_drops_to_preop(rig, master):
     assert wait_for(lambda: rig.outputs == 0x05)
 
 
+def test_the_consumer_counts_the_devices_own_clock(bridge, master):
+    """Lockstep gives the module the simulated clock: a master silent while the simulation stands
+    still (a stalled host holds both) is no loss; once that clock has moved past the consumer
+    time, the outputs go 0 at the next check."""
+    from pam_actuator_ros.bus.emulated import EmulatedRig
+    sim_now = [0.0]
+    rig = EmulatedRig(bridge, clock=lambda: sim_now[0])
+    try:
+        master.start_heartbeat()
+        assert wait_for(lambda: master.heard_state["io"] is not None)
+        master.ensure_operational(time.monotonic(), 0.0)
+        assert wait_for(lambda: rig.states["io"] == "OPERATIONAL")
+        master.write_outputs(0x05)
+        assert wait_for(lambda: rig.outputs == 0x05)
+        master.stop_heartbeat()
+        time.sleep(3 * rig.consumer_timeout_s)  # wall time passes, the device's time does not
+        assert rig.outputs == 0x05 and rig.heartbeat_lost_count == 0
+        sim_now[0] += rig.consumer_timeout_s + 0.001
+        assert wait_for(lambda: rig.outputs == 0)
+        assert rig.heartbeat_lost_count == 1 and rig.heartbeat_loss["detected_at"] == sim_now[0]
+        assert rig.states["io"] == "PRE-OPERATIONAL"
+    finally:
+        rig.close()
+
+
 def test_sdo_configures_consumer_time_and_pdo_period(rig, master):
     io = master.nodes["io"]
     io.sdo[0x1016][1].raw = (0x01 << 16) | 40

@@ -19,7 +19,7 @@ API for the simulated plant (thread-safe; the rig runs its own threads):
     rig = EmulatedRig(bus_or_channel, io_node_id=0x10, encoder_node_id=0x20, master_node_id=0x01,
                       pressure_scale=PressureScale(), encoder_scale=EncoderScale(),
                       pdo_period_s=None, consumer_timeout_s=None, heartbeat_period_s=None,
-                      auto_transmit=True, interface="remote")
+                      auto_transmit=True, interface="remote", clock=time.monotonic)
     rig.outputs -> int                  valve bits actually driven (0 after heartbeat loss)
     rig.add_output_callback(fn)         fn(bits: int) on every change of the driven outputs
     rig.output_time -> float            time.monotonic() of that change (the RPDO's bus time)
@@ -31,8 +31,10 @@ API for the simulated plant (thread-safe; the rig runs its own threads):
     rig.rpdo_count, rig.rpdo_received   RPDO1 frames handled, and a Condition notified on each
     rig.pdo_period_s                    the pressure TPDO's event timer now in force
     rig.states -> {"io": str, "encoder": str}   NMT states
-    rig.heartbeat_lost_count, rig.heartbeat_lost_at (time.monotonic() or None)
-    rig.heartbeat_loss                  the last loss on the device's clock: heartbeat_at,
+    rig.heartbeat_lost_count, rig.heartbeat_lost_at (on ``clock`` or None)
+    rig.heartbeat_loss                  the last loss on the device's clock (``clock``: the
+                                        simulated one in lockstep, so the consumer counts the
+                                        time the world moved, not the host's stalls): heartbeat_at,
                                         previous_check_at, detected_at (outputs 0 at that check)
     rig.master_heartbeat_max_gap        longest gap between master heartbeats: "on_bus" (frame
                                         timestamps) and "received" (by this emulation)
@@ -79,7 +81,8 @@ class EmulatedRig:
                  encoder_scale: EncoderScale = EncoderScale(), pdo_period_s: float | None = None,
                  consumer_timeout_s: float | None = None, heartbeat_period_s: float | None = None,
                  auto_transmit: bool = True, interface: str = "remote",
-                 io_eds: str | None = None, encoder_eds: str | None = None):
+                 io_eds: str | None = None, encoder_eds: str | None = None,
+                 clock: Callable[[], float] = time.monotonic):
         if isinstance(bus_or_channel, can.BusABC):
             self._bus, self._own_bus = bus_or_channel, False
         else:
@@ -88,6 +91,7 @@ class EmulatedRig:
         self.pressure_scale, self.encoder_scale = pressure_scale, encoder_scale
         self.master_node_id = master_node_id
         self.auto_transmit = auto_transmit
+        self.clock = clock  # the heartbeat consumer's time base [s]
         self._lock = threading.RLock()
         self._callbacks: list[Callable[[int], None]] = []
         self.rpdo_count = 0
@@ -322,7 +326,7 @@ class EmulatedRig:
             gap["on_bus"] = max(gap["on_bus"], timestamp - self._last_hb[0])
             gap["received"] = max(gap["received"], now - self._last_hb[1])
         self._last_hb = (timestamp, now)
-        self._master_hb_at = now
+        self._master_hb_at = self.clock()
 
     def _sdo_writer(self, pdo_map):
         def on_write(index, subindex, od, data):
@@ -349,7 +353,7 @@ class EmulatedRig:
         while not self._stop.is_set():
             now = time.monotonic()
             try:
-                self._check_consumer(now)
+                self._check_consumer(self.clock())
                 op = self.io.nmt.state == OPERATIONAL
                 if self._was_operational and not op:
                     self._error_behaviour()

@@ -20,8 +20,10 @@ sample goes out behind a CANopen TIME frame carrying its simulated time; the nex
 only after the valve driver's RPDO answering the sample arrived (its bits switch
 ``lockstep.inner_delay`` after the sample) and, at the outer loop's rate, after the pressure
 commands stamped with the sample's time arrived, or after ``lockstep.timeout`` of wall time
-(counted in diagnostics). The other nodes run with ``use_sim_time``; the control results then do
-not depend on the host's load, only the speed of the simulation does.
+(counted in diagnostics). The I/O module's heartbeat consumer counts simulated time too: a host
+stall that holds the simulation is no silence of the master. The other nodes run with
+``use_sim_time``; the control results then do not depend on the host's load, only the speed of
+the simulation does.
 
 Faults and payload change at run time through parameters (``ros2 param set`` or a
 SetParameters call); see RUNTIME_PARAMS. The transducer/encoder scaling parameters have the
@@ -170,7 +172,10 @@ class SimulatedPlant(PamNode):
                                    encoder_node_id=p["can.encoder_node_id"], master_node_id=p["can.master_node_id"],
                                    pressure_scale=self.pscale, encoder_scale=self.escale,
                                    interface=p["can.interface"], io_eds=eds(self.p, "can.io_eds"),
-                                   encoder_eds=eds(self.p, "can.encoder_eds"))
+                                   encoder_eds=eds(self.p, "can.encoder_eds"),
+                                   # lockstep: the module's heartbeat consumer on simulated time (a host
+                                   # stall that also holds the simulation is no silence of the master)
+                                   clock=(lambda: self._sample_ns * 1e-9) if self.lockstep else time.monotonic)
         except Exception as e:  # bus not there (yet): retry, never crash
             self.rig = None
             msg = f"cannot open {p['can.interface']} bus '{p['can.channel']}': {e}"
