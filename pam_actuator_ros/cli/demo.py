@@ -359,6 +359,11 @@ def run(args) -> int:
         if ack is not None:  # the driver's part is over: the plant no longer waits for it
             set_stamp(ack.stamp, END_OF_TIME_NS)
             pub_ack.publish(ack)
+        # the ground truth up to the scenario's end may still be on its way (this process can lag
+        # its clock: beside CPU hogs the last 0.6 s were missing from a lockstep run's record)
+        deadline = time.monotonic() + 5.0
+        while (not col.angle or col.angle[-1][0] < scenario.duration - 0.02) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.01)
         if args.lockstep:
             say(f"[demo] lockstep: {scenario.duration:.1f} s simulated in {wall_s:.1f} s of wall time")
     except GraphError as e:
