@@ -166,3 +166,14 @@ def test_evaluate_on_a_hand_made_response():
     assert res["loop"]["latency_median_ms"] == pytest.approx(50.5, rel=1e-9)
     assert res["loop"]["rate_hz"] == pytest.approx(250.0, rel=1e-9)
     assert res["loop"]["period_p99_error_ms"] == pytest.approx(2.0, rel=1e-6)
+
+
+def test_plots_name_the_changes_the_angle_does_not_show():
+    from pam_actuator_ros.scenario.plots import event_labels
+    assert event_labels(load_scenario(config_file("scenarios/default.yaml"))) == [(16.0, "K* 28"),
+                                                                                 (18.0, "payload 0.5 kg")]
+    sc = parse_scenario({"duration": 3.0, "events": [
+        {"t": 0.0, "angle_deg": 0.0, "stiffness": 20.0, "method": "stiffness"},
+        {"t": 1.0, "angle_deg": 5.0},
+        {"t": 2.0, "method": "antagonistic", "stiffness": 15.0}]})
+    assert event_labels(sc) == [(2.0, "K* 15, method antagonistic")]

@@ -13,9 +13,30 @@ from .metrics import VALVE_NAMES, Traces  # noqa: E402
 from .scenario import Scenario  # noqa: E402
 
 
-def _events(ax, scenario: Scenario):
+def event_labels(scenario: Scenario) -> list[tuple[float, str]]:
+    """(time, text) of what each event changes besides the angle: stiffness, method, payload
+    (a payload change does not show in the angle, so it is named where it happens)."""
+    out = []
+    for prev, s in zip(scenario.segments, scenario.segments[1:]):
+        what = []
+        if s.stiffness != prev.stiffness:
+            what.append(f"K* {s.stiffness:g}")
+        if s.method != prev.method:
+            what.append(f"method {s.method}")
+        if s.payload_kg != prev.payload_kg:
+            what.append(f"payload {s.payload_kg:g} kg")
+        if what:
+            out.append((s.t_start, ", ".join(what)))
+    return out
+
+
+def _events(ax, scenario: Scenario, labels: bool = False):
     for s in scenario.segments[1:]:
         ax.axvline(s.t_start, color="0.85", lw=0.8, zorder=0)
+    if labels:
+        for t, text in event_labels(scenario):
+            ax.annotate(text, (t, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -2),
+                        textcoords="offset points", va="top", fontsize=7, color="0.35", rotation=90)
 
 
 def plot_all(scenario: Scenario, tr: Traces, actuator, out: Path, set_points: dict | None = None) -> list[Path]:
@@ -39,7 +60,7 @@ def plot_all(scenario: Scenario, tr: Traces, actuator, out: Path, set_points: di
     a2.set_ylim(-3, 3)
     a2.legend(loc="upper right")
     for a in (a1, a2):
-        _events(a, scenario)
+        _events(a, scenario, labels=a is a1)
         a.grid(alpha=0.3)
     files.append(out / "angle.png")
     fig.tight_layout()
@@ -60,7 +81,7 @@ def plot_all(scenario: Scenario, tr: Traces, actuator, out: Path, set_points: di
     ax.set_title("Muscle pressures vs feed-forward set-points")
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), fontsize=8, ncol=5, frameon=False)
     ax.grid(alpha=0.3)
-    _events(ax, scenario)
+    _events(ax, scenario, labels=True)
     files.append(out / "pressures.png")
     fig.tight_layout()
     fig.savefig(files[-1], dpi=110)
