@@ -254,7 +254,9 @@ def test_heartbeat_silence(graph, device):
     t_det = probe.diag["valve_driver"][3]
     probe.spin_for(0.3, each=each)
     t_check = time.monotonic()
-    probe.spin_for(0.5, each=each)
+    # a whole period of the moving target: over half a second near its turning point the demand
+    # had grown to 5.2 kPa only (a run of the suite), over a period it sweeps the whole ±2°
+    probe.spin_for(1.0 / hold.frequency, each=each)
     assert closed_since(probe, t_check), f"valves not closed: {probe.valves[-10:]}"
     # the sensors still report and the controller still asks for a change: closed despite a demand
     demand = unmet_demand_kpa(probe, t_check)

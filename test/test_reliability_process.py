@@ -122,7 +122,12 @@ def test_kill_9_closes_valves_and_restart_resumes(graph, name):
     kill(g, name)
     sine.hold = sine.value
     probe.spin_for(OBSERVE_S, each=sine)
-    window = [(t, b) for t, b in probe.valves if t_kill - 0.5 <= t <= t_kill + OBSERVE_S]
+    # the samples are timed on arrival: a probe stalled right after the kill (seen in a suite run:
+    # none arrived in the last 0.5 s of the window) gets them late, so the window ends at the first
+    # one that arrived after it: the verdict is never drawn before the data is in
+    probe.spin_until(lambda: probe.valves and probe.valves[-1][0] > t_kill + OBSERVE_S, 5.0, each=sine)
+    end = next((t for t, _ in probe.valves if t > t_kill + OBSERVE_S), t_kill + OBSERVE_S)
+    window = [(t, b) for t, b in probe.valves if t_kill - 0.5 <= t <= end]
     settled, first = time_to_closed(window, t_kill)
     # restart; the deviation is measured against the angle just before the restart
     t_restart = time.monotonic()
