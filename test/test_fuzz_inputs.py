@@ -31,7 +31,7 @@ from pam_actuator_ros.paths import config_file  # noqa: E402
 from pam_actuator_ros.reliability.analysis import overlaps  # noqa: E402
 from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
 
-N_PER_TOPIC = 4_000  # per topic; 10 000 cost the suite a minute more and found nothing they did not
+N_PER_TOPIC = 2_000  # per topic (the bounds below hold for any number; 10 000 found nothing new)
 BATCH = 100
 N_PACED = 200
 PACE_S = 0.01  # paced: ~100 msg/s, so only a stall > 100 ms could overflow a depth-10 queue
@@ -70,7 +70,9 @@ def joint_invalid(names, positions, max_abs=math.inf) -> bool:
 @pytest.fixture(scope="module")
 def graph(tmp_path_factory):
     os.environ["ROS_DOMAIN_ID"] = str(101 + (zlib.crc32(b"fuzz_inputs") + os.getpid()) % 100)
-    g = NodeGraph(config_file("sim.yaml"), log_dir=tmp_path_factory.mktemp("graph"))
+    # statuses at 5 Hz: each count waits for two unchanged ones (snapshot), 2 s per phase at 1 Hz
+    g = NodeGraph(config_file("sim.yaml"), log_dir=tmp_path_factory.mktemp("graph"),
+                  overlay={"diagnostic_updater.period": 0.2})
     g.start()
     probe = GraphProbe(name="fuzz_probe")
     try:

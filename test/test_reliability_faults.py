@@ -60,7 +60,8 @@ RESULTS: dict = {}
 def graph(tmp_path_factory):
     os.environ["ROS_DOMAIN_ID"] = str(101 + (zlib.crc32(b"reliability_faults") + os.getpid()) % 100)
     g = NodeGraph(config_file("sim.yaml"), nodes=NODES, bridge=False,
-                  overlay={"can.interface": "virtual", "can.channel": "pam_faults"},
+                  # statuses at 5 Hz: the checks wait for a report after each injection and recovery
+                  overlay={"can.interface": "virtual", "can.channel": "pam_faults", "diagnostic_updater.period": 0.2},
                   log_dir=tmp_path_factory.mktemp("graph"))
     g.start()
     probe = GraphProbe(name="faults_probe")

@@ -34,7 +34,8 @@ RESULTS: dict = {}
 def graph(tmp_path_factory):
     import zlib
     os.environ["ROS_DOMAIN_ID"] = str(101 + (zlib.crc32(b"reliability_process") + os.getpid()) % 100)
-    g = NodeGraph(config_file("sim.yaml"), log_dir=tmp_path_factory.mktemp("graph"))
+    g = NodeGraph(config_file("sim.yaml"), log_dir=tmp_path_factory.mktemp("graph"),
+                  overlay={"diagnostic_updater.period": 0.2})  # statuses at 5 Hz: "loop running" sooner
     g.start()
     probe = GraphProbe()
     try:

@@ -43,6 +43,11 @@ MODEL_PARAMS = (
     Param("rig_file", str, "rig.yaml", "", None, "rig geometry, limits and load file; name in config/ or a path"),
 )
 
+#: every node's rows: the model files, and how often it reports (diagnostic_updater's parameter)
+COMMON_PARAMS = MODEL_PARAMS + (
+    Param("diagnostic_updater.period", float, 1.0, "s", (0.01, 60.0), "period of this node's /diagnostics status"),
+)
+
 ROS_OWN_PARAMS = frozenset({"use_sim_time", "start_type_description_service"})
 END_OF_TIME_NS = (2 ** 31 - 1) * 1_000_000_000  # an acknowledgement past any run (builtin_interfaces sec is int32)
 
@@ -61,7 +66,7 @@ def parameter_names(node: str | None = None) -> set[str]:
     """The parameter names one node declares (its class's table), or with None every name some
     node of the package declares."""
     from .registry import NODES
-    names = {p.name for p in MODEL_PARAMS}
+    names = {p.name for p in COMMON_PARAMS}
     for name, path in NODES.items():
         if node is None or name == node:
             mod, cls = path.split(":")
@@ -125,7 +130,7 @@ class PamNode(Node):
         self.rejections: dict[str, int] = {}  # rejected inputs (published as rejected.<key>)
         self._last_warn: dict[str, float] = {}
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+        self._diag_timer = self.create_timer(self.p.get("diagnostic_updater.period", 1.0), self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
         if self.sim_time and self.ACKS_SIM_TIME:

@@ -22,7 +22,7 @@ from ..control.feedforward import FeedForward
 from ..control.inputs import InputError, finite, joint_position
 from ..control.params import FEEDFORWARD_PARAMS, STIFFNESS_PARAMS
 from ..control.stiffness import StiffnessCommand
-from ._runtime import MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run, stamp_ns
+from ._runtime import COMMON_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run, stamp_ns
 
 SET_POINT_LABELS = ("target_angle_rad", "p1_abs_pa", "p2_abs_pa", "passive_muscle", "stiffness_expected",
                     "clamped", "input_stamp_s")
@@ -30,7 +30,7 @@ SET_POINT_LABEL = "feedforward_set_point:" + ",".join(SET_POINT_LABELS)
 
 
 class FeedForwardNode(PamNode):
-    PARAMS = MODEL_PARAMS + FEEDFORWARD_PARAMS
+    PARAMS = COMMON_PARAMS + FEEDFORWARD_PARAMS
     RUNTIME_PARAMS = frozenset({"payload_kg", "load_torque"})
     ACKS_SIM_TIME = True  # lockstep: the plant waits for its set-points when it lags
 

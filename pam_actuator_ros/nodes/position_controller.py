@@ -22,11 +22,11 @@ from std_msgs.msg import Float64MultiArray
 from ..control.controller import Controller
 from ..control.inputs import InputError, finite, joint_position
 from ..control.params import CONTROLLER_PARAMS
-from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run
+from ._runtime import COMMON_PARAMS, ERROR, OK, WARN, PamNode, RateMeter, load_actuator, run
 
 
 class PositionControllerNode(PamNode):
-    PARAMS = MODEL_PARAMS + CONTROLLER_PARAMS
+    PARAMS = COMMON_PARAMS + CONTROLLER_PARAMS
     RUNTIME_PARAMS = frozenset({"feedforward.enabled", "payload_kg"})
 
     def __init__(self):

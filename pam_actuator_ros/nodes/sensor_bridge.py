@@ -20,13 +20,13 @@ from ..bus.codec import AngleUnwrapper, FilteredDerivative
 from ..bus.master import SensorReceiver
 from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds, sensor_scales
 from ..params import Param
-from ._runtime import ERROR, MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run
+from ._runtime import COMMON_PARAMS, ERROR, OK, WARN, PamNode, RateMeter, load_actuator, run
 
 JOINT = "pam_joint"
 
 
 class SensorBridge(PamNode):
-    PARAMS = CAN_PARAMS + MODEL_PARAMS + SENSOR_SCALE_PARAMS + (
+    PARAMS = CAN_PARAMS + COMMON_PARAMS + SENSOR_SCALE_PARAMS + (
         Param("velocity_time_constant", float, 0.005, "s", (0.0, 1.0),
               "low-pass time constant of the velocity derivative"),
         Param("decimation", int, 1, "", (1, 50),

@@ -18,7 +18,7 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from ..control.inputs import InputError, finite, joint_position
 from ..control.params import STIFFNESS_PARAMS
 from ..control.stiffness import ARRAY_LABELS, StiffnessManager
-from ._runtime import MODEL_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run
+from ._runtime import COMMON_PARAMS, OK, WARN, PamNode, RateMeter, load_actuator, run
 
 COMMAND_LABEL = "stiffness_command:" + ",".join(ARRAY_LABELS)
 
@@ -32,7 +32,7 @@ def command_message(cmd) -> Float64MultiArray:
 
 
 class StiffnessManagerNode(PamNode):
-    PARAMS = MODEL_PARAMS + STIFFNESS_PARAMS
+    PARAMS = COMMON_PARAMS + STIFFNESS_PARAMS
     RUNTIME_PARAMS = frozenset({"method", "payload_kg", "load_torque"})
     ACKS_SIM_TIME = True  # lockstep: the plant waits for its set-points when it lags
 

@@ -42,9 +42,9 @@ from ..control.pressure_loop import PressureLoop
 from ..params import Param
 from ._runtime import (
     COMMANDS_TAKEN,
+    COMMON_PARAMS,
     ERROR,
     LOCKSTEP_ACK_TOPIC,
-    MODEL_PARAMS,
     OK,
     WARN,
     PamNode,
@@ -71,7 +71,7 @@ REALTIME_PARAMS = (
 
 
 class ValveDriver(PamNode):
-    PARAMS = CAN_PARAMS + MODEL_PARAMS + SENSOR_SCALE_PARAMS + REGULATOR_PARAMS + (
+    PARAMS = CAN_PARAMS + COMMON_PARAMS + SENSOR_SCALE_PARAMS + REGULATOR_PARAMS + (
         Param("can.master_node_id", int, 0x01, "", (1, 127),
               "node-ID of this NMT master (its heartbeat COB-ID is 0x700 + id; the I/O module's 0x1016 watches it)"),
         Param("heartbeat_period", float, 0.02, "s", (0.005, 1.0),
