@@ -1,11 +1,15 @@
-"""`bench soak --minutes N`: the whole graph against the simulated plant for N minutes, running
-scenarios in a loop (slow sine, steps, stiffness changes), reporting memory (RSS) per process at
-start (after warm-up) and end and, per time window, the outer loop (the controller's pressure
-commands: period p99, gaps longer than the nominal period + 5 ms) and the inner loop (the valve
-driver's own count of pressure samples whose valve decision took > 5 ms, from its diagnostics).
-Benchmark: prints, asserts nothing."""
+"""`bench soak --minutes N [--actuators K] [--config composed|processes]`: the whole graph (one per
+arm, all on one bus, as `bringup --sim --actuators K`) against the simulated plant for N minutes,
+every arm running the same looping scenario (slow sine, steps, stiffness changes). Reports, per
+arm and per process: memory (RSS) at start (after warm-up) and end; per time window the outer loop
+(the controller's pressure commands: period p99, gaps longer than the nominal period + 5 ms) and
+the inner loop (the valve driver's own count of pressure samples whose valve decision took
+> 5 ms); inlet+outlet overlaps on the ground truth; and the steps of the first and of the last
+whole cycle against the demo's targets (settling into ±0.5°, overshoot, steady-state error), so
+a control that degrades over time shows. Benchmark: prints, asserts nothing."""
 from __future__ import annotations
 
+import argparse
 import math
 import tempfile
 import time
@@ -18,6 +22,8 @@ from ..paths import config_file
 WINDOW_S = 30.0
 WARMUP_S = 10.0
 MISS_MS = 5.0
+CYCLE_S = 30.0
+STEPS = (-15.0, 0.0, 15.0, 5.0)  # degrees, 2.5 s each from 10 s into a cycle
 
 
 def _rss(named: dict) -> dict:
@@ -33,90 +39,157 @@ def _rss(named: dict) -> dict:
 
 def scenario_target(t: float):
     """(angle rad, stiffness N·m/rad or None) of the looping scenario at time t (period 30 s)."""
-    c = t % 30.0
+    c = t % CYCLE_S
     if c < 10.0:
         return math.radians(10.0 * math.sin(2 * math.pi * 0.25 * c)), None
     if c < 20.0:
-        return math.radians((-15.0, 0.0, 15.0, 5.0)[int((c - 10.0) // 2.5)]), None
+        return math.radians(STEPS[int((c - 10.0) // 2.5)]), None
     return 0.0, (10.0, 30.0, 60.0, 20.0)[int((c - 20.0) // 2.5)]
 
 
-def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None) -> dict:
+def cycle_steps(angle: list, t_start: float, cycle: int) -> list[dict]:
+    """Step figures of one cycle's step part from (t, φ) ground truth (times as ``t_start``)."""
+    from ..scenario.metrics import step_metrics
+    if not angle:
+        return []
+    a = np.array(angle, float)
+    t, deg = a[:, 0] - t_start, np.degrees(a[:, 1])
+    out = []
+    for j, target in enumerate(STEPS):
+        t0 = cycle * CYCLE_S + 10.0 + 2.5 * j
+        previous = STEPS[j - 1] if j else 0.0  # the sine before the steps ends at 0°
+        m = step_metrics(t, deg - target, deg, target, previous, t0, t0 + 2.5)
+        out.append({"step_deg": target - previous, **{k: (None if v is None else round(v, 3)) for k, v in m.items()}})
+    return out
+
+
+def _worst(steps: list[dict]) -> dict:
+    def worst(key):
+        vals = [s[key] for s in steps if s.get(key) is not None]
+        return max(vals) if vals else None
+    unsettled = sum(1 for s in steps if s["settling_s"] is None)
+    return {"settle_worst_s": worst("settling_s"), "unsettled": unsettled,
+            "overshoot_worst_pct": worst("overshoot_pct"), "ss_error_max_worst_deg": worst("ss_error_max_deg")}
+
+
+def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators: int = 1,
+            config: str = "processes") -> dict:
     from sensor_msgs.msg import FluidPressure
     from std_msgs.msg import Float64
 
-    from ..bringup import NodeGraph
+    from ..cli.bringup import graphs_for
     from ..reliability.analysis import overlaps
     from ..reliability.probe import GraphProbe
 
     log_dir = Path(log_dir or tempfile.mkdtemp(prefix="pam-bench-soak-"))
-    graph = NodeGraph(config_file("sim.yaml"), log_dir=log_dir,
-                      node_args={"valve_driver": {"pdo_period": 1.0 / rate}})
-    probe = GraphProbe(name="soak_probe")
-    cmd_t = []
-    probe.node.create_subscription(FluidPressure, "muscle_1/pressure_command",
-                                   lambda m: cmd_t.append(time.monotonic()), 1000)
-    pub_k = probe.node.create_publisher(Float64, "target_stiffness", 10)
-    state = {"next": 0.0, "k": None}
+    args = argparse.Namespace(sim=True, composed=config == "composed", actuators=actuators, log_dir=str(log_dir),
+                              overlay=[])
+    graphs = graphs_for(args, config_file("sim.yaml"))
+    for g in graphs:
+        g.node_args.setdefault("valve_driver", {})["pdo_period"] = 1.0 / rate
+    probes, cmd_t, pubs_k = [], [], []
     t_start = time.monotonic()
+    state = {"next": 0.0, "k": None}
 
     def drive(now):
         if now < state["next"]:
             return
         state["next"] = now + 0.02
         angle, k = scenario_target(now - t_start)
-        probe.target(angle)
+        for p in probes:
+            p.target(angle)
         if k is not None and k != state["k"]:
             state["k"] = k
-            pub_k.publish(Float64(data=k))
+            for pub in pubs_k:
+                pub.publish(Float64(data=k))
+
+    def spin(seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            for p in probes:
+                p.ex.spin_once(timeout_sec=0.002)
+            drive(time.monotonic())
 
     windows = []
     try:
-        graph.start()
-        probe.spin_for(WARMUP_S, each=drive)
-        graph.check_alive()
-        named = {n: p.pid for n, p in graph.procs.items()}
-        if graph.bridge:
-            named["can_bridge"] = graph.bridge.pid
+        for g in graphs:
+            g.start()
+        for k, g in enumerate(graphs):
+            p = GraphProbe(namespace=g.namespace, name=f"soak_probe_{k + 1}")
+            times: list = []
+            p.node.create_subscription(FluidPressure, "muscle_1/pressure_command",
+                                       lambda m, times=times: times.append(time.monotonic()), 1000)
+            pubs_k.append(p.node.create_publisher(Float64, "target_stiffness", 10))
+            probes.append(p)
+            cmd_t.append(times)
+        t_start = time.monotonic()  # the scenario's time 0: cycles are counted from here
+        spin(WARMUP_S)
+        for g in graphs:
+            g.check_alive()
+        named = {}
+        for k, g in enumerate(graphs):
+            tag = f"arm_{k + 1}:" if actuators > 1 else ""
+            named.update({f"{tag}{n}": p.pid for n, p in g.procs.items()})
         rss0 = _rss(named)
-        driver = "valve_driver"
+        driver = "composed_rig" if config == "composed" else "valve_driver"
 
-        def inner_misses():
-            return int(float(probe.diag_value(driver, "inner_deadline_misses", 0)))
+        def inner_misses(p):
+            return int(float(p.diag_value("valve_driver", "inner_deadline_misses", 0)))
         t_end = time.monotonic() + minutes * 60.0
-        inner0 = inner_misses()
+        inner0 = [inner_misses(p) for p in probes]
         while time.monotonic() < t_end:
             w0 = time.monotonic()
-            k0 = len(cmd_t)
-            probe.spin_for(min(WINDOW_S, t_end - w0), each=drive)
-            graph.check_alive()
-            ct = np.array(cmd_t[k0:])
-            gaps = np.diff(ct) * 1e3 if ct.size > 2 else np.array([math.nan])
-            nominal = float(np.median(gaps))  # the PDO period × the decimations
-            inner1 = inner_misses()
-            windows.append({"t_s": round(w0 - t_start - WARMUP_S, 1),
-                            "rate_hz": round(ct.size / (time.monotonic() - w0), 1),
-                            "period_p99_ms": round(float(np.percentile(gaps, 99)), 3),
-                            "max_gap_ms": round(float(np.max(gaps)), 2),
-                            "misses_over_5ms": int(np.sum(gaps > nominal + MISS_MS)),
-                            "inner_misses_over_5ms": inner1 - inner0})
-            inner0 = inner1
-            del cmd_t[:k0]
+            k0 = [len(c) for c in cmd_t]
+            spin(min(WINDOW_S, t_end - w0))
+            for g in graphs:
+                g.check_alive()
+            row = {"t_s": round(w0 - t_start - WARMUP_S, 1)}
+            for k, p in enumerate(probes):
+                ct = np.array(cmd_t[k][k0[k]:])
+                gaps = np.diff(ct) * 1e3 if ct.size > 2 else np.array([math.nan])
+                nominal = float(np.median(gaps))  # the PDO period × the decimations
+                inner1 = inner_misses(p)
+                row[f"arm_{k + 1}"] = {"rate_hz": round(ct.size / (time.monotonic() - w0), 1),
+                                       "period_p99_ms": round(float(np.percentile(gaps, 99)), 3),
+                                       "max_gap_ms": round(float(np.max(gaps)), 2),
+                                       "misses_over_5ms": int(np.sum(gaps > nominal + MISS_MS)),
+                                       "inner_misses_over_5ms": inner1 - inner0[k]}
+                inner0[k] = inner1
+                del cmd_t[k][:k0[k]]
+            windows.append(row)
         rss1 = _rss(named)
-        n_overlap = len(overlaps(probe.valves))
+        last_cycle = int((time.monotonic() - t_start) // CYCLE_S) - 1
+        first_cycle = int(math.ceil(WARMUP_S / CYCLE_S))  # the first cycle that began after the warm-up
+        arms = {}
+        for k, p in enumerate(probes):
+            first, last = cycle_steps(p.angle, t_start, first_cycle), cycle_steps(p.angle, t_start, last_cycle)
+            arms[f"arm_{k + 1}"] = {"valve_overlaps": len(overlaps(p.valves)),
+                                    "steps_first_cycle": _worst(first), "steps_last_cycle": _worst(last),
+                                    "first_cycle": first_cycle, "last_cycle": last_cycle}
     finally:
-        probe.close()
-        graph.stop()
+        for p in probes:
+            p.close()
+        for g in reversed(graphs):
+            g.stop()
     growth = {n: (round(100.0 * (rss1[n] - rss0[n]) / rss0[n], 2) if rss0.get(n) and rss1.get(n) else None)
               for n in rss0}
-    return {"minutes": minutes, "rss_start_mb": rss0, "rss_end_mb": rss1, "rss_growth_pct": growth,
+
+    def over_windows(arm, key, fn):
+        return fn(w[arm][key] for w in windows)
+    summary = {}
+    for arm in arms:
+        summary[arm] = {**arms[arm],
+                        "period_p99_ms_max": over_windows(arm, "period_p99_ms", max),
+                        "deadline_misses_over_5ms": over_windows(arm, "misses_over_5ms", sum),
+                        "inner_deadline_misses_over_5ms": over_windows(arm, "inner_misses_over_5ms", sum),
+                        "max_gap_ms": over_windows(arm, "max_gap_ms", max),
+                        "rate_hz_min": over_windows(arm, "rate_hz", min)}
+    return {"minutes": minutes, "actuators": actuators, "config": config, "driver_process": driver,
+            "rss_start_mb": rss0, "rss_end_mb": rss1, "rss_growth_pct": growth,
             "rss_growth_max_pct": max((g for g in growth.values() if g is not None), default=math.nan),
-            "windows": windows, "period_p99_ms_max": max(w["period_p99_ms"] for w in windows),
-            "deadline_misses_over_5ms": sum(w["misses_over_5ms"] for w in windows),
-            "inner_deadline_misses_over_5ms": sum(w["inner_misses_over_5ms"] for w in windows),
-            "max_gap_ms": max(w["max_gap_ms"] for w in windows), "valve_overlaps": n_overlap,
-            "log_dir": str(log_dir)}
+            "arms": summary, "windows": windows, "log_dir": str(log_dir)}
 
 
 def run(args) -> dict:
-    return measure(minutes=args.minutes if args.minutes is not None else 10.0, rate=args.rate)
+    return measure(minutes=args.minutes if args.minutes is not None else 10.0, rate=args.rate,
+                   actuators=getattr(args, "actuators", 1), config=args.config)

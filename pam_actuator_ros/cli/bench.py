@@ -15,10 +15,12 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("name", nargs="?", choices=NAMES, help="benchmark to run (default: all but soak)")
     p.add_argument("--json", action="store_true", help="last stdout line: one JSON object")
     # options of the individual benchmarks; each module reads the ones it knows
-    p.add_argument("--config", choices=("processes", "composed"), default="processes", help="loop: graph configuration")
+    p.add_argument("--config", choices=("processes", "composed"), default="processes",
+                   help="loop, soak: graph configuration")
     p.add_argument("--rate", type=float, default=500.0, help="loop: control rate [Hz]")
     p.add_argument("--seconds", type=float, default=None, help="duration of timed benchmarks [s]")
     p.add_argument("--minutes", type=float, default=10.0, help="soak: duration [min]")
+    p.add_argument("--actuators", type=int, default=1, help="soak: arms, one graph each on one bus (as bringup)")
     p.add_argument("--trials", type=int, default=20, help="safety: trials per case")
 
 
