@@ -33,6 +33,16 @@ def master(bridge):
     m.close()
 
 
+def drive_outputs(rig, master, bits):
+    """Heartbeat on, the I/O module OPERATIONAL, ``bits`` driven."""
+    master.start_heartbeat()
+    assert wait_for(lambda: master.heard_state["io"] is not None)
+    master.ensure_operational(time.monotonic(), 0.0)
+    assert wait_for(lambda: rig.states["io"] == "OPERATIONAL")
+    master.write_outputs(bits)
+    assert wait_for(lambda: rig.outputs == bits)
+
+
 def test_master_starts_devices_and_drives_outputs(rig, master):
     assert rig.states == {"io": "PRE-OPERATIONAL", "encoder": "PRE-OPERATIONAL"}
     master.start_heartbeat()
@@ -46,12 +56,7 @@ def test_master_starts_devices_and_drives_outputs(rig, master):
 
 
 def test_heartbeat_loss_closes_outputs_and_drops_to_preop(rig, master):
-    master.start_heartbeat()
-    assert wait_for(lambda: master.heard_state["io"] is not None)
-    master.ensure_operational(time.monotonic(), 0.0)
-    assert wait_for(lambda: rig.states["io"] == "OPERATIONAL")
-    master.write_outputs(0x05)
-    assert wait_for(lambda: rig.outputs == 0x05)
+    drive_outputs(rig, master, 0x05)
     seen = []
     rig.add_output_callback(seen.append)
     master.stop_heartbeat()
@@ -85,12 +90,7 @@ def test_the_consumer_counts_the_devices_own_clock(bridge, master):
     sim_now = [0.0]
     rig = EmulatedRig(bridge, clock=lambda: sim_now[0])
     try:
-        master.start_heartbeat()
-        assert wait_for(lambda: master.heard_state["io"] is not None)
-        master.ensure_operational(time.monotonic(), 0.0)
-        assert wait_for(lambda: rig.states["io"] == "OPERATIONAL")
-        master.write_outputs(0x05)
-        assert wait_for(lambda: rig.outputs == 0x05)
+        drive_outputs(rig, master, 0x05)
         master.stop_heartbeat()
         time.sleep(3 * rig.consumer_timeout_s)  # wall time passes, the device's time does not
         assert rig.outputs == 0x05 and rig.heartbeat_lost_count == 0

@@ -176,6 +176,22 @@ def test_controller_starts_bumplessly_and_restarts_from_the_measured_state():
     assert c.ref == pytest.approx(0.12, abs=1e-5) and s1 == pytest.approx(360e3, abs=2e3)
 
 
+def test_an_unchanged_set_point_is_no_news():
+    """A re-published set-point (feedforward repeats it at its rate and on every stiffness command)
+    leaves the set-point rate and the shaper's stream trend alone: as an increment of 0 after
+    a few ms it pulled the feed-forward lead to 0 and cut the stream of a sine."""
+    c = Controller(ACT, validate(CONTROLLER_PARAMS, {}))
+    c.update(0.0, 0.0, 380e3, 380e3)
+    for k in range(1, 6):  # a ramp at 100 Hz: 0.005 rad and 2 kPa per 10 ms
+        c.set_point(0.01 * k, 0.005 * k, 380e3 + 2e3 * k, 380e3 - 2e3 * k)
+    rate, trend, last, t0 = c._sp_rate, c.shaper.rate.copy(), c._sp_last, c.shaper.t0
+    assert rate[0] > 0 and trend[0] > 0
+    c.set_point(0.052, 0.025, 390e3, 370e3)  # the last one again, 2 ms later
+    assert c._sp_rate == rate and c._sp_last == last and np.array_equal(c.shaper.rate, trend)
+    c.set_point(0.06, 0.03, 392e3, 368e3)  # the ramp goes on: still a stream, not a step
+    assert c.shaper.t0 == t0 and c._sp_rate[0] > 0  # no new transition
+
+
 def test_observer_damps_with_its_velocity_and_predicts_over_the_sample_age():
     """A sample acted on late: the observer's state is predicted to the action time, so the
     damping uses where the arm will be, not where it was. Moving away from the reference at

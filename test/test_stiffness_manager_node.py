@@ -58,8 +58,17 @@ def test_set_point_chain(bin_dir):
                             and int(diags["/pam/feedforward"][2].get("rejected.target_angle", 0)) >= 3
                             and int(diags["/pam/feedforward"][2].get("rejected.joint_command", 0)) >= 2)
         assert sps[-1][0] == pytest.approx(0.3)
-        # joint_command works as an angle target
+        # joint_command works as an angle target; its stamp goes on with the set-point (input_stamp_s,
+        # the last field): the controller shapes from when the target was given
         assert until_angle(-0.2, lambda: j_pub.publish(JointState(name=["pam_joint"], position=[-0.2])))
+        import time
+
+        from builtin_interfaces.msg import Time
+        stamp = int(time.time()) + 1000  # later than any arrival so far (the stamp never goes back)
+        stamped = JointState(name=["pam_joint"], position=[-0.25])
+        stamped.header.stamp = Time(sec=stamp, nanosec=250_000_000)
+        assert until_angle(-0.25, lambda: j_pub.publish(stamped))
+        assert sps[-1][6] == pytest.approx(stamp + 0.25, abs=1e-6)
         # method switch at run time: passive_spring with muscle 2 passive below the set-up point
         cli = n.create_client(SetParameters, "/pam/stiffness_manager/set_parameters")
         assert h.spin_until(lambda: cli.service_is_ready())
@@ -80,7 +89,7 @@ def test_set_point_chain(bin_dir):
         assert h.spin_until(lambda: fut.done())
         assert h.spin_until(lambda: (k_pub.publish(Float64(data=80.0)) or True) and cmds and cmds[-1].clamped
                             and cmds[-1].method == "stiffness")
-        lo, hi = act.stiffness_range(-0.2)
+        lo, hi = act.stiffness_range(-0.25)  # at the last target (the stamped joint_command)
         assert cmds[-1].k_max == pytest.approx(float(hi))
         assert h.spin_until(lambda: diags.get("/pam/stiffness_manager", (0,))[0] == DiagnosticStatus.WARN
                             and diags["/pam/stiffness_manager"][2].get("clamped") == "True")
