@@ -77,7 +77,9 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
     from sensor_msgs.msg import FluidPressure
     from std_msgs.msg import Float64
 
-    from ..cli.bringup import graphs_for
+    from ..bringup import GraphError
+    from ..bus.bridge import stop_bridge
+    from ..cli.bringup import connect_bus, graphs_for
     from ..reliability.analysis import overlaps
     from ..reliability.probe import GraphProbe
 
@@ -85,6 +87,7 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
     args = argparse.Namespace(sim=True, composed=config == "composed", actuators=actuators, log_dir=str(log_dir),
                               overlay=[])
     graphs = graphs_for(args, config_file("sim.yaml"))
+    bridge = None
     for g in graphs:
         g.node_args.setdefault("valve_driver", {})["pdo_period"] = 1.0 / rate
     probes, cmd_t, pubs_k = [], [], []
@@ -112,6 +115,7 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
 
     windows = []
     try:
+        bridge = connect_bus(graphs, config_file("sim.yaml"), config == "composed")
         for g in graphs:
             g.start()
         for k, g in enumerate(graphs):
@@ -122,6 +126,12 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
             pubs_k.append(p.node.create_publisher(Float64, "target_stiffness", 10))
             probes.append(p)
             cmd_t.append(times)
+        ready_by = time.monotonic() + 60.0
+        while not all(cmd_t) and time.monotonic() < ready_by:  # every arm's controller commands
+            spin(0.1)
+        if not all(cmd_t):
+            raise GraphError(f"no pressure commands from arm(s) {[k + 1 for k, c in enumerate(cmd_t) if not c]} "
+                             f"within 60 s (logs in {log_dir})")
         t_start = time.monotonic()  # the scenario's time 0: cycles are counted from here
         spin(WARMUP_S)
         for g in graphs:
@@ -171,6 +181,8 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
             p.close()
         for g in reversed(graphs):
             g.stop()
+        if bridge is not None:
+            stop_bridge(bridge)
     growth = {n: (round(100.0 * (rss1[n] - rss0[n]) / rss0[n], 2) if rss0.get(n) and rss1.get(n) else None)
               for n in rss0}
 

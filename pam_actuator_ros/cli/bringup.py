@@ -94,6 +94,24 @@ def graphs_for(args, params_file: Path, plant_file: Path | None = None):
     return out
 
 
+def connect_bus(graphs, params_file: Path, composed: bool):
+    """Put the graphs on their bus: one python-can-remote bridge for all of them when the params
+    file says ``remote`` (returned, to be stopped with stop_bridge), or each composed process on
+    its own in-process virtual bus (None)."""
+    from ..bringup.graph import read_bus_settings
+    if composed:
+        for g in graphs:
+            g.overlay.update({"can.interface": "virtual", "can.channel": f"pam_virtual{g.namespace.replace('/', '_')}"})
+        return None
+    if read_bus_settings(params_file).get("can.interface") != "remote":
+        return None
+    from ..bus.bridge import start_bridge
+    bridge, channel = start_bridge()
+    for g in graphs:
+        g.overlay["can.channel"] = channel
+    return bridge
+
+
 def run(args) -> int:
     if args.actuators < 1:
         raise UsageError("--actuators must be >= 1")
@@ -107,7 +125,7 @@ def run(args) -> int:
     if not params_file.is_file():
         raise UsageError(f"parameter file not found: {params_file}")
     plant_file = plant_file_arg(args.plant_file)
-    from ..bringup.graph import GraphError, read_bus_settings
+    from ..bringup.graph import GraphError
     stop = {"now": False}
 
     def on_signal(signum, frame):
@@ -115,20 +133,13 @@ def run(args) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    bridge = live = None
+    live = None
     graphs = graphs_for(args, params_file, plant_file)
+    bridge = None
     try:
-        bus = read_bus_settings(params_file)
-        if bus.get("can.interface") == "remote" and not args.composed:
-            from ..bus.bridge import start_bridge
-            bridge, channel = start_bridge()
-            for g in graphs:
-                g.overlay["can.channel"] = channel
-            print(f"[bringup] CAN bridge (python-can-remote) at {channel}", flush=True)
-        if args.composed:
-            for g in graphs:
-                g.overlay.update({"can.interface": "virtual",
-                                  "can.channel": f"pam_virtual{g.namespace.replace('/', '_')}"})
+        bridge = connect_bus(graphs, params_file, args.composed)
+        if bridge is not None:
+            print(f"[bringup] CAN bridge (python-can-remote) at {graphs[0].overlay['can.channel']}", flush=True)
         for g in graphs:
             g.start()
             print(f"[bringup] {g.namespace}: started {', '.join(g.nodes)} (logs in {args.log_dir})", flush=True)
