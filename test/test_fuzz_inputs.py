@@ -104,19 +104,24 @@ def counter(probe, node, key) -> int:
     return int(probe.diag_value(node, key, 0) or 0)
 
 
-def snapshot(probe, wanted, settle_s=15.0):
-    """Counters once they have stopped changing between two statuses (all nodes publish at 1 Hz):
-    a loaded node may still be working off a backlog of the messages just sent, and counting
-    those in the next phase would blame it for rejections it made for this one."""
-    last, end = None, time.monotonic() + settle_s
+def snapshot(probe, wanted, settle_s=15.0, stable_s=1.0):
+    """Counters once they have not changed for ``stable_s`` of statuses: a loaded node may still
+    be working off a backlog of the messages just sent, and counting those in the next phase
+    would blame it for rejections it made for this one. (Two equal statuses in a row are not
+    enough at 5 Hz: beside two CPU hogs a starved node showed the same count for 0.4 s and
+    went on counting, and the paced phase came up short.)"""
+    last, stable_since, end = None, None, time.monotonic() + settle_s
     while True:
-        since = time.monotonic() + 0.2
+        since = time.monotonic() + 0.1
         for node, _ in wanted:
             assert probe.fresh_diag(node, since, 5.0), f"no diagnostics from {node}"
         now = {(n, k): counter(probe, n, k) for n, k in wanted}
-        if now == last or time.monotonic() > end:
+        if now != last:
+            last, stable_since = now, time.monotonic()
+        elif time.monotonic() - stable_since >= stable_s:
             return now
-        last = now
+        if time.monotonic() > end:
+            return now
 
 
 def fuzz(probe, publish, strategy, n=N_PER_TOPIC, batch=BATCH, pause=0.004):
