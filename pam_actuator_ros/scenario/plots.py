@@ -35,8 +35,9 @@ def _events(ax, scenario: Scenario, labels: bool = False):
         ax.axvline(s.t_start, color="0.85", lw=0.8, zorder=0)
     if labels:
         for t, text in event_labels(scenario):
-            ax.annotate(text, (t, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -2),
-                        textcoords="offset points", va="top", fontsize=7, color="0.35", rotation=90)
+            # at the foot of the line: the legend sits at the top right
+            ax.annotate(text, (t, 0.0), xycoords=("data", "axes fraction"), xytext=(2, 3),
+                        textcoords="offset points", va="bottom", fontsize=7, color="0.35", rotation=90)
 
 
 def plot_all(scenario: Scenario, tr: Traces, actuator, out: Path, set_points: dict | None = None) -> list[Path]:
