@@ -7,6 +7,10 @@ class GraphNotReady(Exception):
     pass
 
 
+#: params overlay for a graph whose checks wait on /diagnostics: statuses at 5 Hz, not 1 Hz
+FAST_STATUS = {"diagnostic_updater.period": 0.2}
+
+
 def ready(ok, what: str):
     """Raise GraphNotReady(what) unless ``ok``: for waits on the graph coming up only."""
     if not ok:

@@ -22,7 +22,7 @@ import zlib
 
 import pytest
 import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
-from _infra import ready, rebuild_after_failure  # noqa: E402
+from _infra import FAST_STATUS, ready, rebuild_after_failure  # noqa: E402
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
@@ -72,7 +72,7 @@ def graph(tmp_path_factory):
     os.environ["ROS_DOMAIN_ID"] = str(101 + (zlib.crc32(b"fuzz_inputs") + os.getpid()) % 100)
     # statuses at 5 Hz: each count waits for two unchanged ones (snapshot), 2 s per phase at 1 Hz
     g = NodeGraph(config_file("sim.yaml"), log_dir=tmp_path_factory.mktemp("graph"),
-                  overlay={"diagnostic_updater.period": 0.2})
+                  overlay=FAST_STATUS)
     g.start()
     probe = GraphProbe(name="fuzz_probe")
     try:

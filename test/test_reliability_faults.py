@@ -39,7 +39,7 @@ import zlib
 
 import pytest
 import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
-from _infra import ready, rebuild_after_failure  # noqa: E402
+from _infra import FAST_STATUS, ready, rebuild_after_failure  # noqa: E402
 
 from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
 from pam_actuator_ros.control.params import REGULATOR_PARAMS  # noqa: E402
@@ -61,7 +61,7 @@ def graph(tmp_path_factory):
     os.environ["ROS_DOMAIN_ID"] = str(101 + (zlib.crc32(b"reliability_faults") + os.getpid()) % 100)
     g = NodeGraph(config_file("sim.yaml"), nodes=NODES, bridge=False,
                   # statuses at 5 Hz: the checks wait for a report after each injection and recovery
-                  overlay={"can.interface": "virtual", "can.channel": "pam_faults", "diagnostic_updater.period": 0.2},
+                  overlay={"can.interface": "virtual", "can.channel": "pam_faults", **FAST_STATUS},
                   log_dir=tmp_path_factory.mktemp("graph"))
     g.start()
     probe = GraphProbe(name="faults_probe")

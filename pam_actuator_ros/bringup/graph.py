@@ -54,9 +54,7 @@ def check_sections(params_file: Path, nodes) -> None:
     """Before anything starts: a section whose name matches none of the graph's nodes
     (``/**/valve_drivr:``), or a key its node does not declare (``command_timout``; in ``/**``:
     no node of the package), would be ignored by rclpy without a word; refuse the file instead."""
-    import difflib
-
-    from ..nodes._runtime import ROS_OWN_PARAMS, parameter_names
+    from ..nodes._runtime import did_you_mean, foreign_keys, parameter_names
     doc = yaml.safe_load(Path(params_file).read_text()) or {}
     for key in doc:
         name = str(key).rstrip("/").rsplit("/", 1)[-1]
@@ -64,12 +62,10 @@ def check_sections(params_file: Path, nodes) -> None:
             raise ParamsFileError(f"params file {params_file}: section '{key}' matches no node "
                                   f"(nodes: {', '.join(nodes)})")
         known = parameter_names(None if name == "**" or name not in NODES else name)
-        for k in ((doc[key] or {}).get("ros__parameters") or {}):
-            if k not in known and k not in ROS_OWN_PARAMS and not str(k).startswith("qos_overrides."):
-                hint = difflib.get_close_matches(str(k), sorted(known), n=1)
-                who = "no node of pam_actuator_ros has" if name == "**" or name not in NODES else f"{name} has no"
-                raise ParamsFileError(f"params file {params_file}: section '{key}': {who} parameter '{k}'"
-                                      + (f"; did you mean '{hint[0]}'?" if hint else ""))
+        for k in foreign_keys((doc[key] or {}).get("ros__parameters") or {}, known):
+            who = "no node of pam_actuator_ros has" if name == "**" or name not in NODES else f"{name} has no"
+            raise ParamsFileError(f"params file {params_file}: section '{key}': {who} parameter '{k}'"
+                                  + did_you_mean(k, sorted(known)))
 
 
 def read_bus_settings(params_file: Path) -> dict:

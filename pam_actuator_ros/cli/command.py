@@ -103,18 +103,19 @@ def run(args) -> int:
 def _watch(node, executor):
     from sensor_msgs.msg import FluidPressure, JointState
     from std_msgs.msg import UInt8
+
+    from ..bus.codec import ATMOSPHERIC_PA
     state = {"phi": None, "p1": None, "p2": None, "valves": None}
     node.create_subscription(JointState, "joint_states",
                              lambda m: state.update(phi=m.position[0] if m.position else None), 10)
     node.create_subscription(FluidPressure, "muscle_1/pressure", lambda m: state.update(p1=m.fluid_pressure), 10)
     node.create_subscription(FluidPressure, "muscle_2/pressure", lambda m: state.update(p2=m.fluid_pressure), 10)
     node.create_subscription(UInt8, "valves/state", lambda m: state.update(valves=m.data), 10)
-    atm = 101325.0
     while True:
         end = time.monotonic() + 0.5
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
         phi = "-" if state["phi"] is None else f"{math.degrees(state['phi']):+7.2f}°"
-        p = ["-" if v is None else f"{(v - atm) / 1e3:6.1f}" for v in (state["p1"], state["p2"])]
+        p = ["-" if v is None else f"{(v - ATMOSPHERIC_PA) / 1e3:6.1f}" for v in (state["p1"], state["p2"])]
         v = "-" if state["valves"] is None else f"0x{state['valves']:02X}"
         print(f"angle {phi}  p1 {p[0]} kPa  p2 {p[1]} kPa (gauge)  valves {v}", flush=True)

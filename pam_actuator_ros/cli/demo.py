@@ -228,7 +228,7 @@ def run(args) -> int:
     if plant_file:
         say(f"[demo] plant file {plant_file}")
     graph = make_graph(args, params_file, plant_file)
-    from ..nodes._runtime import network_defaults
+    from ..nodes._runtime import network_defaults, set_stamp
     network_defaults()
     rclpy.init(args=["pam_demo"])
     from rclpy.parameter import Parameter
@@ -266,7 +266,7 @@ def run(args) -> int:
         if args.lockstep:  # the plant waits for this driver's set-points too (lockstep.ack_slack)
             from std_msgs.msg import Header
 
-            from ..nodes._runtime import END_OF_TIME_NS, LOCKSTEP_ACK_TOPIC, set_stamp
+            from ..nodes._runtime import END_OF_TIME_NS, LOCKSTEP_ACK_TOPIC
             ack, pub_ack = Header(frame_id="demo"), node.create_publisher(Header, LOCKSTEP_ACK_TOPIC, 10)
 
         # wait for measured and ground-truth data to flow
@@ -334,7 +334,7 @@ def run(args) -> int:
             if t >= next_pub:
                 next_pub = t + 0.01  # set-points at 100 Hz: the controller shapes between them
                 joint_command.position[0] = math.radians(scenario.angle_deg(t))
-                joint_command.header.stamp = node.get_clock().now().to_msg()
+                set_stamp(joint_command.header.stamp, now_ns)  # the time this target is for
                 pub_angle.publish(joint_command)
                 if seg.stiffness != last_k or t >= next_k:  # on change, else at 5 Hz (late joiners)
                     last_k, next_k = seg.stiffness, t + 0.2

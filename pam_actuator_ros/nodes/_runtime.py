@@ -75,6 +75,18 @@ def parameter_names(node: str | None = None) -> set[str]:
 
 
 
+def foreign_keys(names, known) -> list[str]:
+    """The parameter names in ``names`` (in their order) that neither ``known`` nor ROS itself
+    declares: rclpy would ignore a value given for them without a word."""
+    return [n for n in names if n not in known and n not in ROS_OWN_PARAMS and not str(n).startswith("qos_overrides.")]
+
+
+def did_you_mean(name, candidates) -> str:
+    """"; did you mean 'x'?" for the closest of ``candidates`` (in their order), or ""."""
+    hint = difflib.get_close_matches(str(name), list(candidates), n=1)
+    return f"; did you mean '{hint[0]}'?" if hint else ""
+
+
 def describe(prm: Param, runtime: bool) -> ParameterDescriptor:
     """The table row as rclpy describes a parameter (`ros2 param describe`): description with unit,
     range (FloatingPointRange / IntegerRange), choices (additional_constraints), read_only unless
@@ -186,16 +198,18 @@ class PamNode(Node):
         """rclpy ignores a value given for a parameter no one declares, so a misspelled key in a
         parameters file would silently leave the default in force. Keys that another node of
         the package declares pass: `/**` sections are shared by every node."""
-        unknown = [n for n in self._parameter_overrides
-                   if n not in self._table and n not in ROS_OWN_PARAMS and not n.startswith("qos_overrides.")]
+        unknown = foreign_keys(self._parameter_overrides, self._table)
         if not unknown:
             return
         known = parameter_names()
         for name in sorted(unknown):
             if name not in known:
-                hint = difflib.get_close_matches(name, list(self._table) + sorted(known), n=1)
                 raise ParamError(name, "no node of pam_actuator_ros has this parameter"
-                                       + (f"; did you mean '{hint[0]}'?" if hint else ""))
+                                 + did_you_mean(name, list(self._table) + sorted(known)))
+
+    def ros_time_s(self) -> float:
+        """This node's ROS clock [s]: the clock message stamps are on (simulated under use_sim_time)."""
+        return self.get_clock().now().nanoseconds * 1e-9
 
     def control_time(self) -> float:
         """Seconds on the control path's clock: ROS time under use_sim_time (the lockstep plant's
@@ -205,7 +219,7 @@ class PamNode(Node):
         the bus under load, and a command timed by a lagging clock would look stale to a sample's time."""
         if not self.sim_time:
             return time.monotonic()
-        t = self.get_clock().now().nanoseconds * 1e-9
+        t = self.ros_time_s()
         rx = self.rx
         return max(t, rx.time_s) if rx is not None and rx.time_s is not None else t
 

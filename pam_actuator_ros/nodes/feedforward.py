@@ -57,14 +57,14 @@ class FeedForwardNode(PamNode):
 
     def on_param_change(self, name, value):
         self.core.p[name] = value
-        self._publish(self._now_s())
+        self._publish(self.ros_time_s())
 
     def _on_angle(self, msg):
         try:
             self.angle = finite(msg.data, "target_angle", -self.max_angle, self.max_angle)
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping {self._angle_text()}")
-        self._publish(self._now_s())
+        self._publish(self.ros_time_s())
 
     def _angle_text(self):
         return "no target" if self.angle is None else f"{self.angle:.4g} rad"
@@ -76,7 +76,7 @@ class FeedForwardNode(PamNode):
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping {self._angle_text()}")
         stamp = stamp_ns(msg.header.stamp) * 1e-9
-        self._publish(stamp if stamp > 0 else self._now_s())  # an unstamped command: when it came
+        self._publish(stamp if stamp > 0 else self.ros_time_s())  # an unstamped command: when it came
 
     def _on_command(self, msg):
         try:
@@ -84,10 +84,7 @@ class FeedForwardNode(PamNode):
         except ValueError as e:
             return self.reject("stiffness_command", f"stiffness/command: {e}")
         self.have_command = True
-        self._publish(self._now_s())
-
-    def _now_s(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
+        self._publish(self.ros_time_s())
 
     def _publish(self, stamp_s: float | None = None):
         """The set-point for the current inputs; ``stamp_s``: a new input's time (else the last one's)."""

@@ -84,7 +84,11 @@ class PositionControllerNode(PamNode):
             return now
         if self.sim_time:
             return min(stamp_s, now)
-        return now - min(max(self.get_clock().now().nanoseconds * 1e-9 - stamp_s, 0.0), 1.0)
+        return now - self._age(stamp_s)
+
+    def _age(self, stamp_s: float) -> float:
+        """How old a message stamped ``stamp_s`` is on this node's ROS clock, within 0 … 1 s."""
+        return min(max(self.ros_time_s() - stamp_s, 0.0), 1.0)
 
     def _fresh(self, now):
         to = self.p["watchdog_timeout"]
@@ -117,7 +121,7 @@ class PositionControllerNode(PamNode):
             return
         stamp = msg.header.stamp
         t_stamp = stamp.sec + stamp.nanosec * 1e-9
-        age = min(max(self.get_clock().now().nanoseconds * 1e-9 - t_stamp, 0.0), 1.0)
+        age = self._age(t_stamp)
         if self.sim_time:
             # lockstep: the plant does not advance past the next sample before the valve driver has
             # this answer, so it acts at the sample's own time, however late this process got to it
