@@ -299,7 +299,11 @@ def test_command_sets_targets_and_parameters_without_the_ros2_cli(bringup):
         assert r.returncode == 1 and "feedforward: payload_kg refused" in r.stdout, r.stdout + r.stderr
         w = subprocess.Popen(cmd + ["--watch"], stdout=subprocess.PIPE, text=True)
         try:
-            lines = [w.stdout.readline() for _ in range(5)]  # 2 per second; the first before DDS matched
+            # 2 lines per second; the first ones come before DDS has matched its subscriptions, which
+            # took more than 2.5 s in a fresh-clone run: read until one has data (at most 15 s)
+            lines = []
+            while len(lines) < 30 and not any("valves 0x" in ln for ln in lines):
+                lines.append(w.stdout.readline())
             assert all(ln.startswith("angle ") for ln in lines), lines
             assert any("valves 0x" in ln and "°" in ln for ln in lines), lines
         finally:
