@@ -87,6 +87,7 @@ class Bringup:
     def stop(self, sig=signal.SIGINT, timeout=60.0) -> tuple[int, dict[int, float]]:
         """Send ``sig``; returns the exit code and, per child pid, when it was seen gone."""
         t0 = time.monotonic()
+        self.stopped_at = time.time()  # (the nodes' log stamps are on this clock)
         if sig is not None:
             self.proc.send_signal(sig)
         gone_at: dict[int, float] = {}
@@ -181,6 +182,23 @@ def test_sim_graph_runs_and_stops_cleanly(bringup, sig):
     assert "stopping: valves closed first" in out and "non-zero exit codes" not in out, out
     for f in b.log_dir.glob("*.log"):
         assert "Traceback" not in f.read_text(), f.read_text()
+    assert_managed_and_stopped_without_error(b, {n: f"pam_{n}.log" for n in ("valve_driver", "sensor_bridge")})
+
+
+def assert_managed_and_stopped_without_error(b, logs: dict[str, str]):
+    """bringup drove the managed nodes (configure, activate; at stop deactivate, then the shutdown
+    transition), and no node logged an ERROR after the stop was requested. ``logs``: node -> its
+    log file's name."""
+    assert "valve_driver, sensor_bridge configured and active (lifecycle)" in b.output(), b.output()
+    for node in ("valve_driver", "sensor_bridge"):
+        text = (b.log_dir / logs[node]).read_text()
+        said = [m for m in re.findall(rf"\[pam\.{node}\]: (configured \(inactive\)|active|inactive|finalized)$",
+                                      text, re.M)]
+        assert said == ["configured (inactive)", "active", "inactive", "finalized"], (node, said)
+    for f in b.log_dir.glob("*.log"):
+        late = [line for line in f.read_text().splitlines() if line.startswith("[ERROR]")
+                and float(line.split("[")[2].rstrip("] ")) >= b.stopped_at]
+        assert not late, f"{f.name} logged an ERROR at a normal stop: {late}"
 
 
 def test_composed_hosts_three_nodes_in_one_process(bringup):
@@ -205,6 +223,7 @@ def test_composed_hosts_three_nodes_in_one_process(bringup):
     assert_valves_first(by_role, gone_at)
     assert topics["state"] and topics["state"][-1].data == 0
     b.assert_no_orphans()
+    assert_managed_and_stopped_without_error(b, {n: "pam_composed_rig.log" for n in ("valve_driver", "sensor_bridge")})
 
 
 def get_params(probe, node: str, names: list[str]) -> list[int]:

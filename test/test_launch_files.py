@@ -1,7 +1,6 @@
-"""Launch files are thin and valid (launch_ros is not installable here: syntax and names only)."""
+"""Launch files are thin and valid (launch_ros is not installable here: run against stand-ins)."""
 from __future__ import annotations
 
-import ast
 from pathlib import Path
 
 import pytest
@@ -9,18 +8,65 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("name, imported", [("sim.launch.py", "NODES"), ("hardware.launch.py", "HARDWARE_NODES")])
-def test_launch_file_parses_and_starts_the_registry_nodes(name, imported):
-    """The launch files take their node list from the one registry (pam_actuator_ros.nodes.registry)."""
-    tree = ast.parse((ROOT / "launch" / name).read_text())
-    funcs = {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)}
-    assert "generate_launch_description" in funcs
-    imports = [n for n in ast.walk(tree)
-               if isinstance(n, ast.ImportFrom) and n.module == "pam_actuator_ros.nodes.registry"]
-    assert imports and imported in {a.name for a in imports[0].names}
-    assert any(isinstance(n, ast.comprehension) and getattr(n.iter, "id", "") == imported for n in ast.walk(tree))
-    text = (ROOT / "launch" / name).read_text()
-    assert ("sim.yaml" if name.startswith("sim") else "hardware.yaml") in text
+class _Action:
+    """Stands in for a launch / launch_ros class: records how it was built."""
+
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
+def _fake_launch(monkeypatch):
+    """launch, launch_ros and ament_index_python as recording stand-ins (not installable here)."""
+    import sys
+    import types
+    names = {"launch": ["LaunchDescription"], "launch.actions": ["DeclareLaunchArgument", "EmitEvent",
+                                                                  "RegisterEventHandler"],
+             "launch.substitutions": ["LaunchConfiguration", "PythonExpression"],
+             "launch.event_handlers": ["OnProcessStart"], "launch.events": ["matches_action"],
+             "launch_ros": [], "launch_ros.actions": ["LifecycleNode", "Node"],
+             "launch_ros.event_handlers": ["OnStateTransition"], "launch_ros.events": [],
+             "launch_ros.events.lifecycle": ["ChangeState"], "ament_index_python": [],
+             "ament_index_python.packages": []}
+    for mod, classes in names.items():
+        m = types.ModuleType(mod)
+        for c in classes:
+            setattr(m, c, type(c, (_Action,), {}))
+        monkeypatch.setitem(sys.modules, mod, m)
+    sys.modules["ament_index_python.packages"].get_package_share_directory = lambda pkg: f"/opt/share/{pkg}"
+
+
+@pytest.mark.parametrize("name, nodes", [("sim.launch.py", "NODES"), ("hardware.launch.py", "HARDWARE_NODES")])
+def test_launch_file_starts_the_registry_nodes_and_drives_the_managed_ones(monkeypatch, name, nodes):
+    """Run with stand-ins for launch/launch_ros: every node of the registry's list is started with
+    the config's params file and the respawn options; the managed ones as LifecycleNodes with
+    autostart off, configured on each process start and activated on reaching 'inactive'."""
+    import runpy
+
+    from lifecycle_msgs.msg import Transition
+
+    from pam_actuator_ros.nodes import registry
+    _fake_launch(monkeypatch)
+    desc = runpy.run_path(str(ROOT / "launch" / name))["generate_launch_description"]()
+    entities = desc.args[0]
+    started = [e for e in entities if type(e).__name__ in ("Node", "LifecycleNode")]
+    assert [e.kwargs["executable"] for e in started] == list(getattr(registry, nodes))
+    declared = {e.args[0]: e.kwargs["default_value"] for e in entities if type(e).__name__ == "DeclareLaunchArgument"}
+    assert declared["params_file"].endswith(("sim.yaml" if name.startswith("sim") else "hardware.yaml"))
+    assert declared["respawn"] == "false" and float(declared["respawn_delay"]) > 0
+    for e in started:
+        managed = e.kwargs["executable"] in registry.MANAGED_NODES
+        assert (type(e).__name__ == "LifecycleNode") == managed
+        assert ({"autostart": False} in e.kwargs["parameters"]) == managed
+        assert "respawn" in e.kwargs and "respawn_delay" in e.kwargs
+    handlers = [e.args[0] for e in entities if type(e).__name__ == "RegisterEventHandler"]
+    for e in (e for e in started if type(e).__name__ == "LifecycleNode"):
+        on_start = [h for h in handlers if type(h).__name__ == "OnProcessStart" and h.kwargs["target_action"] is e]
+        on_inactive = [h for h in handlers if type(h).__name__ == "OnStateTransition"
+                       and h.kwargs["target_lifecycle_node"] is e and h.kwargs["goal_state"] == "inactive"]
+        assert len(on_start) == 1 and len(on_inactive) == 1, e.kwargs["executable"]
+        (configure,), (activate,) = on_start[0].kwargs["on_start"], on_inactive[0].kwargs["entities"]
+        assert configure.kwargs["event"].kwargs["transition_id"] == Transition.TRANSITION_CONFIGURE
+        assert activate.kwargs["event"].kwargs["transition_id"] == Transition.TRANSITION_ACTIVATE
 
 
 @pytest.mark.core

@@ -1,7 +1,7 @@
 """Starting and stopping the node graph as processes (used by `bringup`, `demo`, tests, benchmarks).
 
-No rclpy here: this module only spawns the console scripts with `--ros-args` and tears them down
-in the safe order (valves closed first).
+graph.py has no rclpy: it spawns the console scripts with `--ros-args` and tears them down in the
+safe order (valves closed first); lifecycle.py drives the managed nodes' transitions over ROS.
 """
 from .graph import NODE_ORDER, GraphError, NodeGraph
 

@@ -165,6 +165,13 @@ class NmtMaster:
                 self._start_sent_at[name] = now
                 node.nmt.send_command(0x01)
 
+    def enter_pre_operational(self):
+        """NMT "enter PRE-OPERATIONAL" to each device: no PDOs either way (the I/O module ignores
+        RPDOs there and applies its error behaviour: outputs 0); the next start is sent at once."""
+        for name, node in self.nodes.items():
+            node.nmt.state = "PRE-OPERATIONAL"
+            self._start_sent_at[name] = -1e9
+
     def configure(self, name: str, pdo_period_s: float | None = None, heartbeat_period_s: float | None = None,
                   consumer_time_s: float | None = None):
         """Write the communication parameters by SDO (expedited, ~1 ms each): sensor TPDO event

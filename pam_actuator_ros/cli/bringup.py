@@ -8,7 +8,10 @@
 --respawn [--respawn-delay S]: a node that exits is started again (launch_ros' respawn); without it
 any exit stops the graph: a rig half running is worse than one stopped, and the valve driver and
 the I/O module close the valves meanwhile either way.
-Shutdown closes the valves first (valve driver), then stops the other nodes; exit code 0.
+The managed nodes (valve_driver, sensor_bridge) start with autostart off; bringup configures
+them, then activates them, through their `~/change_state` services. Shutdown deactivates the valve
+drivers first (all valves closed, devices PRE-OPERATIONAL), then stops the processes in the safe
+order; exit code 0.
 """
 from __future__ import annotations
 
@@ -69,14 +72,15 @@ def plant_file_arg(name: str | None) -> Path | None:
     return path.resolve()
 
 
-def graphs_for(args, params_file: Path, plant_file: Path | None = None):
+def graphs_for(args, params_file: Path, plant_file: Path | None = None, managed: bool = False):
     """One NodeGraph per actuator; all share one CAN bus (and one bridge). ``plant_file`` goes to
-    every simulated_plant node (a ``/**/simulated_plant`` overlay section: also inside composed_rig)."""
+    every simulated_plant node (a ``/**/simulated_plant`` overlay section: also inside composed_rig).
+    ``managed``: the managed nodes wait for their transitions (LifecycleManager) instead of autostarting."""
     from ..bringup.graph import HARDWARE_NODES, NODE_ORDER, NodeGraph
+    from ..nodes.registry import COMPOSED_RIG_NODES, MANAGED_NODES
     nodes = NODE_ORDER if args.sim else HARDWARE_NODES
     if args.composed:
-        hosted = ("simulated_plant", "valve_driver", "sensor_bridge")
-        nodes = ("composed_rig",) + tuple(n for n in nodes if n not in hosted)
+        nodes = ("composed_rig",) + tuple(n for n in nodes if n not in COMPOSED_RIG_NODES)
     out = []
     for k in range(args.actuators):
         ns = "/pam" if args.actuators == 1 else f"/pam/arm_{k + 1}"
@@ -88,6 +92,9 @@ def graphs_for(args, params_file: Path, plant_file: Path | None = None):
                      "sensor_bridge": ids} if k else {}
         if plant_file:
             node_args.setdefault("simulated_plant", {})["plant_file"] = str(plant_file)
+        if managed:
+            for n in MANAGED_NODES:
+                node_args.setdefault(n, {})["autostart"] = False
         out.append(NodeGraph(params_file, namespace=ns, nodes=nodes, log_dir=args.log_dir, bridge=False,
                              node_args=node_args, overlays=[config_file(f) for f in getattr(args, "overlay", [])],
                              lockstep=getattr(args, "lockstep", False)))
@@ -134,8 +141,10 @@ def run(args) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     live = None
-    graphs = graphs_for(args, params_file, plant_file)
+    graphs = graphs_for(args, params_file, plant_file, managed=True)
     bridge = None
+    from ..bringup.lifecycle import LifecycleError, LifecycleManager
+    manager = LifecycleManager()
     try:
         bridge = connect_bus(graphs, params_file, args.composed)
         if bridge is not None:
@@ -143,6 +152,9 @@ def run(args) -> int:
         for g in graphs:
             g.start()
             print(f"[bringup] {g.namespace}: started {', '.join(g.nodes)} (logs in {args.log_dir})", flush=True)
+        for g in graphs:
+            driven = _bring_up(manager, g, g.nodes)
+            print(f"[bringup] {g.namespace}: {', '.join(driven)} configured and active (lifecycle)", flush=True)
         if args.foxglove:
             live = _start_live(args, graphs[0].env)
         t_end = None if args.duration is None else time.monotonic() + args.duration
@@ -150,14 +162,20 @@ def run(args) -> int:
             time.sleep(0.05 if args.respawn else 0.2)
             for g in graphs:
                 if args.respawn:
-                    g.respawn(args.respawn_delay, say=lambda line: print(line, flush=True))
+                    started = g.respawn(args.respawn_delay, say=lambda line: print(line, flush=True))
+                    if started:
+                        _bring_up(manager, g, started)
                 else:
                     g.check_alive()
-    except GraphError as e:
+    except (GraphError, LifecycleError) as e:
         print(f"[bringup] error: {e}", flush=True)
         return 1
     finally:
         print("[bringup] stopping: valves closed first, then the nodes", flush=True)
+        for g in graphs:
+            for why in manager.deactivate(g.namespace, _hosted(g.nodes)):
+                print(f"[bringup] {why}: stopping its process closes the valves", flush=True)
+        manager.close()
         for g in graphs:
             codes = g.stop()
             bad = {n: c for n, c in codes.items() if c not in (0, None)}
@@ -169,6 +187,17 @@ def run(args) -> int:
             from ..bus.bridge import stop_bridge
             stop_bridge(bridge)
     return 0
+
+
+def _hosted(processes) -> list[str]:
+    """The node names the given processes host (composed_rig: three)."""
+    from ..nodes.registry import COMPOSED_RIG_NODES
+    return [n for p in processes for n in (COMPOSED_RIG_NODES if p == "composed_rig" else (p,))]
+
+
+def _bring_up(manager, graph, processes) -> list[str]:
+    """Configure and activate the managed nodes of ``processes`` (just started) of one graph."""
+    return manager.bring_up(graph.namespace, _hosted(processes))
 
 
 def _start_live(args, env):

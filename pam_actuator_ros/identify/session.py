@@ -58,7 +58,7 @@ def record(params_file: Path, excitation: Excitation, *, sim: bool, plant_file: 
     for f in params_files:
         args += ["--params-file", str(f)]
     args += ["--params-file", str(overlay)]
-    from ..nodes._runtime import network_defaults
+    from ..nodes._runtime import autostart, network_defaults
     network_defaults()
     rclpy.init(args=args)
     nodes, rx = [], None
@@ -70,6 +70,9 @@ def record(params_file: Path, excitation: Excitation, *, sim: bool, plant_file: 
             nodes.append(SimulatedPlant())  # its devices must be on the bus before the master looks
         driver = ValveDriver()
         nodes.insert(0, driver)
+        failed = autostart(driver)  # configure and activate, as `ros2 run valve_driver` does
+        if failed:
+            raise SessionAborted(failed)
         ex = EventsExecutor()
         for n in nodes:
             ex.add_node(n)
@@ -158,7 +161,7 @@ def record(params_file: Path, excitation: Excitation, *, sim: bool, plant_file: 
                 pass
         for n in nodes:  # the valve driver first: "all closed" goes out before the plant stops
             try:
-                n.on_shutdown()
+                n.on_exit()
             finally:
                 n.destroy_node()
         if rclpy.ok():

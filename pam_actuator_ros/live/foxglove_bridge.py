@@ -99,7 +99,7 @@ def main(argv=None):
                 print(f"[foxglove] serving {', '.join(mine.prefix or ['/pam'])} + /diagnostics at {self.bridge.url} "
                       f"(Foxglove: Open connection -> Foxglove WebSocket)", flush=True)
 
-            def on_shutdown(self):
+            def on_exit(self):
                 self.bridge.close()
         return LiveNode()
     return run(factory, ["pam_foxglove_bridge", *ros_args])

@@ -15,6 +15,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
+from rclpy.lifecycle import LifecycleNodeMixin, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 
 from ..params import Param, ParamError
@@ -249,8 +250,123 @@ class PamNode(Node):
         arr.header.stamp = self.get_clock().now().to_msg()
         self._diag_pub.publish(arr)
 
-    def on_shutdown(self):
-        """Called once before the node is destroyed (SIGINT/SIGTERM or normal exit)."""
+    def on_exit(self):
+        """Called once before the node is destroyed (SIGINT/SIGTERM or normal exit), whatever its
+        state: leave the hardware safe."""
+
+
+#: a managed node's row: `ros2 run` users expect a node that runs; bringup and launch files set it
+#: false and drive the transitions themselves
+AUTOSTART_PARAM = Param("autostart", bool, True, "", None,
+                        "configure and activate right after start (false: wait in 'unconfigured' for the lifecycle "
+                        "transitions: bringup, a launch file, `ros2 lifecycle set`)")
+
+
+class ManagedPamNode(LifecycleNodeMixin, PamNode):
+    """A PamNode with the managed-node state machine (rclpy.lifecycle; `~/change_state`,
+    `~/get_state`), as ros2_canopen's drivers and ros2_control's hardware components have.
+
+    Subclasses implement ``configure()`` (open the bus), ``activate()`` (drive / publish),
+    ``deactivate()`` (all safe, nothing published) and ``cleanup()`` (close the bus); ``on_exit()``
+    leaves the hardware safe from any state. A ParamError or a missing file in a transition fails
+    it with one log line (the node stays where it was); any other exception is an error: the node
+    goes safe (``on_exit``) and back to 'unconfigured' (ErrorProcessing)."""
+
+    def __init__(self, name: str, **kwargs):
+        PamNode.__init__(self, name, **kwargs)
+        LifecycleNodeMixin.__init__(self, enable_communication_interface=True)
+        self.configured = False
+        self.active = False
+        self.transition_error: str | None = None  # why the last transition failed
+
+    def _transition(self, what: str, step) -> TransitionCallbackReturn:
+        self.transition_error = None
+        try:
+            step()
+        except (ParamError, FileNotFoundError) as e:
+            self.transition_error = str(e)
+            self.get_logger().error(f"{what} failed: {e}")
+            return TransitionCallbackReturn.FAILURE
+        except Exception as e:
+            self.transition_error = f"{type(e).__name__}: {e}"
+            self.get_logger().error(f"{what} failed: {self.transition_error}")
+            return TransitionCallbackReturn.ERROR
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        ret = self._transition("configure", self.configure)
+        if ret == TransitionCallbackReturn.SUCCESS:
+            self.configured = True
+            self.get_logger().info("configured (inactive)")
+        return ret
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        ret = self._transition("activate", self.activate)
+        if ret == TransitionCallbackReturn.SUCCESS:
+            self.active = True
+            self.get_logger().info("active")
+        return ret
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = False  # first: from here on nothing is driven or published
+        ret = self._transition("deactivate", self.deactivate)
+        if ret == TransitionCallbackReturn.SUCCESS:
+            self.get_logger().info("inactive")
+        return ret
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        ret = self._transition("cleanup", self.cleanup)
+        if ret == TransitionCallbackReturn.SUCCESS:
+            self.configured = False
+            self.get_logger().info("cleaned up (unconfigured)")
+        return ret
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = self.configured = False
+        self.on_exit()
+        self.get_logger().info("finalized")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = self.configured = False
+        self.on_exit()
+        self.get_logger().error(f"error processing after '{state.label}': safe, unconfigured")
+        return TransitionCallbackReturn.SUCCESS
+
+    def configure(self):
+        pass
+
+    def activate(self):
+        pass
+
+    def deactivate(self):
+        pass
+
+    def cleanup(self):
+        pass
+
+    def lifecycle_label(self) -> str:
+        return "active" if self.active else "inactive" if self.configured else "unconfigured"
+
+
+def finalize(node: ManagedPamNode) -> None:
+    """The shutdown transition on exit (SIGINT/SIGTERM): safe, and announced on ~/transition_event,
+    so a subscriber (the controller) tells a normal stop from lost data."""
+    try:
+        node.trigger_shutdown()
+    except Exception:  # already finalized: nothing to announce
+        pass
+
+
+def autostart(node) -> str | None:
+    """``autostart``: a managed node configures and activates itself (plain `ros2 run`); returns
+    why that failed, or None (also for a node that is not managed or waits for its manager)."""
+    if not isinstance(node, ManagedPamNode) or not node.p.get("autostart", True):
+        return None
+    for what, trigger in (("configure", node.trigger_configure), ("activate", node.trigger_activate)):
+        if trigger() != TransitionCallbackReturn.SUCCESS:
+            return f"{node.get_name()}: {what} failed: {node.transition_error or 'see its log'}"
+    return None
 
 
 class RateMeter:
@@ -318,6 +434,11 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
         except (ParamError, FileNotFoundError) as e:  # the user's to fix: one line (a bug keeps its traceback)
             print(f"[ERROR] {e}", file=sys.stderr)
             return 2
+        for node in nodes:
+            failed = autostart(node)
+            if failed:
+                print(f"[ERROR] {failed}", file=sys.stderr)
+                return 2
         from rclpy.experimental import EventsExecutor
         executor = EventsExecutor()
         for node in nodes:
@@ -336,7 +457,9 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
             try:
                 if getattr(node, "_ack_pub", None) is not None:  # a lockstep plant no longer waits for it
                     node._acknowledge(end=True)
-                node.on_shutdown()
+                if isinstance(node, ManagedPamNode):
+                    finalize(node)
+                node.on_exit()
             finally:
                 node.destroy_node()
         if rclpy.ok():

@@ -16,6 +16,7 @@ import math
 import time
 
 import numpy as np
+from lifecycle_msgs.msg import TransitionEvent
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -48,6 +49,10 @@ class PositionControllerNode(PamNode):
         self.create_subscription(FluidPressure, "muscle_1/pressure", lambda m: self._on_pressure(0, m), 10)
         self.create_subscription(FluidPressure, "muscle_2/pressure", lambda m: self._on_pressure(1, m), 10)
         self.create_subscription(Float64MultiArray, "feedforward/set_point", self._on_set_point, 10)
+        # the sensor bridge's lifecycle transitions (a managed node's ~/transition_event): data that
+        # ends because it was deactivated or shut down is a normal stop, not an error
+        self.source_state = None
+        self.create_subscription(TransitionEvent, "sensor_bridge/transition_event", self._on_source_transition, 10)
         self.create_timer(self.p["watchdog_timeout"] / 4.0, self._watchdog)
 
     def on_param_change(self, name, value):
@@ -141,10 +146,20 @@ class PositionControllerNode(PamNode):
         if len(self.compute_ms) > 2000:
             del self.compute_ms[:1000]
 
+    def _on_source_transition(self, msg):
+        self.source_state = msg.goal_state.label
+
+    def _source_stopped(self) -> bool:
+        return self.source_state not in (None, "active")
+
     def _go_stale(self, reason):
         if not self.stale:
             self.n_stale_events += 1
-            self.get_logger().error(f"{reason}: no more pressure commands (the valve driver closes all valves)")
+            if self._source_stopped():
+                self.get_logger().info(f"{reason}: the sensor bridge left 'active' ({self.source_state}): "
+                                       "no more pressure commands")
+            else:
+                self.get_logger().error(f"{reason}: no more pressure commands (the valve driver closes all valves)")
         self.stale = True
         self.stale_reason = reason
         self.core.stop()
@@ -155,7 +170,7 @@ class PositionControllerNode(PamNode):
         if reason is not None and (not self.stale or self.t_joint is not None):
             self._go_stale(reason)
 
-    def on_shutdown(self):
+    def on_exit(self):
         self.core.stop()
 
     def diagnostics(self):
@@ -166,6 +181,8 @@ class PositionControllerNode(PamNode):
                 "p2_set_point_kpa_gauge": c.pressure_set_points[1] / 1e3, "dp_kpa": c.dp / 1e3,
                 "disturbance_nm": c.disturbance,
                 "compute_p99_ms": float(np.percentile(self.compute_ms, 99)) if self.compute_ms else math.nan}
+        if self.stale and self._source_stopped():
+            return WARN, f"{self.stale_reason} (sensor_bridge {self.source_state}): no pressure commands", vals
         if self.stale:
             return ERROR, f"{self.stale_reason}: no pressure commands (the valve driver closes all valves)", vals
         if c.set_point_value is None:

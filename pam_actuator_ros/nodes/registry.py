@@ -12,6 +12,10 @@ NODES = {
 }
 #: what runs on the rig: every node but the simulated plant
 HARDWARE_NODES = tuple(n for n in NODES if n != "simulated_plant")
+#: managed (lifecycle) nodes, in the order their transitions are driven: the NMT master first
+MANAGED_NODES = ("valve_driver", "sensor_bridge")
+#: the nodes the composed_rig process hosts, in its start order (the plant's devices on the bus first)
+COMPOSED_RIG_NODES = ("simulated_plant", "valve_driver", "sensor_bridge")
 #: executables besides the nodes: the composed rig (valve_driver + sensor_bridge + plant in one
 #: process) and the user-facing CLI
 EXTRA_SCRIPTS = {"composed_rig": "pam_actuator_ros.nodes.composed_rig:main",

@@ -6,12 +6,18 @@ from the CAN receive thread, stamped with the receive time (under ``use_sim_time
 sample's simulated time, from the CANopen TIME frame the lockstep plant sends before it). Stale data (no PDO within
 stale_timeout) -> diagnostics ERROR and nothing is published until fresh data arrives, so the
 downstream watchdogs trip. Wrong-length / out-of-range frames are counted and dropped.
+
+A managed (lifecycle) node: configure opens the bus (retried with back-off while it cannot be
+opened) and loads the EDS files; activate publishes; deactivate publishes nothing (the samples are
+still read, so the velocity filter is warm); cleanup closes the bus. ``autostart`` (default true)
+configures and activates at start.
 """
 from __future__ import annotations
 
 import math
 import threading
 import time
+from pathlib import Path
 
 from rclpy.time import Time
 from sensor_msgs.msg import FluidPressure, JointState
@@ -20,13 +26,13 @@ from ..bus.codec import AngleUnwrapper, FilteredDerivative
 from ..bus.master import SensorReceiver
 from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds, sensor_scales
 from ..params import Param
-from ._runtime import COMMON_PARAMS, ERROR, OK, WARN, PamNode, RateMeter, load_actuator, run
+from ._runtime import AUTOSTART_PARAM, COMMON_PARAMS, ERROR, OK, WARN, ManagedPamNode, RateMeter, load_actuator, run
 
 JOINT = "pam_joint"
 
 
-class SensorBridge(PamNode):
-    PARAMS = CAN_PARAMS + COMMON_PARAMS + SENSOR_SCALE_PARAMS + (
+class SensorBridge(ManagedPamNode):
+    PARAMS = (AUTOSTART_PARAM,) + CAN_PARAMS + COMMON_PARAMS + SENSOR_SCALE_PARAMS + (
         Param("velocity_time_constant", float, 0.005, "s", (0.0, 1.0),
               "low-pass time constant of the velocity derivative"),
         Param("decimation", int, 1, "", (1, 50),
@@ -62,8 +68,22 @@ class SensorBridge(PamNode):
         # built once and refilled per sample (construction costs more than filling)
         self._msg_p = [FluidPressure(variance=0.0), FluidPressure(variance=0.0)]
         self._msg_js = JointState(name=[JOINT], position=[0.0], velocity=[0.0], effort=[0.0])
+        self._eds = None
         self.create_timer(p["watchdog_period"], self.tick)
+
+    # --- lifecycle (ManagedPamNode) -----------------------------------------------------------
+    def configure(self):
+        files = (eds(self.p, "can.io_eds"), eds(self.p, "can.encoder_eds"))
+        for f in files:
+            if not Path(f).is_file():
+                raise FileNotFoundError(f"EDS file not found: {f}")
+        self._eds = files
+        self.configured = True  # (ManagedPamNode sets it too) tick() may open the bus now
         self.tick()
+
+    def cleanup(self):
+        self.configured = False
+        self.on_exit()
 
     def _stamp(self, t_mono):
         if self.sim_time:  # t is the sample's simulated time already
@@ -76,7 +96,7 @@ class SensorBridge(PamNode):
         with self._lock:
             self.pressures, self.pressure_at = (p1, p2), t
             self._n_pressure += 1
-            if self._is_stale(t) or (self._n_pressure - 1) % self.p["decimation"]:
+            if not self.active or self._is_stale(t) or (self._n_pressure - 1) % self.p["decimation"]:
                 return
             stamp = self._stamp(t)
             for pub, msg, p in zip(self.pub_p, self._msg_p, (p1, p2)):
@@ -94,7 +114,7 @@ class SensorBridge(PamNode):
             vel = self.velocity.update(phi, t)
             self.encoder_at = t
             self._n_encoder += 1
-            if self._is_stale(t) or (self._n_encoder - 1) % self.p["decimation"]:
+            if not self.active or self._is_stale(t) or (self._n_encoder - 1) % self.p["decimation"]:
                 return
             p1, p2 = self.pressures
             effort = float(self.actuator.torque(p1 - self.atm, p2 - self.atm, phi))
@@ -112,6 +132,8 @@ class SensorBridge(PamNode):
                 or now - self.encoder_at > to)
 
     def tick(self):
+        if not self.configured:
+            return
         now = time.monotonic()
         if self.rx is None:
             bus = self.connector.poll(now)
@@ -120,8 +142,7 @@ class SensorBridge(PamNode):
             try:
                 self.rx = SensorReceiver(bus, self.on_pressures, self.on_counts, self.p["can.io_node_id"],
                                          self.p["can.encoder_node_id"], self.pscale, self.escale,
-                                         eds(self.p, "can.io_eds"), eds(self.p, "can.encoder_eds"),
-                                         sim_time=self.sim_time)
+                                         *self._eds, sim_time=self.sim_time)
             except Exception as e:
                 try:
                     bus.shutdown()
@@ -147,6 +168,9 @@ class SensorBridge(PamNode):
 
     def diagnostics(self):
         now = self.control_time()
+        if not self.configured:
+            return WARN, "unconfigured: bus closed, nothing published (waiting for configure)", {
+                "lifecycle": "unconfigured"}
         if self.rx is None:
             return ERROR, f"CAN bus not open ({self.connector.last_error or 'connecting'})", {
                 "can.interface": self.p["can.interface"], "can.channel": self.p["can.channel"]}
@@ -157,16 +181,19 @@ class SensorBridge(PamNode):
         vals["pressure_age_ms"] = age(self.pressure_at)
         vals["encoder_age_ms"] = age(self.encoder_at)
         bad = self.rx.counters["bad_length"] + self.rx.counters["out_of_range"]
+        vals["lifecycle"] = self.lifecycle_label()
+        if not self.active:
+            return WARN, "inactive: reading the bus, publishing nothing (waiting for activate)", vals
         if self._is_stale(now):
             return ERROR, "stale sensor data: not publishing", vals
         if bad:
             return WARN, f"publishing; {bad} malformed frame(s) dropped", vals
         return OK, "publishing", vals
 
-    def on_shutdown(self):
-        if self.rx is not None:
-            self.rx.close()
-            self.rx = None
+    def on_exit(self):
+        rx, self.rx = self.rx, None
+        if rx is not None:
+            rx.close()
 
 
 def rclpy_duration(seconds: float):

@@ -521,7 +521,7 @@ class SimulatedPlant(PamNode):
             return WARN, f"faults injected: {', '.join(faults)}", values
         return OK, "running", values
 
-    def on_shutdown(self):
+    def on_exit(self):
         if self.lockstep:
             self._stop_steps.set()
             self._step_thread.join(2.0)

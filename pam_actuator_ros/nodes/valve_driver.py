@@ -14,12 +14,19 @@ command_timeout, a silent device, or a lost bus -> all valves closed; in pressur
 sample for max_open_time (a stalled stream) -> all closed, and a pressure above pressure_limit
 vents that muscle; SIGINT/SIGTERM writes "all closed" before exiting.
 
+A managed (lifecycle) node, as ros2_canopen's drivers are: configure opens the bus and loads the
+EDS files (a bus that cannot be opened is reported and retried with back-off, staying configured);
+activate starts the devices (NMT start) and drives the valves; deactivate closes every valve,
+puts the devices PRE-OPERATIONAL and publishes nothing; cleanup closes the bus; an error in a
+transition closes every valve and returns to unconfigured. ``autostart`` (default true) runs
+configure and activate at start, so a plain `ros2 run` drives the valves.
+
 Under ``use_sim_time`` (the lockstep simulation) the command and sample timeouts run on the
 simulated time (samples are timed by the CANopen TIME frame that precedes them) and every
 pressure sample is answered by an RPDO1 write, which is what the lockstep plant waits for.
 Heartbeats stay on the wall clock, as the devices' own are. The I/O module's own
-heartbeat consumer closes the valves if this process dies. A bus that cannot be opened is
-reported once and retried with back-off.
+heartbeat consumer closes the valves if this process dies. A bus that cannot be opened or is
+lost is reported once and retried with back-off.
 """
 from __future__ import annotations
 
@@ -27,6 +34,7 @@ import math
 import threading
 import time
 from collections import deque
+from pathlib import Path
 
 import numpy as np
 from sensor_msgs.msg import FluidPressure
@@ -41,13 +49,14 @@ from ..control.params import REGULATOR_PARAMS
 from ..control.pressure_loop import PressureLoop
 from ..params import Param
 from ._runtime import (
+    AUTOSTART_PARAM,
     COMMANDS_TAKEN,
     COMMON_PARAMS,
     ERROR,
     LOCKSTEP_ACK_TOPIC,
     OK,
     WARN,
-    PamNode,
+    ManagedPamNode,
     RateMeter,
     load_actuator,
     run,
@@ -70,8 +79,8 @@ REALTIME_PARAMS = (
 )
 
 
-class ValveDriver(PamNode):
-    PARAMS = CAN_PARAMS + COMMON_PARAMS + SENSOR_SCALE_PARAMS + REGULATOR_PARAMS + (
+class ValveDriver(ManagedPamNode):
+    PARAMS = (AUTOSTART_PARAM,) + CAN_PARAMS + COMMON_PARAMS + SENSOR_SCALE_PARAMS + REGULATOR_PARAMS + (
         Param("can.master_node_id", int, 0x01, "", (1, 127),
               "node-ID of this NMT master (its heartbeat COB-ID is 0x700 + id; the I/O module's 0x1016 watches it)"),
         Param("heartbeat_period", float, 0.02, "s", (0.005, 1.0),
@@ -143,8 +152,45 @@ class ValveDriver(PamNode):
             self._taken_pub = self.create_publisher(Header, LOCKSTEP_ACK_TOPIC, 10)
         self.rt = {}  # option -> what took effect
         self._rt_thread = None
+        self._eds = None  # (I/O module, encoder) EDS paths, once configured
         self._apply_process_realtime()
+
+    # --- lifecycle (ManagedPamNode) -----------------------------------------------------------
+    def configure(self):
+        files = (eds(self.p, "can.io_eds"), eds(self.p, "can.encoder_eds"))
+        for f in files:
+            if not Path(f).is_file():
+                raise FileNotFoundError(f"EDS file not found: {f}")
+        self._eds = files
+        self.configured = True  # (ManagedPamNode sets it too) tick() may open the bus now
         self.tick()
+
+    def activate(self):
+        with self._lock:
+            self._reset_commands()
+        self.active = True  # (ManagedPamNode sets it too) tick() starts the devices now
+        self.tick()
+
+    def deactivate(self):
+        with self._lock:
+            self._reset_commands()
+            self._apply(self.control_time(), force=True)  # inactive: 0x00
+            self.state_pub.publish(UInt8(data=0))  # the last message until activated again
+        if self.master is not None:
+            self.master.enter_pre_operational()
+
+    def cleanup(self):
+        self.configured = False
+        self._close_bus()
+        self.fault = "bus not open"
+
+    def _reset_commands(self):
+        """Forget every command: the loop starts from nothing (caller holds the lock)."""
+        self.loop.reset()
+        self.pressure_command = [None, None]
+        self.commanded = 0
+        self.last_command_at = None
+        self.timed_out = True
 
     # --- real-time options --------------------------------------------------------------------
     def _apply_process_realtime(self):
@@ -178,14 +224,14 @@ class ValveDriver(PamNode):
             return
         try:
             self.master = NmtMaster(bus, self.p["can.io_node_id"], self.p["can.encoder_node_id"],
-                                    self.p["can.master_node_id"], self.p["heartbeat_period"],
-                                    eds(self.p, "can.io_eds"), eds(self.p, "can.encoder_eds"))
+                                    self.p["can.master_node_id"], self.p["heartbeat_period"], *self._eds)
             self.rx = SensorReceiver(bus, self.on_pressures, self.on_counts, self.p["can.io_node_id"],
                                      self.p["can.encoder_node_id"], self.pscale, self.escale,
                                      network=self.master.network, sim_time=self.sim_time)
             self.master.write_outputs(0)
             self.master.start_heartbeat()
-            self.master.ensure_operational(now, 0.0)
+            if self.active:
+                self.master.ensure_operational(now, 0.0)
             self.written, self.written_at = 0, self.control_time()
         except Exception as e:
             self._drop(now, f"{type(e).__name__}: {e}")
@@ -217,14 +263,13 @@ class ValveDriver(PamNode):
     def on_param_change(self, name, value):
         if name == "mode":  # every valve closed first; the new mode starts from nothing
             with self._lock:
-                self.loop.reset()
-                self.pressure_command = [None, None]
-                self.commanded = 0
-                self.last_command_at = None
+                self._reset_commands()
                 self._apply(self.control_time(), force=True)
             self.get_logger().info(f"mode {value}: all valves closed, waiting for commands")
 
     def on_command(self, msg: UInt8):
+        if not self.active:
+            return self.count("ignored_while_inactive")  # as documented: not driven, no warning
         if self.pressure_mode:
             return self.reject("valves_command_in_pressure_mode",
                                "valves/command ignored: mode is 'pressure' (set mode:=direct to drive valves directly)")
@@ -241,6 +286,8 @@ class ValveDriver(PamNode):
             self._apply(self.last_command_at)
 
     def on_pressure_command(self, i: int, msg: FluidPressure):
+        if not self.active:
+            return self.count("ignored_while_inactive")  # as documented: not driven, no warning
         if not self.pressure_mode:
             return self.reject("pressure_command_in_direct_mode", "pressure command ignored: mode is 'direct'")
         key = f"muscle_{i + 1}_pressure_command"
@@ -291,7 +338,7 @@ class ValveDriver(PamNode):
                 return
             self.sample_at = t
             self.pressures = (p1_abs - self.atm, p2_abs - self.atm)
-            if not self.pressure_mode:
+            if not self.pressure_mode or not self.active:
                 return
             sent = self.rx.last_frame_time if self.rx is not None else None  # bus time (same host)
             # the sample's age on the wire; in lockstep the plant waits, so the regulator's default applies
@@ -326,6 +373,8 @@ class ValveDriver(PamNode):
         return (0x2 if self.pressures[0] > lim else 0) | (0x8 if self.pressures[1] > lim else 0)
 
     def _target(self, now) -> int:
+        if not self.active:
+            return 0
         if not self._command_fresh(now):
             if not self.timed_out:
                 self.timed_out = True
@@ -358,9 +407,12 @@ class ValveDriver(PamNode):
             self.write_error = f"write failed: {type(e).__name__}: {e}"
             return
         self.written, self.written_at = bits, now
-        self.state_pub.publish(UInt8(data=bits))
+        if self.active:
+            self.state_pub.publish(UInt8(data=bits))
 
     def tick(self):
+        if not self.configured:
+            return
         now = time.monotonic()  # the bus and the devices' heartbeats: wall clock
         if self.master is None:
             self.fault = "bus not open"
@@ -379,7 +431,8 @@ class ValveDriver(PamNode):
         if self.p["configure_devices"]:
             self._configure()
         try:
-            self.master.ensure_operational(now, self.p["nmt_start_retry"])
+            if self.active:
+                self.master.ensure_operational(now, self.p["nmt_start_retry"])
         except Exception as e:
             self._drop(now, f"NMT failed: {type(e).__name__}: {e}")
             return
@@ -429,6 +482,9 @@ class ValveDriver(PamNode):
                 "inner_latency_p50_ms": float(np.percentile(lat, 50) * 1e3) if lat is not None else math.nan,
                 "inner_latency_p99_ms": float(np.percentile(lat, 99) * 1e3) if lat is not None else math.nan,
                 "inner_latency_samples": len(self.inner_latency)}
+        vals["lifecycle"] = self.lifecycle_label()
+        if not self.configured:
+            return WARN, "unconfigured: bus closed, valves not driven (waiting for configure)", vals
         if self.master is None:
             vals["last_error"] = self.connector.last_error
             return ERROR, f"CAN bus not open ({self.connector.last_error or 'connecting'}): all valves closed", vals
@@ -437,6 +493,8 @@ class ValveDriver(PamNode):
             vals[f"{n}.heartbeat_age_ms"] = round(1000 * min(self.master.heartbeat_age(n, now), 1e6), 1)
         if self.fault:
             return ERROR, f"{self.fault}: all valves closed", vals
+        if not self.active:
+            return WARN, "inactive: all valves closed, devices PRE-OPERATIONAL (waiting for activate)", vals
         faults = self.loop.plausibility.faults
         if faults and self.pressure_mode:
             return ERROR, "; ".join(faults) + ": its valves closed", vals
@@ -447,19 +505,27 @@ class ValveDriver(PamNode):
             return OK, f"idle ({self.p['mode']} mode): no fresh {what}, all valves closed", vals
         return OK, "regulating pressures" if self.pressure_mode else "driving valves (direct mode)", vals
 
-    def on_shutdown(self):
+    def on_exit(self):
+        """Whatever the state: "all closed" out, heartbeat stopped, bus closed."""
         with self._lock:  # the pressure loop (CAN thread) writes nothing after this
             self.shutting_down = True
-            if self.master is not None:
-                try:
-                    self.master.write_outputs(0)
-                    self.state_pub.publish(UInt8(data=0))
-                except Exception:
-                    pass
-        if self.master is not None:
-            self.master.close(final_outputs=0)
-            self.master = None
+        if self._close_bus():
             self.get_logger().info("shut down: all valves closed (0x00 written), heartbeat stopped")
+
+    def _close_bus(self) -> bool:
+        """Write "all closed", stop the heartbeat and close the bus; True if it was open."""
+        with self._lock:
+            master, self.master, self.rx, self.written = self.master, None, None, None
+        if master is None:
+            return False
+        try:
+            master.write_outputs(0)
+        except Exception:
+            pass
+        if self.active:
+            self.state_pub.publish(UInt8(data=0))
+        master.close(final_outputs=0)
+        return True
 
 
 def main(args=None):

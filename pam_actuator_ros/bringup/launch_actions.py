@@ -1,0 +1,43 @@
+"""The launch files' node actions, written once (needs launch and launch_ros: a full ROS 2 install).
+
+Like `bringup`: the managed nodes (valve_driver, sensor_bridge) start as launch_ros LifecycleNodes
+with autostart off; the launch configures each of them when its process starts and activates it
+when it reaches 'inactive' from 'configuring'. ``respawn``/``respawn_delay`` are launch_ros' own options."""
+from __future__ import annotations
+
+from ..nodes.registry import MANAGED_NODES
+
+
+def node_actions(names, parameters, namespace, respawn, respawn_delay) -> list:
+    """One action per node of ``names`` (registry order), plus the lifecycle events of the managed ones."""
+    from launch.actions import EmitEvent, RegisterEventHandler
+    from launch.event_handlers import OnProcessStart
+    from launch.events import matches_action
+    from launch.substitutions import PythonExpression
+    from launch_ros.actions import LifecycleNode, Node
+    from launch_ros.event_handlers import OnStateTransition
+    from launch_ros.events.lifecycle import ChangeState
+    from lifecycle_msgs.msg import Transition
+
+    respawn_on = PythonExpression(["'", respawn, "'.lower() in ('1', 'true', 'yes')"])
+    common = dict(package="pam_actuator_ros", namespace=namespace, output="screen", respawn=respawn_on,
+                  respawn_delay=respawn_delay)
+    out = []
+    for n in names:
+        if n not in MANAGED_NODES:
+            out.append(Node(executable=n, name=n, parameters=list(parameters), **common))
+            continue
+        node = LifecycleNode(executable=n, name=n, parameters=[*parameters, {"autostart": False}], **common)
+
+        def change(transition_id, node=node):
+            return EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(node),
+                                               transition_id=transition_id))
+        out += [node,
+                # configure once the process is up, also after a respawn (it starts unconfigured again);
+                # the request waits for the node's change_state service
+                RegisterEventHandler(OnProcessStart(target_action=node,
+                                                    on_start=[change(Transition.TRANSITION_CONFIGURE)])),
+                RegisterEventHandler(OnStateTransition(target_lifecycle_node=node, start_state="configuring",
+                                                       goal_state="inactive",
+                                                       entities=[change(Transition.TRANSITION_ACTIVATE)]))]
+    return out

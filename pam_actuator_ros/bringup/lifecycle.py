@@ -1,0 +1,84 @@
+"""bringup's lifecycle manager: it drives the managed nodes of each graph through the standard
+`~/change_state` service, as nav2's lifecycle_manager does, instead of letting them autostart:
+configure every managed node, then activate them; at stop the valve drivers are deactivated first
+(every valve closed, the devices PRE-OPERATIONAL) before any process is signalled."""
+from __future__ import annotations
+
+import time
+
+from ..nodes.registry import MANAGED_NODES
+
+
+class LifecycleError(RuntimeError):
+    pass
+
+
+class LifecycleManager:
+    """One rclpy node in the bringup process, with a ChangeState client per managed node."""
+
+    def __init__(self):
+        import rclpy
+        from rclpy.experimental import EventsExecutor
+
+        from ..nodes._runtime import network_defaults
+        network_defaults()
+        self._ctx = rclpy.Context()
+        rclpy.init(args=[], context=self._ctx)
+        self.node = rclpy.create_node("pam_lifecycle_manager", namespace="/pam", context=self._ctx)
+        self.ex = EventsExecutor(context=self._ctx)
+        self.ex.add_node(self.node)
+        self._clients = {}
+
+    def _client(self, fqn: str):
+        from lifecycle_msgs.srv import ChangeState
+        if fqn not in self._clients:
+            self._clients[fqn] = self.node.create_client(ChangeState, f"{fqn}/change_state")
+        return self._clients[fqn]
+
+    def _spin_until(self, done, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while not done():
+            if time.monotonic() > end:
+                return False
+            self.ex.spin_once(timeout_sec=0.02)
+        return True
+
+    def change(self, fqn: str, label: str, timeout: float = 10.0) -> None:
+        """Request one transition ("configure", "activate", "deactivate", ...); raise LifecycleError
+        if the node does not answer within ``timeout`` or refuses it."""
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+        client = self._client(fqn)
+        if not self._spin_until(client.service_is_ready, timeout):
+            raise LifecycleError(f"{fqn}: no {fqn}/change_state service within {timeout:g} s")
+        future = client.call_async(ChangeState.Request(transition=Transition(label=label)))
+        if not self._spin_until(future.done, timeout):
+            raise LifecycleError(f"{fqn}: '{label}' not answered within {timeout:g} s")
+        if not future.result().success:
+            raise LifecycleError(f"{fqn}: '{label}' failed (see its log)")
+
+    def bring_up(self, namespace: str, nodes, timeout: float = 30.0) -> list[str]:
+        """Configure, then activate, the managed ones of ``nodes`` (names in ``namespace``); the
+        first answer may wait for the process to start (``timeout``). Returns the names driven."""
+        managed = [n for n in MANAGED_NODES if n in nodes]
+        ns = namespace.rstrip("/")
+        for label in ("configure", "activate"):  # every bus open before the devices start
+            for n in managed:
+                self.change(f"{ns}/{n}", label, timeout)
+        return managed
+
+    def deactivate(self, namespace: str, nodes, timeout: float = 3.0) -> list[str]:
+        """Deactivate the managed ones of ``nodes``, the valve driver first; a node that does not
+        answer is named in the result (its process is stopped next either way)."""
+        failed = []
+        for n in [n for n in MANAGED_NODES if n in nodes]:
+            try:
+                self.change(f"{namespace.rstrip('/')}/{n}", "deactivate", timeout)
+            except LifecycleError as e:
+                failed.append(str(e))
+        return failed
+
+    def close(self):
+        import rclpy
+        self.node.destroy_node()
+        rclpy.shutdown(context=self._ctx)

@@ -1,0 +1,154 @@
+"""valve_driver and sensor_bridge are managed nodes: each transition, requested through the
+standard `~/change_state` service, does what it promises to the valves, the devices and the
+topics. In-process (one executor, the composed rig's virtual bus) against the emulated devices."""
+from __future__ import annotations
+
+import time
+
+import pytest
+import rclpy
+import yaml
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from rclpy.experimental import EventsExecutor
+from sensor_msgs.msg import FluidPressure, JointState
+from std_msgs.msg import UInt8
+
+from pam_actuator_ros.nodes._runtime import autostart
+from pam_actuator_ros.paths import config_file
+
+ATM = 101325.0
+MANAGED = ("valve_driver", "sensor_bridge")
+
+
+class Rig:
+    """The composed rig's three nodes with autostart off, a probe node and one executor."""
+
+    def __init__(self, tmp_path):
+        from pam_actuator_ros.nodes.sensor_bridge import SensorBridge
+        from pam_actuator_ros.nodes.simulated_plant import SimulatedPlant
+        from pam_actuator_ros.nodes.valve_driver import ValveDriver
+        overlay = tmp_path / "lifecycle.yaml"
+        overlay.write_text(yaml.safe_dump({"/**": {"ros__parameters": {
+            "can.interface": "virtual", "can.channel": f"pam_lifecycle_{id(self)}", "autostart": False}}}))
+        rclpy.init(args=["test_lifecycle", "--ros-args", "-r", "__ns:=/pam", "--params-file",
+                         str(config_file("sim.yaml")), "--params-file", str(overlay)])
+        self.plant = SimulatedPlant()
+        self.driver, self.bridge = ValveDriver(), SensorBridge()
+        self.probe = rclpy.create_node("lifecycle_probe", namespace="/pam")
+        self.ex = EventsExecutor()
+        for n in (self.driver, self.bridge, self.plant, self.probe):
+            self.ex.add_node(n)
+        self.states, self.joint_states = [], []
+        self.probe.create_subscription(UInt8, "valves/state", lambda m: self.states.append((time.monotonic(), m.data)),
+                                       100)
+        self.probe.create_subscription(JointState, "joint_states", lambda m: self.joint_states.append(time.monotonic()),
+                                       100)
+        self.commands = [self.probe.create_publisher(FluidPressure, f"muscle_{i}/pressure_command", 10)
+                         for i in (1, 2)]
+        self.change = {n: self.probe.create_client(ChangeState, f"{n}/change_state") for n in MANAGED}
+        self.get = {n: self.probe.create_client(GetState, f"{n}/get_state") for n in MANAGED}
+
+    def spin(self, seconds, until=None):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.005)
+            if until is not None and until():
+                return True
+        return until() if until is not None else True
+
+    def call(self, client, request):
+        assert client.wait_for_service(timeout_sec=0) or self.spin(5, client.service_is_ready), client.srv_name
+        future = client.call_async(request)
+        assert self.spin(5, future.done), f"{client.srv_name} did not answer"
+        return future.result()
+
+    def transition(self, node, transition_id) -> bool:
+        return self.call(self.change[node], ChangeState.Request(transition=Transition(id=transition_id))).success
+
+    def state(self, node) -> str:
+        return self.call(self.get[node], GetState.Request()).current_state.label
+
+    def command(self, p_gauge):
+        for pub in self.commands:
+            pub.publish(FluidPressure(fluid_pressure=p_gauge + ATM))
+
+    def close(self):
+        for n in (self.driver, self.bridge, self.plant):
+            n.on_exit()
+        for n in (self.driver, self.bridge, self.plant, self.probe):
+            n.destroy_node()
+        rclpy.shutdown()
+
+
+@pytest.fixture
+def rig(tmp_path):
+    r = Rig(tmp_path)
+    yield r
+    r.close()
+
+
+def test_each_transition_does_what_it_promises(rig):
+    devices = lambda: set(rig.plant.rig.states.values())  # noqa: E731
+    # unconfigured: no bus opened, the devices never started, nothing published
+    rig.spin(0.5)
+    assert {rig.state(n) for n in MANAGED} == {"unconfigured"}
+    assert rig.driver.master is None and rig.bridge.rx is None
+    assert devices() == {"PRE-OPERATIONAL"} and not rig.joint_states and not rig.states
+
+    # configure: the bus is open, the master's heartbeat runs; the devices stay PRE-OPERATIONAL,
+    # a pressure command is ignored and counted, nothing is published
+    assert all(rig.transition(n, Transition.TRANSITION_CONFIGURE) for n in MANAGED)
+    assert {rig.state(n) for n in MANAGED} == {"inactive"}
+    assert rig.driver.master is not None and rig.bridge.rx is not None
+    rig.spin(0.6, lambda: False)  # a few commands, several NMT-start retry periods
+    rig.command(200e3)
+    rig.spin(0.3)
+    assert devices() == {"PRE-OPERATIONAL"}
+    assert rig.driver.counters.get("ignored_while_inactive", 0) >= 1
+    assert rig.plant.rig.outputs == 0 and not rig.joint_states and not rig.states
+
+    # activate: the devices go OPERATIONAL, joint_states flows, the pressure commands open valves
+    assert all(rig.transition(n, Transition.TRANSITION_ACTIVATE) for n in MANAGED)
+    assert rig.spin(3, lambda: devices() == {"OPERATIONAL"}), rig.plant.rig.states
+    assert rig.spin(3, lambda: len(rig.joint_states) > 10)
+
+    def opened():
+        rig.command(200e3)
+        return any(bits for _, bits in rig.states)
+    assert rig.spin(3, opened), "the active driver never opened a valve for a 200 kPa command"
+
+    # deactivate while regulating: all closed at once, devices PRE-OPERATIONAL, nothing published
+    rig.command(200e3)
+    assert rig.transition("valve_driver", Transition.TRANSITION_DEACTIVATE)
+    assert rig.transition("sensor_bridge", Transition.TRANSITION_DEACTIVATE)
+    t_off = time.monotonic()
+    assert rig.spin(1, lambda: rig.plant.rig.outputs == 0)
+    assert rig.spin(2, lambda: devices() == {"PRE-OPERATIONAL"}), rig.plant.rig.states
+    assert rig.states[-1][1] == 0, "the last valves/state is not 'all closed'"
+    rig.spin(0.1)
+    grace = time.monotonic()  # what was in flight has arrived by now
+    n_states, n_js = len(rig.states), len(rig.joint_states)
+    for _ in range(20):
+        rig.command(200e3)
+        rig.spin(0.05)
+    assert rig.plant.rig.outputs == 0 and devices() == {"PRE-OPERATIONAL"}
+    assert len(rig.states) == n_states and len(rig.joint_states) == n_js, "an inactive node published"
+    assert grace - t_off < 1.0
+
+    # cleanup: the bus is closed; configure and activate again bring the rig back
+    assert all(rig.transition(n, Transition.TRANSITION_CLEANUP) for n in MANAGED)
+    assert {rig.state(n) for n in MANAGED} == {"unconfigured"}
+    assert rig.driver.master is None and rig.bridge.rx is None
+    for n in MANAGED:
+        assert rig.transition(n, Transition.TRANSITION_CONFIGURE) and rig.transition(n, Transition.TRANSITION_ACTIVATE)
+    assert rig.spin(3, lambda: devices() == {"OPERATIONAL"}), rig.plant.rig.states
+
+
+def test_a_failed_configure_leaves_the_node_unconfigured_and_autostart_says_why(rig):
+    rig.driver.p.update({"can.io_eds": "no_such_module.eds", "autostart": True})
+    failed = autostart(rig.driver)
+    assert failed and "configure failed" in failed and "no_such_module.eds" in failed
+    assert rig.state("valve_driver") == "unconfigured" and rig.driver.master is None
+    rig.spin(0.3)
+    assert rig.plant.rig.outputs == 0 and set(rig.plant.rig.states.values()) == {"PRE-OPERATIONAL"}
