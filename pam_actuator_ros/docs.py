@@ -55,8 +55,11 @@ TOPICS = [
     ("position_controller", "sub", "muscle_2/pressure", "sensor_msgs/msg/FluidPressure", "measured pressure"),
     ("position_controller", "sub", "feedforward/set_point", "std_msgs/msg/Float64MultiArray",
      "internal, from feedforward"),
+    ("position_controller", "sub", "valve_driver/transition_event", "lifecycle_msgs/msg/TransitionEvent",
+     "data that ends because the valve driver (it starts and stops the devices) left 'active' is a normal stop "
+     "(INFO, not ERROR)"),
     ("position_controller", "sub", "sensor_bridge/transition_event", "lifecycle_msgs/msg/TransitionEvent",
-     "data that ends because the sensor bridge left 'active' is a normal stop (logged at INFO, not ERROR)"),
+     "the same for the sensor bridge"),
     ("position_controller", "pub", "muscle_1/pressure_command", "sensor_msgs/msg/FluidPressure",
      "muscle 1 pressure set-point, absolute Pa, stamped with the joint_states sample it answers"),
     ("position_controller", "pub", "muscle_2/pressure_command", "sensor_msgs/msg/FluidPressure",

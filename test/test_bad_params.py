@@ -153,3 +153,25 @@ def test_only_user_errors_become_one_line(error, code, traceback):
     assert ("Traceback (most recent call last)" in r.stderr) == traceback, r.stderr[-2000:]
     if not traceback:
         assert r.stderr.strip().count("\n") == 0 and r.stderr.startswith("[ERROR]"), r.stderr
+
+
+def test_override_names_are_read_from_the_command_line_as_rcl_matches_sections(tmp_path):
+    """What the unknown-key check sees (rclpy keeps a node's overrides private): the params files'
+    sections that match the node, and ``-p`` overrides for it or for every node."""
+    from pam_actuator_ros.nodes._runtime import override_names
+    f = tmp_path / "p.yaml"
+    f.write_text(yaml.safe_dump({
+        "/**": {"ros__parameters": {"can": {"interface": "virtual"}}},
+        "/**/valve_driver": {"ros__parameters": {"mode": "pressure"}},
+        "/pam/*": {"ros__parameters": {"one_level": 1}},
+        "/pam/valve_driver": {"ros__parameters": {"exact": 1}},
+        "/other/valve_driver": {"ros__parameters": {"other_ns": 1}},
+        "/**/sensor_bridge": {"ros__parameters": {"not_mine": 1}},
+        "valve_driver": {"ros__parameters": {"root_only": 1}}}))
+    argv = ["valve_driver", "-p", "ignored:=1", "--ros-args", "--params-file", str(f), "-p", "command_timout:=0.2",
+            "-p", "valve_driver:for_me:=1", "-p", "sensor_bridge:for_it:=1", "--", "-p", "after_ros_args:=1"]
+    assert sorted(override_names(argv, "/pam/valve_driver")) == sorted(
+        ["can.interface", "mode", "one_level", "exact", "command_timout", "for_me"])
+    assert sorted(override_names(argv, "/pam/arm_1/valve_driver")) == sorted(["can.interface", "mode", "command_timout",
+                                                                              "for_me"])
+    assert override_names(["x"], "/pam/valve_driver") == []

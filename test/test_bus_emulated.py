@@ -55,6 +55,17 @@ def test_master_starts_devices_and_drives_outputs(rig, master):
     assert master.nodes["io"].sdo[0x6200][1].raw == 0x09  # driven outputs readable by SDO
 
 
+def test_an_exception_in_a_plant_callback_is_counted_and_the_device_keeps_running(rig, master, caplog):
+    def broken(bits):
+        raise ZeroDivisionError("plant bug")
+    rig.add_output_callback(broken)
+    drive_outputs(rig, master, 0x01)
+    master.write_outputs(0x04)
+    assert wait_for(lambda: rig.outputs == 0x04)  # still driven after the exception
+    assert rig.errors == {"output callback": 2}
+    assert sum("plant bug" in (r.exc_text or "") or "ZeroDivisionError" in str(r.exc_info) for r in caplog.records) == 1
+
+
 def test_heartbeat_loss_closes_outputs_and_drops_to_preop(rig, master):
     drive_outputs(rig, master, 0x05)
     seen = []

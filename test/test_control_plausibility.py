@@ -4,12 +4,21 @@ from __future__ import annotations
 
 import pytest
 
+from pam_actuator_ros.control.params import REGULATOR_PARAMS
 from pam_actuator_ros.control.plausibility import PressurePlausibility
+from pam_actuator_ros.params import validate
 
 pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
 
 P_MAX = 600e3
 DT = 0.002
+
+
+def shipped(**changed) -> PressurePlausibility:
+    """The check as the valve driver builds it from its parameter table, with ``changed`` keys
+    (``timeout`` for ``plausibility.timeout``, ...) set."""
+    p = validate(REGULATOR_PARAMS, {f"plausibility.{k}": v for k, v in changed.items()})
+    return PressurePlausibility.from_params(P_MAX, p)
 
 
 def run(check, pressure_of, action, seconds, t0=0.0):
@@ -23,7 +32,7 @@ def run(check, pressure_of, action, seconds, t0=0.0):
 
 
 def test_fill_without_rise_trips_and_closes_the_muscle():
-    check = PressurePlausibility(P_MAX, timeout=0.3, min_change=5e3, margin=50e3, retry=2.0)
+    check = shipped(timeout=0.3)
     out = run(check, lambda t: 0.0, 1, 0.5)  # transducer reads atmospheric
     first = next(t for t, a in out if a[0] == 0)
     assert 0.3 <= first <= 0.3 + 2 * DT
@@ -33,21 +42,21 @@ def test_fill_without_rise_trips_and_closes_the_muscle():
 
 
 def test_exhaust_without_fall_trips():
-    check = PressurePlausibility(P_MAX, timeout=0.3)
+    check = shipped(timeout=0.3)
     out = run(check, lambda t: 300e3, -1, 0.5)  # e.g. an inlet stuck open against the outlet
     assert out[-1][1] == (0, 0)
     assert "outlet open, pressure not falling" in check.faults[0]
 
 
 def test_following_pressure_never_trips():
-    check = PressurePlausibility(P_MAX, timeout=0.3)
+    check = shipped(timeout=0.3)
     run(check, lambda t: 50e3 + 0.5e6 * t, 1, 0.9)  # fills at 0.5 MPa/s up to the margin
     run(check, lambda t: 500e3 - 0.5e6 * (t - 1.0), -1, 0.8, t0=1.0)
     assert check.trips == 0 and not check.faults
 
 
 def test_cumulative_and_off_near_the_range_ends():
-    check = PressurePlausibility(P_MAX, timeout=0.3)
+    check = shipped(timeout=0.3)
     # short fill pulses separated by holds add up
     t = 0.0
     while t < 2.0:  # 20 % duty: 0.4 s open in total
@@ -55,19 +64,19 @@ def test_cumulative_and_off_near_the_range_ends():
         t += DT
     assert check.tripped(0) and not check.tripped(1)
     # filling against the supply (within the margin of p_max) and exhausting at atmospheric are normal
-    check = PressurePlausibility(P_MAX, timeout=0.3)
+    check = shipped(timeout=0.3)
     run(check, lambda t: P_MAX - 20e3, 1, 1.0)
     run(check, lambda t: 10e3, -1, 1.0, t0=1.0)
     assert check.trips == 0
 
 
 def test_retry_rearms_and_zero_timeout_is_off():
-    check = PressurePlausibility(P_MAX, timeout=0.3, retry=1.0)
+    check = shipped(timeout=0.3, retry=1.0)
     run(check, lambda t: 0.0, 1, 0.4)
     assert check.tripped(0)
     out = run(check, lambda t: 0.0, 1, 0.02, t0=1.5)
     assert out[-1][1] == (1, 1) and not check.tripped(0)  # driven again, re-checked
-    off = PressurePlausibility(P_MAX, timeout=0.0)
+    off = shipped(timeout=0.0)
     assert run(off, lambda t: 0.0, 1, 1.0)[-1][1] == (1, 1) and off.trips == 0
 
 

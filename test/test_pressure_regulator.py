@@ -42,7 +42,8 @@ def test_chamber_rate_is_iso6358_into_the_volume():
 
 def test_prediction_counts_what_is_still_in_flight():
     model = ChamberModel(rest_volume_m3=0.96e-4)
-    reg = PressureRegulator(model, 600e3, 640e3, valve_delay=0.003, sample_age=0.0005, on=3e3, min_pulse=0.002)
+    reg = PressureRegulator(model, 600e3, 640e3, valve_delay=0.003, sample_age=0.0005, on=3e3, min_pulse=0.002,
+                            average=4, learning=0.3)
     assert reg.update(0.0, 400e3, 300e3, 0.125) == 1  # far below: fill
     # 2 ms later the inlet has been commanded for 2 ms: all of it is still to come
     pred = reg.predict(0.002, 300e3, 0.125)

@@ -177,3 +177,32 @@ def test_plots_name_the_changes_the_angle_does_not_show():
         {"t": 1.0, "angle_deg": 5.0},
         {"t": 2.0, "method": "antagonistic", "stiffness": 15.0}]})
     assert event_labels(sc) == [(2.0, "K* 15, method antagonistic")]
+
+
+def test_demo_reports_every_parameter_change_a_node_refused_or_left_unanswered():
+    """The scenario's method/payload changes are fire-and-forget inside the timed loop; afterwards
+    each answer is checked: a refusal or a silence is said and lands in the metrics."""
+    from types import SimpleNamespace as NS
+
+    from pam_actuator_ros.cli.demo import _check_parameter_sets
+
+    class Future:
+        def __init__(self, result):
+            self._result = result
+
+        def done(self):
+            return self._result is not None
+
+        def result(self):
+            return self._result
+
+    def answer(ok, reason=""):
+        return Future(NS(results=[NS(successful=ok, reason=reason)]))
+    sets = [(0.0, "stiffness_manager", "method", "stiff", answer(True)),
+            (4.0, "stiffness_manager", "method", "bogus", answer(False, "method: not one of ...")),
+            (9.0, "feedforward", "payload_kg", 0.3, Future(None))]
+    said = []
+    refused = _check_parameter_sets(sets, NS(spin_once=lambda timeout_sec: None), said.append, timeout=0.05)
+    assert [(r["node"], r["value"], r["reason"]) for r in refused] == [
+        ("stiffness_manager", "bogus", "method: not one of ..."), ("feedforward", 0.3, "no answer")]
+    assert len(said) == 2 and "bogus" in said[0] and "no answer" in said[1]

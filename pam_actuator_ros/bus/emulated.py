@@ -52,6 +52,7 @@ with ``interface`` (a ``ws://`` URL implies "remote") through bus.interfaces.ope
 """
 from __future__ import annotations
 
+import logging
 import struct
 import threading
 import time
@@ -94,6 +95,7 @@ class EmulatedRig:
         self.clock = clock  # the heartbeat consumer's time base [s]
         self._lock = threading.RLock()
         self._callbacks: list[Callable[[int], None]] = []
+        self.errors: dict[str, int] = {}  # exceptions the device thread lived through, per place
         self.rpdo_count = 0
         self.rpdo_received = threading.Condition()
         self._outputs = 0
@@ -296,7 +298,7 @@ class EmulatedRig:
                 try:
                     fn(bits)
                 except Exception:  # a plant bug must not stop the device
-                    pass
+                    self._survived("output callback")
 
     def _error_behaviour(self, at: float | None = None):
         mode, value = _u(self.io, 0x6206, 1), _u(self.io, 0x6207, 1)
@@ -369,10 +371,17 @@ class EmulatedRig:
                         # long stall (> 5 periods) restart it instead of bursting
                         nxt = next_tx[id(m)] + period
                         next_tx[id(m)] = nxt if nxt > now - 5 * period else now + period
-            except Exception:
-                pass
+            except Exception:  # a real device keeps running too: counted and logged, not lost
+                self._survived("device cycle")
             wake = min(next_tx.values()) if self.auto_transmit else now + 0.002
             self._stop.wait(min(0.002, max(0.0, wake - time.monotonic())))
+
+    def _survived(self, where: str):
+        """An exception the device thread lived through: counted (``errors``), the first of each
+        place logged with its traceback."""
+        self.errors[where] = self.errors.get(where, 0) + 1
+        if self.errors[where] == 1:
+            logging.getLogger(__name__).exception("emulated device: %s failed (the device keeps running)", where)
 
     def broken(self) -> str | None:
         """None, or why the bus connection is broken (receive thread died, e.g. bridge gone)."""

@@ -163,7 +163,7 @@ class NmtMaster:
         for name, node in self.nodes.items():
             if self.heard_state[name] != 0x05 and now - self._start_sent_at[name] >= retry_s:
                 self._start_sent_at[name] = now
-                node.nmt.send_command(0x01)
+                node.nmt.state = "OPERATIONAL"  # NMT start
 
     def enter_pre_operational(self):
         """NMT "enter PRE-OPERATIONAL" to each device: no PDOs either way (the I/O module ignores

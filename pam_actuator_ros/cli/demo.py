@@ -152,6 +152,22 @@ def _set_remote_parameter(node, target_node: str, name: str, value):
         SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
 
 
+def _check_parameter_sets(param_sets, executor, say, timeout: float = 3.0) -> list[dict]:
+    """The scenario's parameter changes as the nodes answered them (waited for after the timed
+    loop, so a slow answer never stalls it): each refusal or silence is said and returned."""
+    deadline = time.monotonic() + timeout
+    while any(not f.done() for *_, f in param_sets) and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.01)
+    refused = []
+    for t, target, name, value, f in param_sets:
+        result = f.result().results[0] if f.done() and f.result() is not None else None
+        if result is None or not result.successful:
+            why = "no answer" if result is None else result.reason
+            refused.append({"t": round(t, 3), "node": target, "parameter": name, "value": value, "reason": why})
+            say(f"[demo] WARNING: {target} did not take {name}={value} at t={t:.1f} s: {why}")
+    return refused
+
+
 def model_files(params_file) -> tuple[Path, Path]:
     """The (muscle, rig) files the simulated plant loads with ``params_file``: its ``/**`` section,
     then a ``…/simulated_plant`` section, else the node defaults. The metrics (stiffness, feasible
@@ -317,6 +333,7 @@ def run(args) -> int:
         next_pub = next_say = next_k = 0.0
         acked_ns = None
         last_k = None
+        param_sets = []  # (t, node, name, value, future): each answer is checked after the run
         while True:
             now_ns = node.get_clock().now().nanoseconds
             t = col.rel(now_ns) if args.lockstep else time.monotonic() - t0
@@ -326,11 +343,13 @@ def run(args) -> int:
             if seg.t_start not in applied:
                 applied.add(seg.t_start)
                 if seg.method and (seg is first or seg.method != scenario.segment_at(seg.t_start - 1e-9).method):
-                    _set_remote_parameter(node, "stiffness_manager", "method", seg.method)
+                    param_sets.append((t, "stiffness_manager", "method", seg.method,
+                                       _set_remote_parameter(node, "stiffness_manager", "method", seg.method)))
                 if seg.payload_kg is not None:
                     # the payload on the arm, and told to the control nodes as a user would
                     for target in ("simulated_plant", "stiffness_manager", "feedforward", "position_controller"):
-                        _set_remote_parameter(node, target, "payload_kg", seg.payload_kg)
+                        param_sets.append((t, target, "payload_kg", seg.payload_kg,
+                                           _set_remote_parameter(node, target, "payload_kg", seg.payload_kg)))
             if t >= next_pub:
                 next_pub = t + 0.01  # set-points at 100 Hz: the controller shapes between them
                 joint_command.position[0] = math.radians(scenario.angle_deg(t))
@@ -364,6 +383,7 @@ def run(args) -> int:
         deadline = time.monotonic() + 5.0
         while (not col.angle or col.angle[-1][0] < scenario.duration - 0.02) and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.01)
+        refused = _check_parameter_sets(param_sets, executor, say)
         if args.lockstep:
             say(f"[demo] lockstep: {scenario.duration:.1f} s simulated in {wall_s:.1f} s of wall time")
     except GraphError as e:
@@ -393,6 +413,7 @@ def run(args) -> int:
     np.savez_compressed(out / "traces.npz", t=tr.t, phi_rad=tr.phi, t_p=tr.t_p, p1_gauge_pa=tr.p1_gauge,
                         p2_gauge_pa=tr.p2_gauge, t_valves=tr.t_valves, valves=tr.valves)
     metrics["exit_codes"] = codes
+    metrics["parameters_refused"] = refused
     metrics["loop"]["host_cpu_steal_pct"] = steal.percent()  # hypervisor steal during the run: context
     metrics["lockstep"] = bool(args.lockstep)
     metrics["loop"]["wall_s"] = wall_s

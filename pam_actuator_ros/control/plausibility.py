@@ -27,15 +27,21 @@ class _Muscle:
 class PressurePlausibility:
     """``timeout``: open time without following [s] (0: off); ``min_change``: rise/fall that
     counts as following [Pa]; ``margin``: distance to p_max / atmospheric inside which the
-    direction is not checked [Pa]; ``retry``: re-arm delay [s] (0: latched until reset())."""
+    direction is not checked [Pa]; ``retry``: re-arm delay [s] (0: latched until reset()). The tuned
+    values live in control/params.py's REGULATOR_PARAMS (``from_params``), not here."""
 
-    def __init__(self, p_max: float, timeout: float = 0.3, min_change: float = 5e3, margin: float = 50e3,
-                 retry: float = 2.0):
+    def __init__(self, p_max: float, *, timeout: float, min_change: float, margin: float, retry: float):
         self.p_max, self.timeout, self.min_change, self.margin, self.retry = p_max, timeout, min_change, margin, retry
         self.m = [_Muscle(), _Muscle()]
         self.trips = 0
         self._t = None
         self._prev = (0, 0)
+
+    @classmethod
+    def from_params(cls, p_max: float, p: dict) -> "PressurePlausibility":
+        """From a validated REGULATOR_PARAMS dict (the valve driver's parameters)."""
+        return cls(p_max, timeout=p["plausibility.timeout"], min_change=p["plausibility.min_change"],
+                   margin=p["plausibility.margin"], retry=p["plausibility.retry"])
 
     def reset(self):
         for m in self.m:

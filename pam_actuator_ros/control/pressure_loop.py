@@ -24,12 +24,8 @@ class PressureLoop:
         self.p = dict(p)
         self.p_max = actuator.p_max
         model = chamber_model(p, actuator.rig.rest_length_m, actuator.rig.atmospheric_pressure_pa)
-        self.regulators = [PressureRegulator(model, self.p_max, p["pressure_limit"], p["valve.switching_delay"],
-                                             p["regulator.sample_age"], p["regulator.on_threshold"],
-                                             p["regulator.min_pulse"], p["regulator.average"],
-                                             p["regulator.learning"]) for _ in range(2)]
-        self.plausibility = PressurePlausibility(self.p_max, p["plausibility.timeout"], p["plausibility.min_change"],
-                                                 p["plausibility.margin"], p["plausibility.retry"])
+        self.regulators = [PressureRegulator.from_params(model, self.p_max, p) for _ in range(2)]
+        self.plausibility = PressurePlausibility.from_params(self.p_max, p)
         self.set_points = None  # (p1, p2) gauge Pa, or None: hold (all closed)
         self.bits = 0
 

@@ -48,11 +48,11 @@ class PressureRegulator:
     switching delay [s]; ``sample_age``: typical age of a pressure sample on arrival [s];
     ``on``: smallest |error| that opens a valve [Pa]; ``min_pulse``: shortest opening [s];
     ``average``: at hold, a valve opens on the mean of up to this many samples (noise);
-    ``learning``: gain of the learnt flow correction (0: off)."""
+    ``learning``: gain of the learnt flow correction (0: off). No defaults here: the tuned values
+    live in one place, control/params.py's REGULATOR_PARAMS (``from_params``)."""
 
-    def __init__(self, model: ChamberModel, p_max: float, pressure_limit: float, valve_delay: float = 0.003,
-                 sample_age: float = 0.0005, on: float = 3e3, min_pulse: float = 0.002, average: int = 4,
-                 learning: float = 0.3):
+    def __init__(self, model: ChamberModel, p_max: float, pressure_limit: float, *, valve_delay: float,
+                 sample_age: float, on: float, min_pulse: float, average: int, learning: float):
         self.model = model
         self.p_max, self.limit = p_max, pressure_limit
         self.valve_delay, self.sample_age = valve_delay, sample_age
@@ -62,6 +62,14 @@ class PressureRegulator:
         self.learning = learning
         self.scale = {1: 1.0, -1: 1.0}  # learnt flow corrections (fill, exhaust)
         self.reset()
+
+    @classmethod
+    def from_params(cls, model: ChamberModel, p_max: float, p: dict) -> "PressureRegulator":
+        """From a validated REGULATOR_PARAMS dict (the valve driver's parameters)."""
+        return cls(model, p_max, p["pressure_limit"], valve_delay=p["valve.switching_delay"],
+                   sample_age=p["regulator.sample_age"], on=p["regulator.on_threshold"],
+                   min_pulse=p["regulator.min_pulse"], average=p["regulator.average"],
+                   learning=p["regulator.learning"])
 
     #: flow corrections are learnt from pulses up to this long (longer ones move the arm more)
     LEARN_MAX_PULSE_S = 0.012

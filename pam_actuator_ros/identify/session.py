@@ -58,9 +58,8 @@ def record(params_file: Path, excitation: Excitation, *, sim: bool, plant_file: 
     for f in params_files:
         args += ["--params-file", str(f)]
     args += ["--params-file", str(overlay)]
-    from ..nodes._runtime import autostart, network_defaults
-    network_defaults()
-    rclpy.init(args=args)
+    from ..nodes._runtime import autostart, init_ros
+    init_ros(args)
     nodes, rx = [], None
     stop = threading.Event()
     failure: list[str] = []

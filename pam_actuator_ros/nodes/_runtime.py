@@ -5,12 +5,15 @@ import difflib
 import gc
 import importlib
 import os
+import re
 import signal
 import sys
 import time
+from pathlib import Path
 from typing import Callable, Sequence
 
 import rclpy
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterValueException
@@ -27,6 +30,58 @@ def network_defaults():
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     if "AMENT_PREFIX_PATH" not in os.environ:
         os.environ["AMENT_PREFIX_PATH"] = sys.prefix
+
+
+#: the command line the process's rclpy was initialised with (init_ros): rclpy keeps the node's
+#: parameter overrides in a private attribute, so the names given are read from here instead
+_ROS_ARGV: list[str] = []
+
+
+def init_ros(args=None, **kwargs):
+    """rclpy.init with the network defaults, remembering the command line for override_names."""
+    global _ROS_ARGV
+    network_defaults()
+    _ROS_ARGV = list(args if args is not None else sys.argv)
+    rclpy.init(args=_ROS_ARGV, **kwargs)
+
+
+def _section_matches(key: str, fqn: str) -> bool:
+    """rcl's match of a params-file section with a node's full name: ``/**`` any namespaces
+    (none too), ``*`` one name; a key without a leading slash is absolute."""
+    parts = [p for p in str(key).split("/") if p]
+    rx = "".join("(/[^/]+)*" if p == "**" else "/[^/]+" if p == "*" else "/" + re.escape(p) for p in parts)
+    return re.fullmatch(rx or "/", fqn) is not None
+
+
+def _flatten(d: dict, prefix: str = "") -> list[str]:
+    out = []
+    for k, v in d.items():
+        name = f"{prefix}{k}"
+        out += _flatten(v, name + ".") if isinstance(v, dict) else [name]
+    return out
+
+
+def override_names(argv, fqn: str) -> list[str]:
+    """The parameter names the command line gives this node (full name ``fqn``): the sections of
+    each ``--params-file`` that match it, and ``-p [node:]name:=value`` inside ``--ros-args``."""
+    names, in_ros, it = [], False, iter(argv)
+    node = fqn.rsplit("/", 1)[-1]
+    for a in it:
+        if a == "--ros-args":
+            in_ros = True
+        elif a == "--":
+            in_ros = False
+        elif in_ros and a == "--params-file":
+            doc = yaml.safe_load(Path(next(it, "")).read_text()) or {}
+            for key, body in doc.items():
+                if _section_matches(key, fqn) and isinstance(body, dict):
+                    names += _flatten(body.get("ros__parameters") or {})
+        elif in_ros and a in ("-p", "--param"):
+            name = next(it, "").split(":=", 1)[0]
+            target, _, rest = name.rpartition(":")
+            if not target or target == node:
+                names.append(rest)
+    return names
 
 
 DEFAULT_NAMESPACE = "/pam"
@@ -199,7 +254,7 @@ class PamNode(Node):
         """rclpy ignores a value given for a parameter no one declares, so a misspelled key in a
         parameters file would silently leave the default in force. Keys that another node of
         the package declares pass: `/**` sections are shared by every node."""
-        unknown = foreign_keys(self._parameter_overrides, self._table)
+        unknown = foreign_keys(override_names(_ROS_ARGV, self.get_fully_qualified_name()), self._table)
         if not unknown:
             return
         known = parameter_names()
@@ -420,9 +475,8 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    network_defaults()
     try:
-        rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+        init_ros(args, signal_handler_options=SignalHandlerOptions.NO)
     except _rclpy.RCLError as e:  # e.g. an unparsable --params-file: one line, no traceback
         print(f"[ERROR] {str(e).splitlines()[0]}", file=sys.stderr)
         return 2

@@ -24,6 +24,7 @@ from ..control.controller import Controller
 from ..control.inputs import InputError, finite, joint_position
 from ..control.params import CONTROLLER_PARAMS
 from ._runtime import COMMON_PARAMS, ERROR, OK, WARN, PamNode, RateMeter, load_actuator, run
+from .registry import MANAGED_NODES
 
 
 class PositionControllerNode(PamNode):
@@ -49,10 +50,13 @@ class PositionControllerNode(PamNode):
         self.create_subscription(FluidPressure, "muscle_1/pressure", lambda m: self._on_pressure(0, m), 10)
         self.create_subscription(FluidPressure, "muscle_2/pressure", lambda m: self._on_pressure(1, m), 10)
         self.create_subscription(Float64MultiArray, "feedforward/set_point", self._on_set_point, 10)
-        # the sensor bridge's lifecycle transitions (a managed node's ~/transition_event): data that
-        # ends because it was deactivated or shut down is a normal stop, not an error
-        self.source_state = None
-        self.create_subscription(TransitionEvent, "sensor_bridge/transition_event", self._on_source_transition, 10)
+        # the managed nodes' lifecycle transitions (~/transition_event): data that ends because the
+        # sensor bridge, or the valve driver that starts and stops the devices, left 'active' is a
+        # normal stop, not an error
+        self.source_state = {}
+        for source in MANAGED_NODES:
+            self.create_subscription(TransitionEvent, f"{source}/transition_event",
+                                     lambda m, source=source: self._on_source_transition(source, m), 10)
         self.create_timer(self.p["watchdog_timeout"] / 4.0, self._watchdog)
 
     def on_param_change(self, name, value):
@@ -146,18 +150,20 @@ class PositionControllerNode(PamNode):
         if len(self.compute_ms) > 2000:
             del self.compute_ms[:1000]
 
-    def _on_source_transition(self, msg):
-        self.source_state = msg.goal_state.label
+    def _on_source_transition(self, source, msg):
+        self.source_state[source] = msg.goal_state.label
 
-    def _source_stopped(self) -> bool:
-        return self.source_state not in (None, "active")
+    def _source_stopped(self) -> str | None:
+        """'sensor_bridge inactive' (say) when a managed node left 'active', else None."""
+        left = [f"{n} {s}" for n, s in self.source_state.items() if s != "active"]
+        return ", ".join(left) or None
 
     def _go_stale(self, reason):
         if not self.stale:
             self.n_stale_events += 1
-            if self._source_stopped():
-                self.get_logger().info(f"{reason}: the sensor bridge left 'active' ({self.source_state}): "
-                                       "no more pressure commands")
+            stopped = self._source_stopped()
+            if stopped:
+                self.get_logger().info(f"{reason} ({stopped}: a normal stop): no more pressure commands")
             else:
                 self.get_logger().error(f"{reason}: no more pressure commands (the valve driver closes all valves)")
         self.stale = True
@@ -182,7 +188,7 @@ class PositionControllerNode(PamNode):
                 "disturbance_nm": c.disturbance,
                 "compute_p99_ms": float(np.percentile(self.compute_ms, 99)) if self.compute_ms else math.nan}
         if self.stale and self._source_stopped():
-            return WARN, f"{self.stale_reason} (sensor_bridge {self.source_state}): no pressure commands", vals
+            return WARN, f"{self.stale_reason} ({self._source_stopped()}): no pressure commands", vals
         if self.stale:
             return ERROR, f"{self.stale_reason}: no pressure commands (the valve driver closes all valves)", vals
         if c.set_point_value is None:

@@ -514,9 +514,12 @@ class SimulatedPlant(PamNode):
         if self.rig is not None:
             st = self.rig.states
             values.update({"io_state": st["io"], "encoder_state": st["encoder"],
-                           "master_heartbeat_lost": self.rig.heartbeat_lost_count})
+                           "master_heartbeat_lost": self.rig.heartbeat_lost_count,
+                           **{f"device_errors.{k}": n for k, n in self.rig.errors.items()}})
         if self.rig is None:
             return ERROR, self.bus_error or "bus not open", values
+        if self.rig.errors:
+            return ERROR, f"emulated devices survived exceptions ({self.rig.errors}): a plant bug, see the log", values
         if faults:
             return WARN, f"faults injected: {', '.join(faults)}", values
         return OK, "running", values
