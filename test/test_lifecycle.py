@@ -152,3 +152,22 @@ def test_a_failed_configure_leaves_the_node_unconfigured_and_autostart_says_why(
     assert rig.state("valve_driver") == "unconfigured" and rig.driver.master is None
     rig.spin(0.3)
     assert rig.plant.rig.outputs == 0 and set(rig.plant.rig.states.values()) == {"PRE-OPERATIONAL"}
+
+
+def test_an_exception_in_a_transition_closes_everything_and_returns_to_unconfigured(rig):
+    assert rig.transition("valve_driver", Transition.TRANSITION_CONFIGURE)
+    assert rig.driver.master is not None
+
+    def broken():
+        raise ZeroDivisionError("a bug in activate")
+    rig.driver.activate = broken
+    assert not rig.transition("valve_driver", Transition.TRANSITION_ACTIVATE)
+    assert rig.state("valve_driver") == "unconfigured"  # ErrorProcessing -> unconfigured
+    assert rig.driver.master is None and not rig.driver.active and not rig.driver.configured
+    assert "ZeroDivisionError" in rig.driver.transition_error
+    rig.spin(0.3)
+    assert rig.plant.rig.outputs == 0 and set(rig.plant.rig.states.values()) == {"PRE-OPERATIONAL"}
+    del rig.driver.activate  # the class's again: configured and activated anew, it drives the devices
+    assert rig.transition("valve_driver", Transition.TRANSITION_CONFIGURE)
+    assert rig.transition("valve_driver", Transition.TRANSITION_ACTIVATE)
+    assert rig.spin(3, lambda: set(rig.plant.rig.states.values()) == {"OPERATIONAL"}), rig.plant.rig.states

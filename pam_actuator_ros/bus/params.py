@@ -2,6 +2,8 @@
 `/**` section means the same to each): the bus itself and the sensors' raw scaling."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import can
 
 from ..params import Param
@@ -25,6 +27,15 @@ def eds(p: dict, key: str) -> str:
     """An EDS file named by parameter ``key`` (a name in config/ or a path)."""
     from ..paths import config_file
     return str(config_file(p[key]))
+
+
+def eds_files(p: dict) -> tuple[str, str]:
+    """The (I/O module, encoder) EDS files of the parameters; FileNotFoundError naming a missing one."""
+    files = (eds(p, "can.io_eds"), eds(p, "can.encoder_eds"))
+    for f in files:
+        if not Path(f).is_file():
+            raise FileNotFoundError(f"EDS file not found: {f}")
+    return files
 
 
 #: raw → SI scaling of the transducers and the encoder (sensor_bridge, and valve_driver's pressure loop)

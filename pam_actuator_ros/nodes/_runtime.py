@@ -334,47 +334,35 @@ class ManagedPamNode(LifecycleNodeMixin, PamNode):
         self.active = False
         self.transition_error: str | None = None  # why the last transition failed
 
-    def _transition(self, what: str, step) -> TransitionCallbackReturn:
+    def _transition(self, what: str, step, flag: str, value: bool, said: str) -> TransitionCallbackReturn:
+        """Run one transition's step with ``flag`` (configured/active) already at its new value (the
+        step's own tick() acts on it); a failed step that was to enable something disables it again,
+        one that was to disable keeps it disabled (the safe side)."""
         self.transition_error = None
+        setattr(self, flag, value)
         try:
             step()
-        except (ParamError, FileNotFoundError) as e:
-            self.transition_error = str(e)
-            self.get_logger().error(f"{what} failed: {e}")
-            return TransitionCallbackReturn.FAILURE
         except Exception as e:
-            self.transition_error = f"{type(e).__name__}: {e}"
+            user = isinstance(e, (ParamError, FileNotFoundError))
+            self.transition_error = str(e) if user else f"{type(e).__name__}: {e}"
             self.get_logger().error(f"{what} failed: {self.transition_error}")
-            return TransitionCallbackReturn.ERROR
+            if value:
+                setattr(self, flag, False)
+            return TransitionCallbackReturn.FAILURE if user else TransitionCallbackReturn.ERROR
+        self.get_logger().info(said)
         return TransitionCallbackReturn.SUCCESS
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
-        ret = self._transition("configure", self.configure)
-        if ret == TransitionCallbackReturn.SUCCESS:
-            self.configured = True
-            self.get_logger().info("configured (inactive)")
-        return ret
+        return self._transition("configure", self.configure, "configured", True, "configured (inactive)")
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        ret = self._transition("activate", self.activate)
-        if ret == TransitionCallbackReturn.SUCCESS:
-            self.active = True
-            self.get_logger().info("active")
-        return ret
+        return self._transition("activate", self.activate, "active", True, "active")
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self.active = False  # first: from here on nothing is driven or published
-        ret = self._transition("deactivate", self.deactivate)
-        if ret == TransitionCallbackReturn.SUCCESS:
-            self.get_logger().info("inactive")
-        return ret
+        return self._transition("deactivate", self.deactivate, "active", False, "inactive")
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        ret = self._transition("cleanup", self.cleanup)
-        if ret == TransitionCallbackReturn.SUCCESS:
-            self.configured = False
-            self.get_logger().info("cleaned up (unconfigured)")
-        return ret
+        return self._transition("cleanup", self.cleanup, "configured", False, "cleaned up (unconfigured)")
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = self.configured = False

@@ -17,14 +17,13 @@ from __future__ import annotations
 import math
 import threading
 import time
-from pathlib import Path
 
 from rclpy.time import Time
 from sensor_msgs.msg import FluidPressure, JointState
 
 from ..bus.codec import AngleUnwrapper, FilteredDerivative
 from ..bus.master import SensorReceiver
-from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds, sensor_scales
+from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds_files, sensor_scales
 from ..params import Param
 from ._runtime import AUTOSTART_PARAM, COMMON_PARAMS, ERROR, OK, WARN, ManagedPamNode, RateMeter, load_actuator, run
 
@@ -73,16 +72,10 @@ class SensorBridge(ManagedPamNode):
 
     # --- lifecycle (ManagedPamNode) -----------------------------------------------------------
     def configure(self):
-        files = (eds(self.p, "can.io_eds"), eds(self.p, "can.encoder_eds"))
-        for f in files:
-            if not Path(f).is_file():
-                raise FileNotFoundError(f"EDS file not found: {f}")
-        self._eds = files
-        self.configured = True  # (ManagedPamNode sets it too) tick() may open the bus now
-        self.tick()
+        self._eds = eds_files(self.p)
+        self.tick()  # opens the bus (or says why not, and retries)
 
     def cleanup(self):
-        self.configured = False
         self.on_exit()
 
     def _stamp(self, t_mono):

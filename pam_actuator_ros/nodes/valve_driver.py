@@ -34,7 +34,6 @@ import math
 import threading
 import time
 from collections import deque
-from pathlib import Path
 
 import numpy as np
 from sensor_msgs.msg import FluidPressure
@@ -43,7 +42,7 @@ from std_msgs.msg import UInt8
 from .. import realtime
 from ..bus.codec import make_safe
 from ..bus.master import Connector, NmtMaster, SensorReceiver
-from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds, sensor_scales
+from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds_files, sensor_scales
 from ..control.inputs import InputError, finite
 from ..control.params import REGULATOR_PARAMS
 from ..control.pressure_loop import PressureLoop
@@ -157,19 +156,14 @@ class ValveDriver(ManagedPamNode):
 
     # --- lifecycle (ManagedPamNode) -----------------------------------------------------------
     def configure(self):
-        files = (eds(self.p, "can.io_eds"), eds(self.p, "can.encoder_eds"))
-        for f in files:
-            if not Path(f).is_file():
-                raise FileNotFoundError(f"EDS file not found: {f}")
-        self._eds = files
-        self.configured = True  # (ManagedPamNode sets it too) tick() may open the bus now
-        self.tick()
+        self._eds = eds_files(self.p)
+        self.shutting_down = False  # configured again after an error
+        self.tick()  # opens the bus (or says why not, and retries)
 
     def activate(self):
         with self._lock:
             self._reset_commands()
-        self.active = True  # (ManagedPamNode sets it too) tick() starts the devices now
-        self.tick()
+        self.tick()  # starts the devices
 
     def deactivate(self):
         with self._lock:
@@ -180,7 +174,6 @@ class ValveDriver(ManagedPamNode):
             self.master.enter_pre_operational()
 
     def cleanup(self):
-        self.configured = False
         self._close_bus()
         self.fault = "bus not open"
 
