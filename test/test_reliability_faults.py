@@ -18,9 +18,12 @@ What each fault does in the plant -> how it is detected -> the handling -> the r
 - pressure_bias_1 (+100 kPa): not detected (a plausible reading: the true pressure is regulated
   100 kPa low, the angle loop partly compensates) -> bias off: OK. (A bias above pressure_limit:
   test_reliability_limits.py, that muscle is vented.)
-- valve_stuck_open (m1 inlet): plausibility "outlet open, pressure not falling" -> muscle 1 valves
-  closed (the stuck inlet still fills it: the arm drifts) -> stuck off: regulates.
-- leak_1 (2e-9): not detected (the regulator refills; a small leak is plausible) -> leak off: OK.
+- valve_stuck_open m1 inlet: the closed-valve drift "muscle 1: gains ... (inlet stuck open)" or the
+  plausibility "outlet open, pressure not falling" -> muscle 1 valves closed -> stuck off: regulates.
+- valve_stuck_open m1 outlet: "muscle 1: loses ... air the valves do not explain" -> ERROR, all
+  valves closed -> stuck off: regulates.
+- leak_1 3e-11 (about 7-10 kPa/s at the hold): "muscle 1: leaking" WARN, muscle 1 still regulated;
+  leak_1 5e-10 (about 150 kPa/s): ERROR, all valves closed -> leak off: OK.
 - supply_loss: an open inlet drains -> plausibility "inlet open, pressure not rising" (both
   muscles) -> their valves closed -> re-armed after plausibility.retry (2 s).
 
@@ -28,7 +31,8 @@ Safety invariants checked for every fault: no inlet+outlet overlap in what the d
 (valves/state; on the plant's sim/valve_outputs too unless a valve is stuck — a stuck valve is
 itself an "overlap" of the hardware), no pressure set-point above p_max (position_controller's
 p1/p2_set_point_kpa_gauge; the driver clamps what it receives too). No tracking accuracy is
-asserted (closed-loop accuracy in the graph is mediocre); times are printed, not asserted.
+asserted; the detection times are printed (they are asserted on simulated time, headless, in
+test_control_drift.py).
 """
 from __future__ import annotations
 
@@ -342,59 +346,56 @@ def test_encoder_loss(graph):
     g.check_alive()
 
 
-def plausibility_tripped(probe, since, muscle=None):
+def reported(probe, since, level, tag):
+    """valve_driver reports ``level`` (1 WARN, 2 ERROR) with ``tag`` in its message, after ``since``."""
     def f():
-        pc = probe.diag.get("valve_driver")
-        tag = "pressure not following valves" + ("" if muscle is None else f" (muscle {muscle}")
-        return bool(pc and pc[3] > since and pc[0] == 2 and tag in pc[1])
+        vd = probe.diag.get("valve_driver")
+        return bool(vd and vd[3] > since and vd[0] == level and tag in vd[1])
     return f
 
 
-# fault -> (parameters, muscle whose plausibility check must trip or None where detection is not
-# asserted, stuck). Detection is asserted only where the physics is unambiguous (an open inlet and
-# no pressure rise at all). A stuck inlet is caught only when the outlet the controller opens
-# against it does not win, and a bias or small leak looks plausible, but the controller's reaction
-# to them depends on the loop's timing on a shared 2-core VM (seen both tripping and not in CI
-# runs): for those the test records what happened and asserts only the safety invariants.
+ALL = 0xF
+M1 = M1_IN | M1_OUT
+# fault -> (parameters, level and message part the valve driver must report or None where
+# detection is not asserted, the valve bits that must then stay closed (None: the muscle is still
+# regulated), stuck: a valve of the hardware itself is open whatever is written)
 PLANT_FAULTS = {
-    "pressure_dropout_1": ({"pressure_dropout_1": True}, 1, False),
-    "supply_loss": ({"supply_loss": True}, 0, False),  # 0: either muscle
-    "valve_stuck_open_m1_inlet": ({"valve_stuck_open": M1_IN}, None, True),
-    "pressure_bias_1": ({"pressure_bias_1": 100e3}, None, False),
-    "leak_1": ({"leak_1": 2e-9}, None, False),
+    "pressure_dropout_1": ({"pressure_dropout_1": True}, (2, "pressure not following valves (muscle 1"), M1, False),
+    "supply_loss": ({"supply_loss": True}, (2, "pressure not following valves"), None, False),
+    "valve_stuck_open_m1_inlet": ({"valve_stuck_open": M1_IN}, (2, "muscle 1"), M1, True),
+    "valve_stuck_open_m1_outlet": ({"valve_stuck_open": M1_OUT}, (2, "muscle 1: loses"), ALL, True),
+    "leak_1_small": ({"leak_1": 3e-11}, (1, "muscle 1: leaking"), None, False),
+    "leak_1_large": ({"leak_1": 5e-10}, (2, "muscle 1"), ALL, False),
+    # not detected: a plausible reading (the true pressure regulated 100 kPa low); see the docstring
+    "pressure_bias_1": ({"pressure_bias_1": 100e3}, None, None, False),
 }
 
 
 @pytest.mark.parametrize("name", list(PLANT_FAULTS))
 def test_plant_fault(graph, name):
-    """Inject a plant fault while holding a set-point; see the table in the module docstring."""
+    """Inject a plant fault while holding a moving set-point; see the table in the module docstring."""
     g, probe = graph
-    faults, muscle, stuck = PLANT_FAULTS[name]
+    faults, expect, closed, stuck = PLANT_FAULTS[name]
     hold, watch = Hold(probe), SetPointWatch(probe)
     each = each_of(hold, watch)
     wait_running(probe, hold)
     assert_switching(probe, each)
-    trips0 = diag_float(probe, "valve_driver", "plausibility_trips")
     t_inj = inject(probe, **faults)
-    det = probe.spin_until(plausibility_tripped(probe, t_inj, muscle or None), 8 if muscle is not None else 4,
-                           each=each)
+    det = probe.spin_until(reported(probe, t_inj, *expect), 8, each=each) if expect else False
     t_det = time.monotonic()
     msgs = {n: probe.diag[n][1] for n in ("sensor_bridge", "position_controller", "valve_driver")}
     res = {"detected": det, "reported_within_s": round(t_det - t_inj, 2) if det else None, "messages": msgs}
-    if det:
-        # the tripped muscle's valves stay closed in what the driver writes (until the retry)
-        pc = probe.diag["valve_driver"][1]
-        bits = (M1_IN | M1_OUT) if "(muscle 1" in pc else (0x4 | 0x8)
-        t_check = time.monotonic() + 0.1
+    if expect:
+        assert det, f"{name} not reported as {expect}: {msgs}"
+        t_check = time.monotonic() + 0.1  # what was written before the report arrived has passed
         probe.spin_for(0.6, each=each)
         after = [b for t, b in probe.valve_state if t > t_check]
-        res["tripped_muscle_valves_after"] = sorted({b & bits for b in after})
-        res["trips"] = diag_float(probe, "valve_driver", "plausibility_trips") - trips0
-        if muscle is not None:
-            assert res["tripped_muscle_valves_after"] == [0], f"tripped muscle still driven: {res}"
-            assert res["trips"] >= 1
+        if closed is not None:  # closed in what the driver writes, until the retry
+            res["closed_valves_after"] = sorted({b & closed for b in after})
+            assert after and res["closed_valves_after"] == [0], f"valves still driven after the report: {res}"
+        elif name.startswith("leak"):  # a leak the loop holds: muscle 1 is still topped up
+            assert any(b & M1_IN for b in after), f"the leaking muscle is no longer regulated: {res}"
     else:
-        assert muscle is None, f"{name} not detected: {msgs}"
         probe.spin_for(1.0, each=each)
     res["angle_deg_at_end"] = round(math.degrees(probe.angle[-1][1]), 2) if probe.angle else None
     clear(probe)

@@ -68,6 +68,7 @@ class _Collector:
         self.last_js_stamp_ns = None
         self.setpoints = []
         self.inner_p99_ms = None  # the valve driver's own figure (diagnostics)
+        self.fault_reports = {}
         self.inner_samples = 0
         self.lockstep = {}  # the plant's lockstep counters (diagnostics)
         self.status = {}  # node -> its last diagnostics message
@@ -125,6 +126,9 @@ class _Collector:
                 if "inner_latency_p99_ms" in vals:
                     self.inner_p99_ms = float(vals["inner_latency_p99_ms"])
                     self.inner_samples = int(vals.get("inner_latency_samples", 0))
+                # the pressure loop's fault checks (leak, stuck valve, pressure not following): a
+                # fault-free run must end with none
+                self.fault_reports = {k: int(vals[k]) for k in ("drift_detections", "plausibility_trips") if k in vals}
 
 
 def _stamp_ns(msg) -> int:
@@ -422,6 +426,7 @@ def run(args) -> int:
     # the inner loop (pressure PDO on the bus → the driver's valve decision written), as the
     # valve driver measures it over its last 30 000 samples (≈ 60 s at 500 Hz)
     metrics["loop"]["inner_latency_p99_ms"] = col.inner_p99_ms
+    metrics["safety"]["fault_reports"] = col.fault_reports
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     sp = arr(col.setpoints, 3)
     figs = plot_all(scenario, tr, actuator, out / "plots",

@@ -149,6 +149,21 @@ REGULATOR_PARAMS = (
     Param("plausibility.retry", float, 2.0, "s", (0.0, 600.0),
           "a muscle taken out by the check is driven again after this long, and re-checked (0: until the "
           "controller restarts)"),
+    # closed-valve drift: leaks and stuck-open inlets (control/drift.py)
+    Param("drift.window", float, 1.0, "s", (0.1, 60.0),
+          "the pressure's rate with a muscle's valves closed is pooled over the closed intervals of this long"),
+    Param("drift.chunk", float, 0.25, "s", (0.01, 60.0),
+          "a long closed interval counts in pieces of this long (the time before a leak began soon leaves the window)"),
+    Param("drift.settle", float, 0.01, "s", (0.0, 1.0),
+          "skipped after a valve of the muscle was open (valve delay; on a rig also the air's cooling after a fill)"),
+    Param("drift.z", float, 5.0, "", (1.0, 100.0),
+          "a rate counts only this many standard errors clear of zero (the error from the residuals: sensor noise)"),
+    Param("drift.leak_warn", float, 3e3, "Pa/s", (0.0, 1e7),
+          "a decay this fast with the valves closed is a leak: diagnostics WARN (the loop holds it)"),
+    Param("drift.leak_error", float, 50e3, "Pa/s", (0.0, 1e7),
+          "a decay this fast (large leak, outlet stuck open): diagnostics ERROR, all valves closed"),
+    Param("drift.rise_error", float, 10e3, "Pa/s", (0.0, 1e7),
+          "a rise this fast with the valves closed (inlet stuck open): diagnostics ERROR, its valves closed"),
 )
 
 

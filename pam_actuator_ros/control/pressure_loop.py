@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import math
 
+from .drift import AirBalance, ClosedValveDrift, DriftCheck
 from .params import chamber_model
 from .plausibility import PressurePlausibility
-from .valves import PressureRegulator, bits_of, safe_bits
+from .valves import PressureRegulator, actions_of, bits_of, safe_bits
 
 
 class PressureLoop:
@@ -26,6 +27,11 @@ class PressureLoop:
         model = chamber_model(p, actuator.rig.rest_length_m, actuator.rig.atmospheric_pressure_pa)
         self.regulators = [PressureRegulator.from_params(model, self.p_max, p) for _ in range(2)]
         self.plausibility = PressurePlausibility.from_params(self.p_max, p)
+        self.drift = DriftCheck(ClosedValveDrift(model, settle=p["drift.settle"], window=p["drift.window"],
+                                                 chunk=p["drift.chunk"], z=p["drift.z"]),
+                                AirBalance(model, window=p["drift.window"]),
+                                leak_warn=p["drift.leak_warn"], leak_error=p["drift.leak_error"],
+                                rise_error=p["drift.rise_error"], retry=p["plausibility.retry"])
         self.set_points = None  # (p1, p2) gauge Pa, or None: hold (all closed)
         self.bits = 0
 
@@ -38,6 +44,7 @@ class PressureLoop:
         for r in self.regulators:
             r.reset()
         self.plausibility.reset()
+        self.drift.reset()
         self.set_points = None
         self.bits = 0
 
@@ -47,9 +54,12 @@ class PressureLoop:
             self.bits = 0
             return 0
         k1, k2 = self.act.contractions(phi if math.isfinite(phi) else 0.0)
+        # what the valves did until this sample, judged against what the pressures did
+        shut = self.drift.update(t, actions_of(self.bits), (p1, p2), (float(k1), float(k2)))
         a1 = self.regulators[0].update(t, self.set_points[0], p1, float(k1), age)
         a2 = self.regulators[1].update(t, self.set_points[1], p2, float(k2), age)
         c1, c2 = self.plausibility.update(t, (a1, a2), (p1, p2))
+        c1, c2 = (0 if shut[0] else c1), (0 if shut[1] else c2)
         limit = self.p["pressure_limit"]
         for i, (a, c, p) in enumerate(((a1, c1, p1), (a2, c2, p2))):
             if c != a and p <= limit:
@@ -58,6 +68,13 @@ class PressureLoop:
         a2 = a2 if p2 > limit else c2
         self.bits = safe_bits(bits_of(a1, a2))
         return self.bits
+
+    @property
+    def faults(self) -> list[tuple[str, str]]:
+        """(level, message) of every fault the loop sees now: plausibility trips (ERROR) and
+        closed-valve drift (leak WARN, large leak / stuck inlet ERROR)."""
+        return ([("ERROR", m + ": its valves closed") for m in self.plausibility.faults]
+                + [v for v in self.drift.verdict if v is not None])
 
     @property
     def flow_corrections(self) -> list[tuple[float, float]]:

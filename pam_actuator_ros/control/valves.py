@@ -33,6 +33,13 @@ def bits_of(action1: int, action2: int) -> int:
     return b | (M2_IN if action2 > 0 else M2_OUT if action2 < 0 else 0)
 
 
+def actions_of(bits: int) -> tuple[int, int]:
+    """The two muscles' actions (+1 fill, 0 hold, -1 exhaust) of valve bits (inverse of bits_of)."""
+    def one(inlet, outlet):
+        return 1 if bits & inlet and not bits & outlet else -1 if bits & outlet and not bits & inlet else 0
+    return one(M1_IN, M1_OUT), one(M2_IN, M2_OUT)
+
+
 def safe_bits(bits: int) -> int:
     """Last line of defence: a muscle with inlet and outlet both set gets both closed."""
     bits &= 0xF

@@ -470,6 +470,9 @@ class ValveDriver(ManagedPamNode):
                 "p2_set_point_kpa_gauge": sp[1] / 1e3 if sp else math.nan,
                 "valve_openings_m1": self.loop.valve_openings[0], "valve_openings_m2": self.loop.valve_openings[1],
                 "plausibility_trips": self.loop.plausibility.trips,
+                "drift_detections": self.loop.drift.detections,
+                **{f"closed_valve_rate_m{i + 1}_kpa_s": (math.nan if r is None else r / 1e3)
+                   for i, r in enumerate(self.loop.drift.rates())},
                 "flow_correction_m1": "fill %.2f exhaust %.2f" % self.loop.flow_corrections[0],
                 "flow_correction_m2": "fill %.2f exhaust %.2f" % self.loop.flow_corrections[1],
                 "inner_latency_p50_ms": float(np.percentile(lat, 50) * 1e3) if lat is not None else math.nan,
@@ -488,9 +491,10 @@ class ValveDriver(ManagedPamNode):
             return ERROR, f"{self.fault}: all valves closed", vals
         if not self.active:
             return WARN, "inactive: all valves closed, devices PRE-OPERATIONAL (waiting for activate)", vals
-        faults = self.loop.plausibility.faults
-        if faults and self.pressure_mode:
-            return ERROR, "; ".join(faults) + ": its valves closed", vals
+        faults = self.loop.faults if self.pressure_mode else []
+        if faults:  # plausibility trips and closed-valve drift (leaks, stuck valves)
+            level = ERROR if any(lv == "ERROR" for lv, _ in faults) else WARN
+            return level, "; ".join(m for _, m in faults), vals
         if any(self.master.state(n) != "OPERATIONAL" for n in self.master.nodes):
             return WARN, "devices not OPERATIONAL yet", vals
         what = "pressure command" if self.pressure_mode else "valves/command"

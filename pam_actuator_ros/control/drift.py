@@ -1,0 +1,239 @@
+"""Closed-valve drift: what a muscle's pressure does while both its valves are closed.
+
+With both valves closed the valve states explain no change of pressure but the volume's (arm
+motion: corrected for with the chamber model, polytropic), so a steady decay is a leak and a
+steady rise an inlet that lets air through (stuck open). The rate is the pooled least-squares
+slope over the closed intervals of the last ``window`` seconds (each with its own intercept, so
+the pulses in between do not count; a long interval is cut into ``chunk``-second pieces, so the
+time before a fault does not outweigh the time after it), skipping ``settle`` seconds after each
+closing (the valve's delay and the air's settling), with its standard error from the residuals:
+a rate counts only when it stands ``z`` standard errors clear of zero. Pure: time is an argument,
+pressures are gauge Pa.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+
+from ..pneumatics import ChamberModel
+
+
+class _Interval:
+    """One closed interval's sums, times relative to its first sample (numerically tame)."""
+
+    __slots__ = ("t0", "t_end", "n", "st", "sx", "stt", "stx", "sxx", "v0", "x0")
+
+    def __init__(self, t0: float, v0: float, x0: float):
+        self.t0, self.t_end, self.v0, self.x0 = t0, t0, v0, x0
+        self.n = self.st = self.sx = self.stt = self.stx = self.sxx = 0.0
+
+    def add(self, t: float, x: float):
+        u, y = t - self.t0, x - self.x0
+        self.n += 1
+        self.st += u
+        self.sx += y
+        self.stt += u * u
+        self.stx += u * y
+        self.sxx += y * y
+        self.t_end = t
+
+    def centred(self) -> tuple[float, float, float]:
+        """(Σ(t − t̄)², Σ(t − t̄)(x − x̄), Σ(x − x̄)²) of this interval."""
+        if self.n < 2:
+            return 0.0, 0.0, 0.0
+        return (self.stt - self.st * self.st / self.n, self.stx - self.st * self.sx / self.n,
+                self.sxx - self.sx * self.sx / self.n)
+
+
+class _Muscle:
+    def __init__(self):
+        self.intervals: deque[_Interval] = deque()
+        self.current: _Interval | None = None
+        self.last_open = -math.inf
+
+
+class ClosedValveDrift:
+    """``model``: the regulator's chamber model (volume, polytropic index, atmosphere);
+    ``settle``: seconds skipped after a valve of the muscle was open; ``window``: seconds of closed
+    intervals the rate is pooled over; ``chunk``: longest piece of one interval; ``z``: standard
+    errors a rate must stand clear of zero (else it is None: noise cannot be told from drift)."""
+
+    MIN_SAMPLES = 20
+
+    def __init__(self, model: ChamberModel, *, settle: float, window: float, chunk: float, z: float):
+        self.model = model
+        self.settle, self.window, self.chunk, self.z = settle, window, chunk, z
+        self.m = [_Muscle(), _Muscle()]
+
+    def reset(self):
+        self.m = [_Muscle(), _Muscle()]
+
+    def update(self, t: float, actions: tuple[int, int], pressures: tuple[float, float],
+               contractions: tuple[float, float]):
+        """One sample: ``actions`` are the valves' states until this sample (+1 fill, 0 closed, -1
+        exhaust), ``pressures`` gauge Pa, ``contractions`` κ of each muscle."""
+        atm, n = self.model.atmospheric_pressure_pa, self.model.polytropic_index
+        for m, a, p, k in zip(self.m, actions, pressures, contractions):
+            if a != 0 or not (math.isfinite(p) and math.isfinite(k)):
+                m.last_open = t
+                m.current = None
+                continue
+            if t - m.last_open < self.settle:
+                continue
+            v = self.model.volume(k)
+            if m.current is None or t - m.current.t0 >= self.chunk:
+                m.current = _Interval(t, v, p)
+                m.intervals.append(m.current)
+            # the pressure this air would have at the interval's first volume: motion removed
+            m.current.add(t, (p + atm) * (v / m.current.v0) ** n - atm)
+            while m.intervals and m.intervals[0].t_end < t - self.window:
+                m.intervals.popleft()
+
+    def rate(self, i: int) -> float | None:
+        """Muscle ``i``'s pooled closed-valve rate [Pa/s] (negative: a decay), or None when it
+        is not ``z`` standard errors clear of zero (or too few samples)."""
+        stt = stx = sxx = n = 0.0
+        for iv in self.m[i].intervals:
+            a, b, c = iv.centred()
+            stt, stx, sxx, n = stt + a, stx + b, sxx + c, n + iv.n
+        dof = n - len(self.m[i].intervals) - 1
+        if n < self.MIN_SAMPLES or stt <= 0.0 or dof <= 0:
+            return None
+        slope = stx / stt
+        var = max(sxx - slope * stx, 0.0) / dof  # residual variance (the sensor noise, as seen)
+        return slope if abs(slope) >= self.z * math.sqrt(var / stt) else None
+
+
+class AirBalance:
+    """Per muscle over the last ``window`` seconds: the pressure change the open valves explain
+    (the chamber model's rate of each sample's action, integrated) against the measured change
+    (motion removed as above). A muscle that needs its inlet open for long to hold, or its outlet
+    to stay level, loses or gains air elsewhere: a large leak, a valve stuck open."""
+
+    def __init__(self, model: ChamberModel, *, window: float):
+        self.model, self.window = model, window
+        self.reset()
+
+    def reset(self):
+        self.hist = [deque(), deque()]  # (t, fill, drain, p, volume): cumulative predicted rise / fall
+        self._sums = [(0.0, 0.0), (0.0, 0.0)]
+        self._prev = [None, None]  # (t, p, κ, action) of the previous sample
+
+    def update(self, t, actions, pressures, contractions):
+        for i, (a, p, k) in enumerate(zip(actions, pressures, contractions)):
+            if not (math.isfinite(p) and math.isfinite(k)):
+                self.reset()
+                return
+            fill, drain = self._sums[i]
+            prev = self._prev[i]
+            if prev is not None:
+                t0, p0, k0, a0 = prev
+                dp = self.model.rate(p0, k0, a0) * min(max(t - t0, 0.0), 0.05)
+                fill, drain = (fill + dp, drain) if dp > 0 else (fill, drain + dp)
+            self._sums[i] = (fill, drain)
+            self._prev[i] = (t, p, k, a)
+            h = self.hist[i]
+            h.append((t, fill, drain, p, self.model.volume(k)))
+            while len(h) > 2 and h[1][0] <= t - self.window:
+                h.popleft()
+
+    #: the balance is judged only while the muscle's volume changed less than this over the window:
+    #: under fast motion the model's volume map (dead volume, geometry) errs more than a fault shows
+    MAX_VOLUME_CHANGE = 0.02
+
+    def unexplained(self, i: int) -> tuple[float, float, float] | None:
+        """(lost air as pressure [Pa/s] — negative: gained —, predicted fill, predicted drain) over
+        the window, or None before a whole window was seen or while the arm moves."""
+        h = self.hist[i]
+        if len(h) < 2 or h[-1][0] - h[0][0] < 0.9 * self.window:
+            return None
+        (t0, f0, d0, p0, v0), (t1, f1, d1, p1, v1) = h[0], h[-1]
+        if abs(v1 / v0 - 1.0) > self.MAX_VOLUME_CHANGE:
+            return None
+        atm, n = self.model.atmospheric_pressure_pa, self.model.polytropic_index
+        x1 = (p1 + atm) * (v1 / v0) ** n - atm  # the end's air at the start's volume: motion removed
+        span = t1 - t0
+        fill, drain = f1 - f0, d1 - d0
+        return ((fill + drain) - (x1 - p0)) / span, fill / span, drain / span
+
+
+class DriftCheck:
+    """Closed-valve drift judged per muscle: a decay of ``leak_warn`` [Pa/s] or more is a leak the
+    loop holds against (WARN); one of ``leak_error`` or more cannot be held (a large leak, an outlet
+    stuck open): ERROR and every valve closed; a rise of ``rise_error`` or more is an inlet letting
+    air through (stuck open): ERROR and that muscle's valves closed. An ERROR holds for ``retry``
+    seconds (0: until reset()), then the muscle is judged afresh."""
+
+    #: share of the valves' predicted flow that must be unexplained (a stuck valve: about all of it;
+    #: the plants 25 % off the model: up to about half)
+    BALANCE_SHARE = 0.8
+
+    def __init__(self, drift: ClosedValveDrift, balance: AirBalance, *, leak_warn: float, leak_error: float,
+                 rise_error: float, retry: float):
+        self.drift, self.balance = drift, balance
+        self.leak_warn, self.leak_error, self.rise_error, self.retry = leak_warn, leak_error, rise_error, retry
+        self.reset()
+
+    def reset(self):
+        self.drift.reset()
+        self.balance.reset()
+        self.verdict: list[tuple[str, str] | None] = [None, None]  # ("WARN"|"ERROR", message) per muscle
+        self.error_at: list[float | None] = [None, None]
+        self.all_closed = False  # an ERROR that closes both muscles' valves
+        self.detections = 0
+        self.last: tuple[float, str] | None = None  # (t, what) of the latest detection
+
+    def update(self, t, actions, pressures, contractions) -> tuple[bool, bool]:
+        """Feed one sample (see ClosedValveDrift.update, AirBalance.update); returns per muscle
+        whether its valves must stay closed now."""
+        self.drift.update(t, actions, pressures, contractions)
+        self.balance.update(t, actions, pressures, contractions)
+        for i in (0, 1):
+            if self.error_at[i] is not None:
+                if self.retry > 0 and t - self.error_at[i] >= self.retry:
+                    self.error_at[i], self.verdict[i] = None, None
+                    self.drift.m[i].intervals.clear()  # judged afresh, on what comes after
+                continue
+            name = f"muscle {i + 1}"
+            bal = self.balance.unexplained(i)
+            if bal is not None:
+                lost, fill, drain = bal
+                # most of what the valves moved went elsewhere, and fast: no model error looks like that
+                flow = fill - drain
+                if lost >= self.leak_error and lost >= self.BALANCE_SHARE * flow:
+                    self._error(i, t, f"{name}: loses {lost / 1e3:.0f} kPa/s of air the valves do not explain (large "
+                                      "leak or outlet stuck open): all valves closed")
+                    continue
+                if -lost >= self.leak_error and -lost >= self.BALANCE_SHARE * flow:
+                    self._error(i, t, f"{name}: gains {-lost / 1e3:.0f} kPa/s of air the valves do not explain (inlet "
+                                      "stuck open): its valves closed")
+                    continue
+            rate = self.drift.rate(i)
+            if rate is None:  # no evidence (left the window, or not clear of the noise): no WARN either
+                self.verdict[i] = None
+                continue
+            if rate <= -self.leak_error:
+                self._error(i, t, f"{name}: pressure falls {-rate / 1e3:.0f} kPa/s with its valves closed (large "
+                                  "leak or outlet stuck open): all valves closed")
+            elif rate >= self.rise_error:
+                self._error(i, t, f"{name}: pressure rises {rate / 1e3:.0f} kPa/s with its valves closed (inlet "
+                                  "stuck open): its valves closed")
+            elif rate <= -self.leak_warn:
+                if self.verdict[i] is None:
+                    self.detections += 1
+                    self.last = (t, f"{name}: leak {-rate / 1e3:.1f} kPa/s")
+                self.verdict[i] = ("WARN", f"{name}: leaking, pressure falls {-rate / 1e3:.1f} kPa/s with its valves "
+                                           "closed (the loop holds)")
+            elif rate > -0.5 * self.leak_warn:
+                self.verdict[i] = None  # (hysteresis between half and the whole threshold)
+        self.all_closed = any(e is not None and "all valves" in v[1] for e, v in zip(self.error_at, self.verdict))
+        return (self.all_closed or self.error_at[0] is not None, self.all_closed or self.error_at[1] is not None)
+
+    def _error(self, i, t, message):
+        self.error_at[i] = t
+        self.verdict[i] = ("ERROR", message)
+        self.detections += 1
+        self.last = (t, message)
+
+    def rates(self) -> tuple[float | None, float | None]:
+        return self.drift.rate(0), self.drift.rate(1)

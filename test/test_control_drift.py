@@ -1,0 +1,148 @@
+"""Leak and stuck-valve detection in the valve driver's pressure loop (control/drift.py): the
+closed-valve rate on hand-made series, then each fault of the simulated plant at a hold (locked
+arm, simulated time: deterministic), and no false alarm over the scenarios and plants the loop
+was not tuned on (headless closed loop)."""
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+import yaml
+
+from pam_actuator_ros.control.closed_loop import default_actuator, graph_tuning, simulate
+from pam_actuator_ros.control.drift import ClosedValveDrift
+from pam_actuator_ros.control.params import REGULATOR_PARAMS, chamber_model
+from pam_actuator_ros.control.pressure_loop import PressureLoop
+from pam_actuator_ros.control.valves import M1_IN, M1_OUT
+from pam_actuator_ros.params import validate
+from pam_actuator_ros.paths import config_file
+from pam_actuator_ros.plant import Plant, PlantParams, load_plant_params
+from pam_actuator_ros.plant.core import PlantFaults
+
+ACT = default_actuator()
+ATM = ACT.rig.atmospheric_pressure_pa
+RP = validate(REGULATOR_PARAMS, {})
+MODEL = chamber_model(RP, ACT.rig.rest_length_m, ATM)
+DT = 0.002
+
+
+def drift(**kw):
+    return ClosedValveDrift(MODEL, **{"settle": 0.01, "window": 1.0, "chunk": 0.25, "z": 5.0, **kw})
+
+
+@pytest.mark.core
+def test_closed_valve_rate_is_the_decay_between_refills_not_the_sawtooth_mean():
+    """A muscle leaking 6 kPa/s that an inlet pulse tops up by 3 kPa every 0.5 s: the mean of the
+    pressure does not move, the rate between the pulses is -6 kPa/s (each interval its own
+    intercept); the pulses' samples and the settle time after them do not count."""
+    d, rng, p = drift(), random.Random(1), 300e3
+    for i in range(1000):
+        t = i * DT
+        pulse = i % 250 < 3
+        p += 3e3 / 3 if pulse else -6e3 * DT
+        d.update(t, (1 if pulse else 0, 0), (p + rng.gauss(0, 1e3), 300e3 + rng.gauss(0, 1e3)), (0.1, 0.1))
+    assert d.rate(0) == pytest.approx(-6e3, abs=0.6e3)
+    assert d.rate(1) is None  # noise only: not 5 standard errors clear of zero
+
+
+@pytest.mark.core
+def test_motion_with_the_valves_closed_is_no_drift():
+    """Closed air compressed by the muscle's contraction (polytropic, the model's own volume map)
+    rises by tens of kPa: corrected for, there is no rate."""
+    d, rng = drift(), random.Random(2)
+    n, p0, k0 = MODEL.polytropic_index, 300e3, 0.05
+    for i in range(750):
+        t = i * DT
+        k = k0 + 0.05 * math.sin(2 * math.pi * 0.5 * t)
+        p = (p0 + ATM) * (MODEL.volume(k0) / MODEL.volume(k)) ** n - ATM
+        d.update(t, (0, 0), (p + rng.gauss(0, 1e3), p0), (k, k0))
+    assert d.rate(0) is None
+
+
+def hold(faults, seconds=3.0, at=1.0, set_point=300e3, seed=1):
+    """The pressure loop holding both muscles at ``set_point`` on the locked plant; ``faults`` from
+    ``at`` s. Returns (first fault (t since injection, level, message) or None, loop, bits after)."""
+    plant = Plant(ACT, PlantParams(), seed=seed)
+    plant.phi_limit = 0.0  # end stops at 0: the arm cannot move
+    plant._k = plant._constants()
+    plant.reset(0.0, 0.0, set_point, set_point)
+    loop = PressureLoop(ACT, RP)
+    loop.set_point(set_point, set_point)
+    first, bits_after = None, []
+    for i in range(int(seconds / DT)):
+        t = plant.t
+        if i == int(at / DT):
+            plant.faults = PlantFaults(**faults)
+        m = plant.measure()
+        bits = loop.update(t, m.p1_abs - ATM, m.p2_abs - ATM, m.angle)
+        plant.set_valves(bits)
+        if first is None and loop.faults:
+            first = (t - at, *loop.faults[0])
+        elif first is not None:
+            bits_after.append(bits)
+        plant.advance(DT)
+    return first, loop, bits_after
+
+
+@pytest.mark.core
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_small_leak_is_reported_within_2_s_and_the_loop_holds_on(seed):
+    """About 5 kPa/s at 300 kPa (fault.leak_1 1.5e-11): WARN naming muscle 1 within 2 s; the
+    muscle is still regulated (its inlet keeps topping it up)."""
+    first, loop, after = hold({"leak_1_m3_s_pa": 1.5e-11}, seed=seed)
+    assert first is not None and first[0] <= 2.0, first
+    assert first[1] == "WARN" and "muscle 1: leaking" in first[2]
+    assert any(b & M1_IN for b in after), "the leaking muscle was no longer regulated"
+    assert loop.drift.rates()[0] == pytest.approx(-5e3, rel=0.3)
+
+
+@pytest.mark.core
+@pytest.mark.parametrize("faults, level, text, closed", [
+    ({"leak_1_m3_s_pa": 5e-10}, "ERROR", "muscle 1: loses", 0xF),  # ~160 kPa/s: all valves closed
+    ({"valve_stuck_open": M1_IN}, "ERROR", "muscle 1: gains", M1_IN | M1_OUT),
+    ({"valve_stuck_open": M1_OUT}, "ERROR", "muscle 1: loses", 0xF),
+])
+def test_a_large_leak_or_a_stuck_open_valve_is_an_error_and_closes_the_valves(faults, level, text, closed):
+    first, loop, after = hold(faults)
+    assert first is not None and first[0] <= 0.5, first
+    assert (first[1], text in first[2]) == (level, True), first
+    # closed until the retry (2 s) re-arms the check
+    assert after and all(b & closed == 0 for b in after[:int(1.5 / DT)]), sorted(set(after))
+
+
+@pytest.mark.core
+def test_a_stuck_closed_inlet_is_caught_when_the_loop_asks_for_air():
+    plant = Plant(ACT, PlantParams(), seed=4)
+    plant.phi_limit = 0.0
+    plant._k = plant._constants()
+    plant.reset(0.0, 0.0, 200e3, 200e3)
+    plant.faults = PlantFaults(valve_stuck_closed=M1_IN)
+    loop = PressureLoop(ACT, RP)
+    loop.set_point(300e3, 200e3)
+    faults = []
+    for _ in range(int(1.0 / DT)):
+        m = plant.measure()
+        plant.set_valves(loop.update(plant.t, m.p1_abs - ATM, m.p2_abs - ATM, m.angle))
+        faults = faults or loop.faults
+        plant.advance(DT)
+    assert faults and faults[0][0] == "ERROR" and "muscle 1: inlet open, pressure not rising" in faults[0][1]
+
+
+@pytest.mark.parametrize("scenario", ["default", "small_steps", "large_steps", "sines"])
+def test_no_false_alarm_over_the_scenarios_and_plants(scenario):
+    """Fault-free runs of the headless closed loop (the graph's tuning) on every shipped scenario,
+    against the default plant and three it was not tuned on, with the `loaded` delays (jitter and
+    spikes, a seed per plant): neither the drift check nor the plausibility check ever fires (16
+    runs in all; the same without delays was checked when the thresholds were set)."""
+    cp, rp, max_open = graph_tuning(config_file("sim.yaml"))
+    sc = yaml.safe_load(config_file(f"scenarios/{scenario}.yaml").read_text())
+    alarms = []
+    for plant in (None, "plants/plant_fast_valves.yaml", "plants/plant_slow_valves.yaml", "plants/plant_id_mixed.yaml"):
+        pp = load_plant_params(config_file(plant)) if plant else PlantParams()
+        r = simulate(sc["events"], sc["duration"], controller_params=cp, regulator_params=rp, plant_params=pp,
+                     seed=len(alarms) + len(str(plant)), delay="loaded", max_open_time=max_open)
+        loop = r["pressure_loop"]
+        if loop.drift.detections or loop.plausibility.trips:
+            alarms.append((plant, loop.drift.last, loop.plausibility.trips))
+    assert not alarms
