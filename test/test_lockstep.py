@@ -82,7 +82,9 @@ def _leaky_graph(config="composed"):
     from pam_actuator_ros.bringup import NodeGraph
     from pam_actuator_ros.paths import config_file
     from pam_actuator_ros.reliability.probe import GraphProbe
-    leak = {"simulated_plant": {"fault.leak_1": 5e-10}}
+    # ~150 kPa/s: the valve driver would report it as a large leak and close every valve (its
+    # drift check); here the leak only keeps the inlet pulsing, so that check is set out of reach
+    leak = {"simulated_plant": {"fault.leak_1": 5e-10}, "valve_driver": {"drift.leak_error": 1e7}}
     if config == "composed":
         g = NodeGraph(config_file("sim.yaml"), nodes=("composed_rig", "stiffness_manager", "feedforward",
                                                       "position_controller"),
