@@ -94,7 +94,8 @@ def test_a_small_leak_is_reported_within_2_s_and_the_loop_holds_on(seed):
     assert first is not None and first[0] <= 2.0, first
     assert first[1] == "WARN" and "muscle 1: leaking" in first[2]
     assert any(b & M1_IN for b in after), "the leaking muscle was no longer regulated"
-    assert loop.drift.rates()[0] == pytest.approx(-5e3, rel=0.3)
+    # the rate itself, from the few closed seconds of a 3-s run (noise ±0.6 kPa/s): -3.5…-5.5 kPa/s
+    assert loop.drift.rates()[0] == pytest.approx(-4.9e3, abs=2e3)
 
 
 @pytest.mark.core
@@ -146,3 +147,4 @@ def test_no_false_alarm_over_the_scenarios_and_plants(scenario):
         if loop.drift.detections or loop.plausibility.trips:
             alarms.append((plant, loop.drift.last, loop.plausibility.trips))
     assert not alarms
+

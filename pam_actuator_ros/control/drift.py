@@ -89,6 +89,17 @@ class ClosedValveDrift:
             while m.intervals and m.intervals[0].t_end < t - self.window:
                 m.intervals.popleft()
 
+    def agreeing(self, i: int, threshold: float) -> int:
+        """How many of muscle ``i``'s closed intervals in the window show, each on its own, a rate
+        beyond ``threshold`` [Pa/s] (below it when negative, above when positive)."""
+        n = 0
+        for iv in self.m[i].intervals:
+            stt, stx, _ = iv.centred()
+            if iv.n >= 3 and stt > 0.0:
+                r = stx / stt
+                n += r <= threshold if threshold < 0 else r >= threshold
+        return n
+
     def rate(self, i: int) -> float | None:
         """Muscle ``i``'s pooled closed-valve rate [Pa/s] (negative: a decay), or None when it
         is not ``z`` standard errors clear of zero (or too few samples)."""
@@ -167,6 +178,8 @@ class DriftCheck:
     #: share of the valves' predicted flow that must be unexplained (a stuck valve: about all of it;
     #: the plants 25 % off the model: up to about half)
     BALANCE_SHARE = 0.8
+    #: closed intervals that must each show a rate for an ERROR from the closed-valve rate
+    AGREEING = 3
 
     def __init__(self, drift: ClosedValveDrift, balance: AirBalance, *, leak_warn: float, leak_error: float,
                  rise_error: float, retry: float):
@@ -212,10 +225,12 @@ class DriftCheck:
             if rate is None:  # no evidence (left the window, or not clear of the noise): no WARN either
                 self.verdict[i] = None
                 continue
-            if rate <= -self.leak_error:
+            # an ERROR closes valves: the rate must show in several closed intervals, not in one
+            # (a valve that closed later than commanded, seen in a loaded graph, bends one interval)
+            if rate <= -self.leak_error and self.drift.agreeing(i, -0.5 * self.leak_error) >= self.AGREEING:
                 self._error(i, t, f"{name}: pressure falls {-rate / 1e3:.0f} kPa/s with its valves closed (large "
                                   "leak or outlet stuck open): all valves closed")
-            elif rate >= self.rise_error:
+            elif rate >= self.rise_error and self.drift.agreeing(i, 0.5 * self.rise_error) >= self.AGREEING:
                 self._error(i, t, f"{name}: pressure rises {rate / 1e3:.0f} kPa/s with its valves closed (inlet "
                                   "stuck open): its valves closed")
             elif rate <= -self.leak_warn:

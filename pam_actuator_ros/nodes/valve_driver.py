@@ -152,6 +152,7 @@ class ValveDriver(ManagedPamNode):
         self.rt = {}  # option -> what took effect
         self._rt_thread = None
         self._eds = None  # (I/O module, encoder) EDS paths, once configured
+        self._faults_seen = (0, 0)  # (drift detections, plausibility trips) as last logged
         self._apply_process_realtime()
 
     # --- lifecycle (ManagedPamNode) -----------------------------------------------------------
@@ -431,6 +432,20 @@ class ValveDriver(ManagedPamNode):
             return
         with self._lock:
             self._apply(self.control_time())
+        self._log_faults()
+
+    def _log_faults(self):
+        """One log line per new detection of the pressure loop's checks (leak, stuck valve,
+        pressure not following): the diagnostics say it at their rate, the log keeps it."""
+        seen = (self.loop.drift.detections, self.loop.plausibility.trips)
+        if seen != self._faults_seen:
+            if seen > self._faults_seen:
+                for level, message in self.loop.faults:  # (rclpy: one severity per call site)
+                    if level == "ERROR":
+                        self.get_logger().error(message)
+                    else:
+                        self.get_logger().warning(message)
+            self._faults_seen = seen
 
     def _log_device_states(self, silent):
         """One INFO line per device state change (NMT state as heard, or silent), so a normal run's
