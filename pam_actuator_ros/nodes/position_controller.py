@@ -54,6 +54,7 @@ class PositionControllerNode(PamNode):
         # sensor bridge, or the valve driver that starts and stops the devices, left 'active' is a
         # normal stop, not an error
         self.source_state = {}
+        self._stale_log = None  # (since, reason) of a stale episode whose log line is still due
         for source in MANAGED_NODES:
             self.create_subscription(TransitionEvent, f"{source}/transition_event",
                                      lambda m, source=source: self._on_source_transition(source, m), 10)
@@ -123,6 +124,7 @@ class PositionControllerNode(PamNode):
             self._go_stale(reason)
             return
         if self.stale:
+            self._log_stale(ended=True)
             self.get_logger().info("sensor data back: restarting from the measured state" if self.n_stale_events
                                    else "sensor data: starting from the measured state")
         self.stale = False
@@ -152,25 +154,45 @@ class PositionControllerNode(PamNode):
 
     def _on_source_transition(self, source, msg):
         self.source_state[source] = msg.goal_state.label
+        self._log_stale()
 
     def _source_stopped(self) -> str | None:
         """'sensor_bridge inactive' (say) when a managed node left 'active', else None."""
         left = [f"{n} {s}" for n, s in self.source_state.items() if s != "active"]
         return ", ".join(left) or None
 
+    #: the log line of a stale episode waits this long [s] for a managed node's transition event
+    #: (a deactivation stops the data, and its event may arrive after the watchdog fired); the
+    #: reaction itself (no more pressure commands) does not wait
+    STOP_EVENT_GRACE_S = 1.0
+
     def _go_stale(self, reason):
         if not self.stale:
             self.n_stale_events += 1
-            stopped = self._source_stopped()
-            if stopped:
-                self.get_logger().info(f"{reason} ({stopped}: a normal stop): no more pressure commands")
-            else:
-                self.get_logger().error(f"{reason}: no more pressure commands (the valve driver closes all valves)")
+            self._stale_log = (time.monotonic(), reason)
+            self._log_stale()
         self.stale = True
         self.stale_reason = reason
         self.core.stop()
 
+    def _log_stale(self, ended: bool = False):
+        """The stale episode's one log line: INFO once a managed node said it left 'active' (a
+        normal stop), ERROR when none did within STOP_EVENT_GRACE_S or the data came back first
+        (``ended``)."""
+        if self._stale_log is None:
+            return
+        since, reason = self._stale_log
+        stopped = self._source_stopped()
+        if stopped:
+            self.get_logger().info(f"{reason} ({stopped}: a normal stop): no more pressure commands")
+        elif ended or time.monotonic() - since >= self.STOP_EVENT_GRACE_S:
+            self.get_logger().error(f"{reason}: no more pressure commands (the valve driver closes all valves)")
+        else:
+            return
+        self._stale_log = None
+
     def _watchdog(self):
+        self._log_stale()
         now = self.control_time()
         reason = self._fresh(now)
         if reason is not None and (not self.stale or self.t_joint is not None):

@@ -156,8 +156,12 @@ class SimulatedPlant(PamNode):
         self.lockstep = p["lockstep"]
         if self.lockstep:
             self._init_lockstep()
+        # set before the device thread can call _advance (it starts inside _open_rig: seen racing
+        # beside CPU hogs), and again once the devices are up: real time starts there
+        self._t0 = self._last = time.monotonic()
         self._open_rig()
-        self._t0 = self._last = time.monotonic()  # real time starts once the devices are up
+        with self._plant_lock:
+            self._t0 = self._last = time.monotonic()
         self._next_pub = self._last
         self.timer = self.create_timer(1.0 / p["update_rate"], self._tick)
         if self.lockstep:
