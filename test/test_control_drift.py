@@ -41,7 +41,8 @@ def test_closed_valve_rate_is_the_decay_between_refills_not_the_sawtooth_mean():
         t = i * DT
         pulse = i % 250 < 3
         p += 3e3 / 3 if pulse else -6e3 * DT
-        d.update(t, (1 if pulse else 0, 0), (p + rng.gauss(0, 1e3), 300e3 + rng.gauss(0, 1e3)), (0.1, 0.1))
+        d.update(t, (1 if pulse else 0, 0), (p + rng.gauss(0, 1e3), 300e3 + rng.gauss(0, 1e3)),
+                 (MODEL.volume(0.1), MODEL.volume(0.1)))
     assert d.rate(0) == pytest.approx(-6e3, abs=0.6e3)
     assert d.rate(1) is None  # noise only: not 5 standard errors clear of zero
 
@@ -56,7 +57,7 @@ def test_motion_with_the_valves_closed_is_no_drift():
         t = i * DT
         k = k0 + 0.05 * math.sin(2 * math.pi * 0.5 * t)
         p = (p0 + ATM) * (MODEL.volume(k0) / MODEL.volume(k)) ** n - ATM
-        d.update(t, (0, 0), (p + rng.gauss(0, 1e3), p0), (k, k0))
+        d.update(t, (0, 0), (p + rng.gauss(0, 1e3), p0), (MODEL.volume(k), MODEL.volume(k0)))
     assert d.rate(0) is None
 
 

@@ -69,18 +69,17 @@ class ClosedValveDrift:
         self.m = [_Muscle(), _Muscle()]
 
     def update(self, t: float, actions: tuple[int, int], pressures: tuple[float, float],
-               contractions: tuple[float, float]):
+               volumes: tuple[float, float]):
         """One sample: ``actions`` are the valves' states until this sample (+1 fill, 0 closed, -1
-        exhaust), ``pressures`` gauge Pa, ``contractions`` κ of each muscle."""
+        exhaust), ``pressures`` gauge Pa, ``volumes`` of each muscle at its contraction [m³]."""
         atm, n = self.model.atmospheric_pressure_pa, self.model.polytropic_index
-        for m, a, p, k in zip(self.m, actions, pressures, contractions):
-            if a != 0 or not (math.isfinite(p) and math.isfinite(k)):
+        for m, a, p, v in zip(self.m, actions, pressures, volumes):
+            if a != 0 or not (math.isfinite(p) and math.isfinite(v)):
                 m.last_open = t
                 m.current = None
                 continue
             if t - m.last_open < self.settle:
                 continue
-            v = self.model.volume(k)
             if m.current is None or t - m.current.t0 >= self.chunk:
                 m.current = _Interval(t, v, p)
                 m.intervals.append(m.current)
@@ -130,8 +129,9 @@ class AirBalance:
         self._sums = [(0.0, 0.0), (0.0, 0.0)]
         self._prev = [None, None]  # (t, p, κ, action) of the previous sample
 
-    def update(self, t, actions, pressures, contractions):
-        for i, (a, p, k) in enumerate(zip(actions, pressures, contractions)):
+    def update(self, t, actions, pressures, contractions, volumes):
+        """``contractions`` κ (the model's flow rate depends on it), ``volumes`` at them [m³]."""
+        for i, (a, p, k, v) in enumerate(zip(actions, pressures, contractions, volumes)):
             if not (math.isfinite(p) and math.isfinite(k)):
                 self.reset()
                 return
@@ -144,7 +144,7 @@ class AirBalance:
             self._sums[i] = (fill, drain)
             self._prev[i] = (t, p, k, a)
             h = self.hist[i]
-            h.append((t, fill, drain, p, self.model.volume(k)))
+            h.append((t, fill, drain, p, v))
             while len(h) > 2 and h[1][0] <= t - self.window:
                 h.popleft()
 
@@ -185,6 +185,8 @@ class DriftCheck:
                  rise_error: float, retry: float):
         self.drift, self.balance = drift, balance
         self.leak_warn, self.leak_error, self.rise_error, self.retry = leak_warn, leak_error, rise_error, retry
+        self.detections = 0  # since start (as the plausibility's trips): a reset() does not forget them
+        self.last: tuple[float, str] | None = None  # (t, what) of the latest detection
         self.reset()
 
     def reset(self):
@@ -192,15 +194,15 @@ class DriftCheck:
         self.balance.reset()
         self.verdict: list[tuple[str, str] | None] = [None, None]  # ("WARN"|"ERROR", message) per muscle
         self.error_at: list[float | None] = [None, None]
-        self.all_closed = False  # an ERROR that closes both muscles' valves
-        self.detections = 0
-        self.last: tuple[float, str] | None = None  # (t, what) of the latest detection
+        self.closes_all = [False, False]  # per muscle: its ERROR closes both muscles' valves
+        self.all_closed = False
 
     def update(self, t, actions, pressures, contractions) -> tuple[bool, bool]:
-        """Feed one sample (see ClosedValveDrift.update, AirBalance.update); returns per muscle
-        whether its valves must stay closed now."""
-        self.drift.update(t, actions, pressures, contractions)
-        self.balance.update(t, actions, pressures, contractions)
+        """Feed one sample (``contractions``: κ of each muscle; see ClosedValveDrift.update);
+        returns per muscle whether its valves must stay closed now."""
+        volumes = [self.drift.model.volume(k) if math.isfinite(k) else math.nan for k in contractions]
+        self.drift.update(t, actions, pressures, volumes)
+        self.balance.update(t, actions, pressures, contractions, volumes)
         for i in (0, 1):
             if self.error_at[i] is not None:
                 if self.retry > 0 and t - self.error_at[i] >= self.retry:
@@ -215,11 +217,11 @@ class DriftCheck:
                 flow = fill - drain
                 if lost >= self.leak_error and lost >= self.BALANCE_SHARE * flow:
                     self._error(i, t, f"{name}: loses {lost / 1e3:.0f} kPa/s of air the valves do not explain (large "
-                                      "leak or outlet stuck open): all valves closed")
+                                      "leak or outlet stuck open): all valves closed", closes_all=True)
                     continue
                 if -lost >= self.leak_error and -lost >= self.BALANCE_SHARE * flow:
                     self._error(i, t, f"{name}: gains {-lost / 1e3:.0f} kPa/s of air the valves do not explain (inlet "
-                                      "stuck open): its valves closed")
+                                      "stuck open): its valves closed", closes_all=False)
                     continue
             rate = self.drift.rate(i)
             if rate is None:  # no evidence (left the window, or not clear of the noise): no WARN either
@@ -229,10 +231,10 @@ class DriftCheck:
             # (a valve that closed later than commanded, seen in a loaded graph, bends one interval)
             if rate <= -self.leak_error and self.drift.agreeing(i, -0.5 * self.leak_error) >= self.AGREEING:
                 self._error(i, t, f"{name}: pressure falls {-rate / 1e3:.0f} kPa/s with its valves closed (large "
-                                  "leak or outlet stuck open): all valves closed")
+                                  "leak or outlet stuck open): all valves closed", closes_all=True)
             elif rate >= self.rise_error and self.drift.agreeing(i, 0.5 * self.rise_error) >= self.AGREEING:
                 self._error(i, t, f"{name}: pressure rises {rate / 1e3:.0f} kPa/s with its valves closed (inlet "
-                                  "stuck open): its valves closed")
+                                  "stuck open): its valves closed", closes_all=False)
             elif rate <= -self.leak_warn:
                 if self.verdict[i] is None:
                     self.detections += 1
@@ -241,11 +243,12 @@ class DriftCheck:
                                            "closed (the loop holds)")
             elif rate > -0.5 * self.leak_warn:
                 self.verdict[i] = None  # (hysteresis between half and the whole threshold)
-        self.all_closed = any(e is not None and "all valves" in v[1] for e, v in zip(self.error_at, self.verdict))
+        self.all_closed = any(e is not None and c for e, c in zip(self.error_at, self.closes_all))
         return (self.all_closed or self.error_at[0] is not None, self.all_closed or self.error_at[1] is not None)
 
-    def _error(self, i, t, message):
+    def _error(self, i, t, message, closes_all: bool):
         self.error_at[i] = t
+        self.closes_all[i] = closes_all
         self.verdict[i] = ("ERROR", message)
         self.detections += 1
         self.last = (t, message)

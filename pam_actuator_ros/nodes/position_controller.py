@@ -209,8 +209,9 @@ class PositionControllerNode(PamNode):
                 "p2_set_point_kpa_gauge": c.pressure_set_points[1] / 1e3, "dp_kpa": c.dp / 1e3,
                 "disturbance_nm": c.disturbance,
                 "compute_p99_ms": float(np.percentile(self.compute_ms, 99)) if self.compute_ms else math.nan}
-        if self.stale and self._source_stopped():
-            return WARN, f"{self.stale_reason} ({self._source_stopped()}): no pressure commands", vals
+        stopped = self._source_stopped() if self.stale else None
+        if stopped:
+            return WARN, f"{self.stale_reason} ({stopped}): no pressure commands", vals
         if self.stale:
             return ERROR, f"{self.stale_reason}: no pressure commands (the valve driver closes all valves)", vals
         if c.set_point_value is None:

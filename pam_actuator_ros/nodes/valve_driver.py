@@ -437,9 +437,9 @@ class ValveDriver(ManagedPamNode):
     def _log_faults(self):
         """One log line per new detection of the pressure loop's checks (leak, stuck valve,
         pressure not following): the diagnostics say it at their rate, the log keeps it."""
-        seen = (self.loop.drift.detections, self.loop.plausibility.trips)
+        seen = (self.loop.drift.detections, self.loop.plausibility.trips)  # both counted since start
         if seen != self._faults_seen:
-            if seen > self._faults_seen:
+            if any(n > m for n, m in zip(seen, self._faults_seen)):
                 for level, message in self.loop.faults:  # (rclpy: one severity per call site)
                     if level == "ERROR":
                         self.get_logger().error(message)
