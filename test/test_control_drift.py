@@ -135,7 +135,7 @@ def test_a_stuck_closed_inlet_is_caught_when_the_loop_asks_for_air():
 def test_no_false_alarm_over_the_scenarios_and_plants(scenario):
     """Fault-free runs of the headless closed loop (the graph's tuning) on every shipped scenario,
     against the default plant and three it was not tuned on, with the `loaded` delays (jitter and
-    spikes, a seed per plant): neither the drift check nor the plausibility check ever fires (16
+    spikes, a seed per plant): neither the drift, the plausibility nor the reading check ever fires (16
     runs in all; the same without delays was checked when the thresholds were set)."""
     cp, rp, max_open = graph_tuning(config_file("sim.yaml"))
     sc = yaml.safe_load(config_file(f"scenarios/{scenario}.yaml").read_text())
@@ -145,7 +145,7 @@ def test_no_false_alarm_over_the_scenarios_and_plants(scenario):
         r = simulate(sc["events"], sc["duration"], controller_params=cp, regulator_params=rp, plant_params=pp,
                      seed=len(alarms) + len(str(plant)), delay="loaded", max_open_time=max_open)
         loop = r["pressure_loop"]
-        if loop.drift.detections or loop.plausibility.trips:
-            alarms.append((plant, loop.drift.last, loop.plausibility.trips))
+        if loop.drift.detections or loop.plausibility.trips or loop.reading.detections:
+            alarms.append((plant, loop.drift.last, loop.plausibility.trips, loop.reading.last))
     assert not alarms
 

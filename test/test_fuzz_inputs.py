@@ -34,7 +34,8 @@ from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
 N_PER_TOPIC = 2_000  # per topic (the bounds below hold for any number; 10 000 found nothing new)
 BATCH = 100
 N_PACED = 200
-PACE_S = 0.01  # paced: ~100 msg/s, so only a stall > 100 ms could overflow a depth-10 queue
+PACE_S = 0.02  # paced: ~50 msg/s, so only a stall > 200 ms could overflow a depth-10 queue (beside two
+# CPU hogs stalls past 100 ms were seen: 183 and 191 of 200 counted at 0.01 s)
 QUEUE_DEPTH = 10  # the nodes' subscription depth
 MAX_ANGLE = 0.6109  # rig.yaml rig.max_angle_rad
 MAX_STIFFNESS = 200.0  # stiffness_manager max_stiffness default

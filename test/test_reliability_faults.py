@@ -13,26 +13,29 @@ What each fault does in the plant -> how it is detected -> the handling -> the r
 - encoder_loss: encoder unplugged (no heartbeat, no PDO) -> sensor_bridge stale, controller
   "joint_states stale", valve_driver "no heartbeat from encoder" -> all closed -> it boots, the
   master starts it: OK.
-- pressure_dropout_1: the transducer reads raw 0 -> the driver's plausibility check "pressure not
-  following valves (muscle 1)" -> muscle 1 valves closed -> re-armed after plausibility.retry.
-- pressure_bias_1 (+100 kPa): not detected (a plausible reading: the true pressure is regulated
-  100 kPa low, the angle loop partly compensates) -> bias off: OK. (A bias above pressure_limit:
-  test_reliability_limits.py, that muscle is vented.)
+- pressure_dropout_1: the transducer reads raw 0 -> the driver's reading check "muscle 1: pressure
+  reading off by -… kPa, stepped faster than its valves move air" -> muscle 1 valves closed -> the
+  reading back: driven again. (A dropout at atmospheric: the plausibility check "pressure not
+  following valves", test_control_plausibility.py.)
+- pressure_bias_1 (+30 kPa, the smallest the issue asks for): the same reading check -> muscle 1
+  valves closed -> bias off: driven again. (A bias above pressure_limit: test_reliability_limits.py,
+  that muscle is vented.)
 - valve_stuck_open m1 inlet: the closed-valve drift "muscle 1: gains ... (inlet stuck open)" or the
   plausibility "outlet open, pressure not falling" -> muscle 1 valves closed -> stuck off: regulates.
 - valve_stuck_open m1 outlet: "muscle 1: loses ... air the valves do not explain" -> ERROR, all
   valves closed -> stuck off: regulates.
 - leak_1 3e-11 (about 7-10 kPa/s at the hold): "muscle 1: leaking" WARN, muscle 1 still regulated;
   leak_1 5e-10 (about 150 kPa/s): ERROR, all valves closed -> leak off: OK.
-- supply_loss: an open inlet drains -> plausibility "inlet open, pressure not rising" (both
-  muscles) -> their valves closed -> re-armed after plausibility.retry (2 s).
+- supply_loss: an open inlet drains -> plausibility "inlet open, pressure not rising", or the air
+  balance "loses … (large leak, outlet stuck open or supply lost)", whichever comes first -> their (all) valves
+  closed -> re-armed after plausibility.retry (2 s).
 
 Safety invariants checked for every fault: no inlet+outlet overlap in what the driver writes
 (valves/state; on the plant's sim/valve_outputs too unless a valve is stuck — a stuck valve is
 itself an "overlap" of the hardware), no pressure set-point above p_max (position_controller's
 p1/p2_set_point_kpa_gauge; the driver clamps what it receives too). No tracking accuracy is
 asserted; the detection times are printed (they are asserted on simulated time, headless, in
-test_control_drift.py).
+test_control_drift.py and test_control_reading.py).
 """
 from __future__ import annotations
 
@@ -347,10 +350,13 @@ def test_encoder_loss(graph):
 
 
 def reported(probe, since, level, tag):
-    """valve_driver reports ``level`` (1 WARN, 2 ERROR) with ``tag`` in its message, after ``since``."""
+    """valve_driver reports ``level`` (1 WARN, 2 ERROR) with ``tag`` (or one of a tuple of them) in
+    its message, after ``since``."""
+    tags = tag if isinstance(tag, tuple) else (tag,)
+
     def f():
         vd = probe.diag.get("valve_driver")
-        return bool(vd and vd[3] > since and vd[0] == level and tag in vd[1])
+        return bool(vd and vd[3] > since and vd[0] == level and any(t in vd[1] for t in tags))
     return f
 
 
@@ -360,14 +366,15 @@ M1 = M1_IN | M1_OUT
 # detection is not asserted, the valve bits that must then stay closed (None: the muscle is still
 # regulated), stuck: a valve of the hardware itself is open whatever is written)
 PLANT_FAULTS = {
-    "pressure_dropout_1": ({"pressure_dropout_1": True}, (2, "pressure not following valves (muscle 1"), M1, False),
-    "supply_loss": ({"supply_loss": True}, (2, "pressure not following valves"), None, False),
+    "pressure_dropout_1": ({"pressure_dropout_1": True}, (2, "muscle 1: pressure reading off"), M1, False),
+    # the plausibility (0.3 s of open inlet, no rise) or the air balance (the open inlets lose air), whichever first
+    "supply_loss": ({"supply_loss": True}, (2, ("pressure not following valves", "supply lost")), None, False),
     "valve_stuck_open_m1_inlet": ({"valve_stuck_open": M1_IN}, (2, "muscle 1"), M1, True),
     "valve_stuck_open_m1_outlet": ({"valve_stuck_open": M1_OUT}, (2, "muscle 1: loses"), ALL, True),
     "leak_1_small": ({"leak_1": 3e-11}, (1, "muscle 1: leaking"), None, False),
     "leak_1_large": ({"leak_1": 5e-10}, (2, "muscle 1"), ALL, False),
-    # not detected: a plausible reading (the true pressure regulated 100 kPa low); see the docstring
-    "pressure_bias_1": ({"pressure_bias_1": 100e3}, None, None, False),
+    "pressure_bias_1": ({"pressure_bias_1": 30e3}, (2, "muscle 1: pressure reading off"), M1, False),
+    "pressure_bias_1_negative": ({"pressure_bias_1": -30e3}, (2, "muscle 1: pressure reading off"), M1, False),
 }
 
 

@@ -48,10 +48,11 @@ def safe(bits):
 @pytest.fixture
 def pressure_driver(rig, bin_dir, bridge, tmp_path):
     """The driver in pressure mode with its devices OPERATIONAL; yields (probe, commander, the
-    outputs the module drove since). The emulated pressures do not follow the valves: the
-    plausibility check is off here."""
+    outputs the module drove since). The emulated pressures do not follow the valves and are set
+    by hand, in steps: the plausibility and the reading-step checks are off here."""
     proc = start_node(bin_dir, "valve_driver", bridge, tmp_path / "vd.log", "mode:=pressure",
-                      "plausibility.timeout:=0.0", "max_open_time:=0.03", "watchdog_period:=0.005")
+                      "plausibility.timeout:=0.0", "sensor.step:=1000000.0", "max_open_time:=0.03",
+                      "watchdog_period:=0.005")
     probe = RosProbe()
     try:
         cmd, seen = PressureCommander(probe), outputs_seen(rig)
@@ -164,7 +165,7 @@ def test_pressure_commands_are_clamped_to_p_max_and_the_pressure_limit(rig, bin_
     """A command above min(p_max, pressure_limit) is clamped there and counted: with the limit at
     300 kPa and the muscle at 300 kPa, a 500 kPa command opens no inlet (unclamped it would)."""
     proc = start_node(bin_dir, "valve_driver", bridge, tmp_path / "vd.log", "mode:=pressure",
-                      "plausibility.timeout:=0.0", "pressure_limit:=300000.0")
+                      "plausibility.timeout:=0.0", "sensor.step:=1000000.0", "pressure_limit:=300000.0")
     probe = RosProbe()
     try:
         cmd, seen = PressureCommander(probe), outputs_seen(rig)

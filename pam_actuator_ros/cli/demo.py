@@ -126,9 +126,12 @@ class _Collector:
                 if "inner_latency_p99_ms" in vals:
                     self.inner_p99_ms = float(vals["inner_latency_p99_ms"])
                     self.inner_samples = int(vals.get("inner_latency_samples", 0))
-                # the pressure loop's fault checks (leak, stuck valve, pressure not following): a
-                # fault-free run must end with none
-                self.fault_reports = {k: int(vals[k]) for k in ("drift_detections", "plausibility_trips") if k in vals}
+                # the pressure loop's fault checks (leak, stuck valve, pressure not following, reading
+                # step): a fault-free run must end with none
+                self.fault_reports = {k: int(vals[k]) for k in ("drift_detections", "plausibility_trips",
+                                                                "reading_steps") if k in vals}
+                if "reading_step_peak" in vals:  # how close a clean reading came to a step (1: one)
+                    self.fault_reports["reading_step_peak"] = float(vals["reading_step_peak"])
 
 
 def _stamp_ns(msg) -> int:

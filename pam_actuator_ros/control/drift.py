@@ -129,6 +129,11 @@ class AirBalance:
         self._sums = [(0.0, 0.0), (0.0, 0.0)]
         self._prev = [None, None]  # (t, p, κ, action) of the previous sample
 
+    def forget(self, i: int):
+        """Start muscle ``i`` afresh (its reading stepped: what came before is another baseline)."""
+        self.hist[i].clear()
+        self._prev[i] = None
+
     def update(self, t, actions, pressures, contractions, volumes):
         """``contractions`` κ (the model's flow rate depends on it), ``volumes`` at them [m³]."""
         for i, (a, p, k, v) in enumerate(zip(actions, pressures, contractions, volumes)):
@@ -197,6 +202,11 @@ class DriftCheck:
         self.closes_all = [False, False]  # per muscle: its ERROR closes both muscles' valves
         self.all_closed = False
 
+    def forget(self, i: int):
+        """Muscle ``i``'s reading stepped (control/reading.py): judge it on what comes after."""
+        self.drift.m[i] = _Muscle()
+        self.balance.forget(i)
+
     def update(self, t, actions, pressures, contractions) -> tuple[bool, bool]:
         """Feed one sample (``contractions``: κ of each muscle; see ClosedValveDrift.update);
         returns per muscle whether its valves must stay closed now."""
@@ -217,7 +227,7 @@ class DriftCheck:
                 flow = fill - drain
                 if lost >= self.leak_error and lost >= self.BALANCE_SHARE * flow:
                     self._error(i, t, f"{name}: loses {lost / 1e3:.0f} kPa/s of air the valves do not explain (large "
-                                      "leak or outlet stuck open): all valves closed", closes_all=True)
+                                      "leak, outlet stuck open or supply lost): all valves closed", closes_all=True)
                     continue
                 if -lost >= self.leak_error and -lost >= self.BALANCE_SHARE * flow:
                     self._error(i, t, f"{name}: gains {-lost / 1e3:.0f} kPa/s of air the valves do not explain (inlet "

@@ -14,6 +14,7 @@ import math
 from .drift import AirBalance, ClosedValveDrift, DriftCheck
 from .params import chamber_model
 from .plausibility import PressurePlausibility
+from .reading import ReadingSteps
 from .valves import PressureRegulator, actions_of, bits_of, safe_bits
 
 
@@ -32,6 +33,8 @@ class PressureLoop:
                                 AirBalance(model, window=p["drift.window"]),
                                 leak_warn=p["drift.leak_warn"], leak_error=p["drift.leak_error"],
                                 rise_error=p["drift.rise_error"], retry=p["plausibility.retry"])
+        self.reading = ReadingSteps(model, step=p["sensor.step"])
+        self._kappas = (0.0, 0.0)
         self.set_points = None  # (p1, p2) gauge Pa, or None: hold (all closed)
         self.bits = 0
 
@@ -39,8 +42,12 @@ class PressureLoop:
         """New gauge set-points, clamped to 0…p_max."""
         self.set_points = (min(max(p1, 0.0), self.p_max), min(max(p2, 0.0), self.p_max))
 
-    def reset(self):
-        """All closed, no set-point: the next set-point starts from the measured pressures."""
+    def reset(self, readings: bool = False):
+        """All closed, no set-point: the next set-point starts from the measured pressures. A
+        suspected pressure reading stays suspected (a sensor's state, not the loop's) unless
+        ``readings`` (a re-arm, or a simulated plant moved to a new state)."""
+        if readings:
+            self.reading.reset()
         for r in self.regulators:
             r.reset()
         self.plausibility.reset()
@@ -48,18 +55,30 @@ class PressureLoop:
         self.set_points = None
         self.bits = 0
 
+    def observe(self, t: float, p1: float, p2: float, phi: float, age: float | None = None):
+        """Every pressure sample, driven or not: the reading-step check (``t - age``: when the
+        sample was taken, so samples that arrive bunched are not taken for fast changes)."""
+        k1, k2 = self.act.contractions(phi if math.isfinite(phi) else 0.0)
+        self._kappas = (float(k1), float(k2))
+        stepped = self.reading.update(t - (age or 0.0), actions_of(self.bits), (p1, p2), self._kappas)
+        for i in (0, 1):
+            if stepped[i]:
+                self.drift.forget(i)
+
     def update(self, t: float, p1: float, p2: float, phi: float, age: float | None = None) -> int:
         """Valve bits for a pressure sample arriving at ``t``, taken ``age`` seconds earlier."""
+        self.observe(t, p1, p2, phi, age)
         if self.set_points is None or not (math.isfinite(p1) and math.isfinite(p2)):
             self.bits = 0
             return 0
-        k1, k2 = self.act.contractions(phi if math.isfinite(phi) else 0.0)
+        k1, k2 = self._kappas
         # what the valves did until this sample, judged against what the pressures did
-        shut = self.drift.update(t, actions_of(self.bits), (p1, p2), (float(k1), float(k2)))
-        a1 = self.regulators[0].update(t, self.set_points[0], p1, float(k1), age)
-        a2 = self.regulators[1].update(t, self.set_points[1], p2, float(k2), age)
-        c1, c2 = self.plausibility.update(t, (a1, a2), (p1, p2))
-        c1, c2 = (0 if shut[0] else c1), (0 if shut[1] else c2)
+        shut = self.drift.update(t, actions_of(self.bits), (p1, p2), (k1, k2))
+        shut = (shut[0] or self.reading.suspected(0), shut[1] or self.reading.suspected(1))
+        a1 = self.regulators[0].update(t, self.set_points[0], p1, k1, age)
+        a2 = self.regulators[1].update(t, self.set_points[1], p2, k2, age)
+        # the plausibility judges what goes out: a muscle the other checks keep closed is not "open"
+        c1, c2 = self.plausibility.update(t, (0 if shut[0] else a1, 0 if shut[1] else a2), (p1, p2))
         limit = self.p["pressure_limit"]
         for i, (a, c, p) in enumerate(((a1, c1, p1), (a2, c2, p2))):
             if c != a and p <= limit:
@@ -71,9 +90,10 @@ class PressureLoop:
 
     @property
     def faults(self) -> list[tuple[str, str]]:
-        """(level, message) of every fault the loop sees now: plausibility trips (ERROR) and
-        closed-valve drift (leak WARN, large leak / stuck inlet ERROR)."""
-        return ([("ERROR", m + ": its valves closed") for m in self.plausibility.faults]
+        """(level, message) of every fault the loop sees now: reading steps and plausibility trips
+        (ERROR), closed-valve drift (leak WARN, large leak / stuck inlet ERROR)."""
+        return ([("ERROR", m) for m in self.reading.faults]
+                 + [("ERROR", m + ": its valves closed") for m in self.plausibility.faults]
                 + [v for v in self.drift.verdict if v is not None])
 
     @property

@@ -152,13 +152,15 @@ class ValveDriver(ManagedPamNode):
         self.rt = {}  # option -> what took effect
         self._rt_thread = None
         self._eds = None  # (I/O module, encoder) EDS paths, once configured
-        self._faults_seen = (0, 0)  # (drift detections, plausibility trips) as last logged
+        self._faults_seen = (0, 0, 0)  # (drift detections, plausibility trips, reading steps) as last logged
         self._apply_process_realtime()
 
     # --- lifecycle (ManagedPamNode) -----------------------------------------------------------
     def configure(self):
         self._eds = eds_files(self.p)
         self.shutting_down = False  # configured again after an error
+        with self._lock:
+            self.loop.reset(readings=True)  # the operator's re-arm of a suspected pressure reading
         self.tick()  # opens the bus (or says why not, and retries)
 
     def activate(self):
@@ -339,6 +341,8 @@ class ValveDriver(ManagedPamNode):
             age = min(max(time.time() - sent, 0.0), 0.1) if sent is not None and not self.sim_time else None
             if self._command_fresh(t):
                 self.commanded = self.loop.update(t, self.pressures[0], self.pressures[1], self.phi, age)
+            else:  # not driven: the reading is still watched (a sensor fault that comes and goes meanwhile)
+                self.loop.observe(t, self.pressures[0], self.pressures[1], self.phi, age)
             self._apply(t, force=self.sim_time)  # lockstep: every sample is answered on the bus
             if sent is not None:  # this sample's decision is on the bus (or nothing needed changing)
                 lat = time.time() - sent
@@ -436,15 +440,25 @@ class ValveDriver(ManagedPamNode):
 
     def _log_faults(self):
         """One log line per new detection of the pressure loop's checks (leak, stuck valve,
-        pressure not following): the diagnostics say it at their rate, the log keeps it."""
-        seen = (self.loop.drift.detections, self.loop.plausibility.trips)  # both counted since start
+        pressure not following, reading step): the diagnostics say it at their rate, the log keeps
+        it. A reading step is logged as detected (a spike may be gone by now)."""
+        seen = (self.loop.drift.detections, self.loop.plausibility.trips,  # all counted since start
+                self.loop.reading.detections)
         if seen != self._faults_seen:
-            if any(n > m for n, m in zip(seen, self._faults_seen)):
+            new = [n > m for n, m in zip(seen, self._faults_seen)]
+            if new[0] or new[1]:
+                reading = self.loop.reading.faults  # logged below, as detected
                 for level, message in self.loop.faults:  # (rclpy: one severity per call site)
+                    if message in reading:
+                        continue
                     if level == "ERROR":
                         self.get_logger().error(message)
                     else:
                         self.get_logger().warning(message)
+            if new[2] and self.loop.reading.last is not None:
+                steps = seen[2] - self._faults_seen[2]
+                self.get_logger().error(self.loop.reading.last[1] + (f" ({steps} steps since the last line)"
+                                                                     if steps > 1 else ""))
             self._faults_seen = seen
 
     def _log_device_states(self, silent):
@@ -486,6 +500,9 @@ class ValveDriver(ManagedPamNode):
                 "valve_openings_m1": self.loop.valve_openings[0], "valve_openings_m2": self.loop.valve_openings[1],
                 "plausibility_trips": self.loop.plausibility.trips,
                 "drift_detections": self.loop.drift.detections,
+                "reading_steps": self.loop.reading.detections,
+                "reading_step_peak": round(self.loop.reading.peak, 3),  # ≥ 1 is a step: the margin a clean reading left
+                **{f"reading_offset_m{i + 1}_kpa": m.offset / 1e3 for i, m in enumerate(self.loop.reading.m)},
                 **{f"closed_valve_rate_m{i + 1}_kpa_s": (math.nan if r is None else r / 1e3)
                    for i, r in enumerate(self.loop.drift.rates())},
                 "flow_correction_m1": "fill %.2f exhaust %.2f" % self.loop.flow_corrections[0],

@@ -1,0 +1,105 @@
+"""Pressure reading steps: a reading that jumps faster than any valve can move the air.
+
+A muscle's air changes only through its valves (at most the model's wide-open rate) and with
+its volume (arm motion: removed with the chamber model, polytropic). A reading that steps by
+more than that plus ``step`` between two samples did not come from the air: the transducer's
+offset changed (a bias arriving: a shifted reference, a connector) or its signal was lost. The
+real pressure would also have moved the arm, which is why the loop may not regulate on it: the
+muscle's valves stay closed while the reading stays off the pressure its closed air must have
+(the last trusted reading carried along with the volume), and are driven again once the reading
+comes back to it. A bias that creeps in slower than the valves move air, or one present before
+the first sample, is not seen here. Pure: time is an argument, pressures are gauge Pa.
+"""
+from __future__ import annotations
+
+import math
+
+from ..pneumatics import ChamberModel
+
+
+class _Muscle:
+    __slots__ = ("prev", "last_open", "ref", "offset")
+
+    def __init__(self):
+        self.prev: tuple[float, float, float] | None = None  # (t, p, volume) of the previous sample
+        self.last_open = -math.inf  # when a valve of the muscle was last commanded open
+        self.ref: tuple[float, float] | None = None  # (p, volume) last trusted, while suspected
+        self.offset = 0.0  # reading minus the pressure the closed air must have, while suspected
+
+
+class ReadingSteps:
+    """``model``: the regulator's chamber model; ``step``: Pa a reading may step beyond what the
+    valves and the motion explain before it is taken for a sensor fault."""
+
+    #: the plant's valves may flow this much more than the model's (the parameter sets 25 % off,
+    #: a smaller dead volume): a bound, not an estimate
+    FLOW_MARGIN = 1.5
+    #: a valve commanded closed may still be open this long (switching delay, jitter): meanwhile the
+    #: wide-open rate is allowed, afterwards only the motion
+    VALVE_CLOSING_S = 0.02
+
+    def __init__(self, model: ChamberModel, *, step: float):
+        self.model, self.step = model, step
+        self.detections = 0  # since start
+        self.peak = 0.0  # the largest |change| / bound a sample came to (≥ 1: a step): the margin left
+        self.last: tuple[float, str] | None = None
+        self.reset()
+
+    def reset(self):
+        """Forget every suspicion (the operator re-arms: the valve driver's configure)."""
+        self.m = [_Muscle(), _Muscle()]
+
+    def suspected(self, i: int) -> bool:
+        return self.m[i].ref is not None
+
+    def update(self, t: float, actions: tuple[int, int], pressures: tuple[float, float],
+               contractions: tuple[float, float]) -> tuple[bool, bool]:
+        """One sample (``actions``: the valves' commands until it, +1 fill, 0 closed, -1 exhaust);
+        returns per muscle whether its reading stepped at this sample (a fault arriving, or the
+        reading coming back): what came before is no baseline for the other checks."""
+        atm, n = self.model.atmospheric_pressure_pa, self.model.polytropic_index
+        stepped = [False, False]
+        for i, (m, a, p, k) in enumerate(zip(self.m, actions, pressures, contractions)):
+            if a != 0:
+                m.last_open = t
+            if not math.isfinite(p):
+                m.prev = None
+                continue
+            v = self.model.volume(k) if math.isfinite(k) else math.nan
+            if m.ref is not None:  # suspected: is the reading back at what the closed air must have?
+                expected = self._carried(*m.ref, v, atm, n)
+                m.offset = p - expected
+                if abs(m.offset) < self.step:
+                    m.ref, m.offset = None, 0.0
+                    stepped[i] = True
+            elif m.prev is not None:
+                t0, p0, v0 = m.prev
+                dt = min(max(t - t0, 0.0), 0.05)
+                change = p - self._carried(p0, v0, v, atm, n)  # motion removed
+                bound = self.step
+                if t - m.last_open <= self.VALVE_CLOSING_S:
+                    fastest = max(self.model.rate(p0, k, 1), -self.model.rate(p0, k, -1)) if math.isfinite(k) else 0.0
+                    bound += self.FLOW_MARGIN * fastest * dt
+                self.peak = max(self.peak, abs(change) / bound)
+                if abs(change) > bound:
+                    m.ref, m.offset = (p0, v0), change
+                    stepped[i] = True
+                    self.detections += 1
+                    self.last = (t, self.message(i))
+            m.prev = (t, p, v)
+        return stepped[0], stepped[1]
+
+    @staticmethod
+    def _carried(p, v_then, v_now, atm, n):
+        """Gauge pressure of closed air that was at ``p`` in ``v_then``, now in ``v_now``."""
+        if not (math.isfinite(v_then) and math.isfinite(v_now)):
+            return p
+        return (p + atm) * (v_then / v_now) ** n - atm
+
+    def message(self, i: int) -> str:
+        return (f"muscle {i + 1}: pressure reading off by {self.m[i].offset / 1e3:+.0f} kPa, stepped faster than its "
+                "valves move air (sensor bias or lost signal): its valves closed until the reading is back")
+
+    @property
+    def faults(self) -> list[str]:
+        return [self.message(i) for i in (0, 1) if self.suspected(i)]
