@@ -100,7 +100,8 @@ def test_realtime_graph_stays_within_the_degraded_goals(tmp_path, config):
           [(s["settling_s"], round(s["overshoot_pct"], 1)) for s in steps], "sine RMS", sine["rms_error_deg"])
     if others > BUSY_PCT or stolen > BUSY_PCT:
         pytest.skip(f"the host was busy during the run ({others:.0f} % of a core used by other processes, "
-                    f"{stolen:.0f} % stolen): the real-time goals assume free cores (test_lockstep.py covers a loaded host)")
+                    f"{stolen:.0f} % stolen): the real-time goals assume free cores (test_lockstep.py covers a "
+                    "loaded host)")
     assert len(steps) == 3
     for s in steps:
         assert s["settling_s"] is not None and s["settling_s"] <= DEGRADED["settling_s"], s
