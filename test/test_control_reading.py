@@ -25,29 +25,30 @@ ATM = ACT.rig.atmospheric_pressure_pa
 RP = validate(REGULATOR_PARAMS, {})
 MODEL = chamber_model(RP, ACT.rig.rest_length_m, ATM)
 STEP = RP["sensor.step"]
+RETRY = RP["plausibility.retry"]
 DT = 0.001
 K = 0.1
 
 
-def feed(check, series, actions=(0, 0)):
+def feed(check, series):
     """``series``: (t, p1, p2[, κ1]) rows; returns the sample indices where muscle 1's reading
     stepped (a step detected, or the reading back)."""
     hits = []
     for j, row in enumerate(series):
         t, p1, p2 = row[:3]
         k1 = row[3] if len(row) > 3 else K
-        if check.update(t, actions, (p1, p2), (k1, K))[0]:
+        if check.update(t, (p1, p2), (k1, K))[0]:
             hits.append(j)
     return hits
 
 
 def test_a_bias_step_at_a_hold_is_caught_at_its_sample_and_held_until_the_reading_is_back():
-    rng, check = random.Random(1), ReadingSteps(MODEL, step=STEP)
+    rng, check = random.Random(1), ReadingSteps(MODEL, step=STEP, retry=RETRY)
     bias = [30e3 if 300 <= j < 700 else 0.0 for j in range(1000)]
     series = [(j * DT, 300e3 + bias[j] + rng.gauss(0, 1e3), 300e3 + rng.gauss(0, 1e3)) for j in range(1000)]
     hits, suspected = [], []
     for j, (t, p1, p2) in enumerate(series):
-        if check.update(t, (0, 0), (p1, p2), (K, K))[0]:
+        if check.update(t, (p1, p2), (K, K))[0]:
             hits.append(j)
         suspected.append(check.suspected(0))
     assert hits == [300, 700]  # the step, and the reading back
@@ -57,52 +58,84 @@ def test_a_bias_step_at_a_hold_is_caught_at_its_sample_and_held_until_the_readin
     assert offset == pytest.approx(30.0, abs=4.0)  # one sample's difference: noise 1.4 kPa (1 sigma)
 
 
-def test_while_a_valve_is_open_the_bound_is_its_wide_open_rate():
+def test_the_bound_is_the_wide_open_rate_plus_the_step():
     """Filling from 100 kPa at the model's rate (about 3 kPa per 1-ms sample): no step; a 30 kPa
-    bias arriving meanwhile is one; 15 kPa is not (inside the wide-open bound plus sensor.step)."""
+    bias arriving meanwhile is one; 15 kPa is not (inside the wide-open bound plus sensor.step).
+    The bound does not ask whether a valve was open (a late or stuck one moves air too): 25 kPa at
+    a closed hold is a step, 15 kPa is not; samples 5 ms apart allow 16 kPa more (at 300 kPa)."""
     def filling(bias):
         p, rows = 100e3, []
         for j in range(40):
             p += MODEL.rate(p, K, 1) * DT
             rows.append((j * DT, p + (bias if j >= 20 else 0.0), 300e3))
         return rows
-    assert feed(ReadingSteps(MODEL, step=STEP), filling(0.0), actions=(1, 0)) == []
+    assert feed(ReadingSteps(MODEL, step=STEP, retry=RETRY), filling(0.0)) == []
     # (the first hit: this hand-made inlet stays open, so the air catches up with a low reading)
-    assert feed(ReadingSteps(MODEL, step=STEP), filling(30e3), actions=(1, 0))[:1] == [20]
-    assert feed(ReadingSteps(MODEL, step=STEP), filling(-30e3), actions=(1, 0))[:1] == [20]
-    assert feed(ReadingSteps(MODEL, step=STEP), filling(15e3), actions=(1, 0)) == []
-    # with the valves closed for longer than VALVE_CLOSING_S, 20 kPa is a step
-    closed = [(j * DT, 300e3 + (20e3 if j >= 30 else 0.0), 300e3) for j in range(40)]
-    assert feed(ReadingSteps(MODEL, step=STEP), closed) == [30]
+    assert feed(ReadingSteps(MODEL, step=STEP, retry=RETRY), filling(30e3))[:1] == [20]
+    assert feed(ReadingSteps(MODEL, step=STEP, retry=RETRY), filling(-30e3))[:1] == [20]
+    assert feed(ReadingSteps(MODEL, step=STEP, retry=RETRY), filling(15e3)) == []
+    def hold(step, dt=DT):
+        return [(j * dt, 300e3 + (step if j >= 30 else 0.0), 300e3) for j in range(40)]
+    assert feed(ReadingSteps(MODEL, step=STEP, retry=RETRY), hold(25e3))[:1] == [30]
+    assert feed(ReadingSteps(MODEL, step=STEP, retry=RETRY), hold(15e3)) == []
+    assert feed(ReadingSteps(MODEL, step=STEP, retry=RETRY), hold(28e3, dt=0.005)) == []
+
+
+def test_a_stall_with_a_valve_open_is_no_step_and_a_gap_is_not_judged():
+    """The plant catching up after a 40 ms stall of its thread with the inlet open: 40 ms of fill
+    in one sample is no step. Across a gap of more than
+    GAP_S nothing is judged; and after RETRY seconds a suspicion is judged afresh."""
+    p, rows, opened = 100e3, [], []
+    for j in range(10):
+        p += MODEL.rate(p, K, 1) * DT
+        rows.append((j * DT, p, 300e3))
+    p += MODEL.rate(p, K, 1) * 0.040  # the stall: one sample 40 ms later, about 120 kPa higher
+    rows.append((0.049, p, 300e3))
+    check = ReadingSteps(MODEL, step=STEP, retry=RETRY)
+    for t, p1, p2 in rows:
+        opened.append(check.update(t, (p1, p2), (K, K))[0])
+    assert not any(opened) and check.detections == 0
+    gap = [(0.0, 300e3, 300e3), (0.5, 400e3, 300e3)]
+    assert feed(ReadingSteps(MODEL, step=STEP, retry=RETRY), gap) == []
+    check = ReadingSteps(MODEL, step=STEP, retry=RETRY)
+    off = [(j * 0.01, 300e3 + (50e3 if j >= 10 else 0.0), 300e3) for j in range(int(RETRY / 0.01) + 30)]
+    hits = feed(check, off)
+    assert hits == [10, 10 + int(round(RETRY / 0.01))], hits  # the step, then judged afresh at +RETRY
+    assert not check.suspected(0)
 
 
 def test_fast_motion_and_a_stuck_open_inlet_are_not_reading_steps():
-    """Closed air compressed by a fast contraction (polytropic), and an inlet stuck open at the
-    fastest fill while commanded closed: both move the air, neither steps the reading."""
+    """Closed air compressed by a fast contraction (polytropic; every 10th sample only, as when
+    frames are lost: 20-30 kPa between them), and an inlet stuck open at the fastest fill while
+    commanded closed: both move the air, neither steps the reading."""
     n, p0, k0 = MODEL.polytropic_index, 300e3, 0.05
     moving = []
-    for j in range(200):
+    for j in range(0, 500, 10):
         k = k0 + 0.1 * math.sin(2 * math.pi * 4.0 * j * DT)  # 4 Hz, ±10 % contraction
         moving.append((j * DT, (p0 + ATM) * (MODEL.volume(k0) / MODEL.volume(k)) ** n - ATM, p0, k))
-    assert feed(ReadingSteps(MODEL, step=STEP), moving) == []
+    assert max(abs(b[1] - a[1]) for a, b in zip(moving, moving[1:])) > 1.3 * STEP  # it would be a step
+    assert feed(ReadingSteps(MODEL, step=STEP, retry=RETRY), moving) == []
     p, stuck = 0.0, []
     for j in range(300):
         p += 1.25 * MODEL.rate(p, K, 1) * DT  # the plant's valve 25 % above the model
         stuck.append((j * DT, p, 300e3))
-    assert feed(ReadingSteps(MODEL, step=STEP), stuck) == []
+    assert feed(ReadingSteps(MODEL, step=STEP, retry=RETRY), stuck) == []
 
 
 def test_samples_that_arrive_bunched_are_judged_by_when_they_were_taken():
-    """Twenty 1-ms samples of a fast fill delivered at one instant (a stalled receive thread): with
-    each sample's age their spacing is known, and no step is seen; without it (all at one time)
-    the fill would look like a step."""
+    """A fill; a sample taken at 9 ms that reaches the driver only at 60 ms (its receive thread
+    stalled), and the next one, taken at 49 ms after a 40-ms stall of the plant (40 ms of fill,
+    about 120 kPa more), 0.1 ms after it. Judged by when they were taken, that is the valve's air;
+    by arrival time it would be a step."""
     loop = PressureLoop(ACT, RP)
-    loop.set_point(500e3, 300e3)
-    p, arrive = 100e3, 0.05
-    loop.update(0.0, p, 300e3, 0.0, 0.0)
-    for j in range(1, 21):
-        p += MODEL.rate(p, ACT.contractions(0.0)[0], 1) * DT
-        loop.update(arrive, p, 300e3, 0.0, arrive - j * DT)  # taken at j ms
+    loop.set_point(590e3, 300e3)
+    k, p = ACT.contractions(0.0)[0], 100e3
+    for j in range(9):
+        assert loop.update(j * DT, p, 300e3, 0.0, 0.0) & 0x1  # filling
+        p += MODEL.rate(p, k, 1) * DT
+    loop.update(0.060, p, 300e3, 0.0, 0.1, taken=0.009)
+    p += MODEL.rate(p, k, 1) * 0.040
+    loop.update(0.0601, p, 300e3, 0.0, 0.0111, taken=0.049)
     assert loop.reading.detections == 0
 
 
@@ -156,3 +189,4 @@ def test_a_sensor_fault_is_an_error_at_once_closes_that_muscle_and_clears_when_t
 def test_without_a_fault_the_moving_hold_sees_no_step():
     rows, loop = moving_hold({}, seconds=3.0, seed=3)
     assert loop.reading.detections == 0 and not any(f for _, _, f in rows)
+

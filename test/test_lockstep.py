@@ -2,9 +2,11 @@
 host's load), and the valve driver's command timeout asserted end to end on the plant's clock."""
 import contextlib
 import json
+import math
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 from _infra import GraphNotReady, ready  # noqa: E402
@@ -161,3 +163,34 @@ def test_max_open_time_closes_valves_a_stalled_sample_stream_left_open(leaky_gra
         assert all(ok for ok, _ in probe.set_params("simulated_plant", **{"fault.pressure_tpdo_silent": False}))
         probe.spin_for(0.2, each=lambda _: probe.target(0.2))
     pytest.fail("in 20 tries the stall never caught a valve open")
+
+
+def test_a_pressure_bias_arriving_closes_that_muscle_until_it_is_gone():
+    """+30 kPa on muscle 1's transducer at a moving target, in lockstep (the samples' times are the plant's
+    own: the valve driver's reading-step check is on): ERROR naming muscle 1, its valves closed in
+    every write while muscle 2 is still driven; bias off: reported no more, muscle 1 driven again."""
+    from pam_actuator_ros.control.valves import M1_IN, M1_OUT, M2_IN, M2_OUT
+    with _leaky_graph() as (g, probe, plant):
+        assert all(ok for ok, _ in probe.set_params("simulated_plant", **{"fault.leak_1": 0.0}))
+        hold = lambda now: probe.target(0.2 + 0.05 * math.sin(2 * math.pi * 0.5 * now))  # noqa: E731  (valves switch)
+        probe.spin_for(1.0, each=hold)
+        assert probe.diag_value("valve_driver", "reading_check") == "on"
+        t_inj = time.monotonic()
+        assert all(ok for ok, _ in probe.set_params("simulated_plant", **{"fault.pressure_bias_1": 30e3}))
+
+        def reported():
+            vd = probe.diag.get("valve_driver")
+            return bool(vd and vd[3] > t_inj and vd[0] == 2 and "muscle 1: pressure reading off by +" in vd[1])
+        assert probe.spin_until(reported, 60, each=hold), probe.diag.get("valve_driver")
+        t_rep = time.monotonic()
+        probe.spin_for(1.5, each=hold)
+        during = [b for t, b in probe.valve_state if t > t_rep]
+        assert during and all(b & (M1_IN | M1_OUT) == 0 for b in during), sorted(set(during))
+        assert any(b & (M2_IN | M2_OUT) for b in during), "muscle 2 is no longer regulated"
+        assert all(ok for ok, _ in probe.set_params("simulated_plant", **{"fault.pressure_bias_1": 0.0}))
+        t_off = time.monotonic()
+        back = lambda: probe.diag.get("valve_driver", (0, "", {}, 0))[3] > t_off + 0.5 and \
+            "reading off" not in probe.diag["valve_driver"][1]  # noqa: E731
+        assert probe.spin_until(back, 60, each=hold), probe.diag.get("valve_driver")
+        probe.spin_for(1.0, each=hold)
+        assert any(b & (M1_IN | M1_OUT) for t, b in probe.valve_state if t > t_off), "muscle 1 not driven again"

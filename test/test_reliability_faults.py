@@ -13,13 +13,11 @@ What each fault does in the plant -> how it is detected -> the handling -> the r
 - encoder_loss: encoder unplugged (no heartbeat, no PDO) -> sensor_bridge stale, controller
   "joint_states stale", valve_driver "no heartbeat from encoder" -> all closed -> it boots, the
   master starts it: OK.
-- pressure_dropout_1: the transducer reads raw 0 -> the driver's reading check "muscle 1: pressure
-  reading off by -… kPa, stepped faster than its valves move air" -> muscle 1 valves closed -> the
-  reading back: driven again. (A dropout at atmospheric: the plausibility check "pressure not
-  following valves", test_control_plausibility.py.)
-- pressure_bias_1 (+30 kPa, the smallest the issue asks for): the same reading check -> muscle 1
-  valves closed -> bias off: driven again. (A bias above pressure_limit: test_reliability_limits.py,
-  that muscle is vented.)
+- pressure_dropout_1: the transducer reads raw 0 -> the driver's plausibility check "pressure not
+  following valves (muscle 1)" -> muscle 1 valves closed -> re-armed after plausibility.retry.
+- pressure_bias_1 (+30 kPa): not detected here: the reading-step check that sees a bias arrive is
+  off over the virtual bus in real time (the samples' times are not known: valve_driver.py); it is
+  asserted in lockstep (test_lockstep.py) and headless (test_control_reading.py) -> bias off: OK.
 - valve_stuck_open m1 inlet: the closed-valve drift "muscle 1: gains ... (inlet stuck open)" or the
   plausibility "outlet open, pressure not falling" -> muscle 1 valves closed -> stuck off: regulates.
 - valve_stuck_open m1 outlet: "muscle 1: loses ... air the valves do not explain" -> ERROR, all
@@ -366,15 +364,15 @@ M1 = M1_IN | M1_OUT
 # detection is not asserted, the valve bits that must then stay closed (None: the muscle is still
 # regulated), stuck: a valve of the hardware itself is open whatever is written)
 PLANT_FAULTS = {
-    "pressure_dropout_1": ({"pressure_dropout_1": True}, (2, "muscle 1: pressure reading off"), M1, False),
+    "pressure_dropout_1": ({"pressure_dropout_1": True}, (2, "pressure not following valves (muscle 1"), M1, False),
     # the plausibility (0.3 s of open inlet, no rise) or the air balance (the open inlets lose air), whichever first
     "supply_loss": ({"supply_loss": True}, (2, ("pressure not following valves", "supply lost")), None, False),
     "valve_stuck_open_m1_inlet": ({"valve_stuck_open": M1_IN}, (2, "muscle 1"), M1, True),
     "valve_stuck_open_m1_outlet": ({"valve_stuck_open": M1_OUT}, (2, "muscle 1: loses"), ALL, True),
     "leak_1_small": ({"leak_1": 3e-11}, (1, "muscle 1: leaking"), None, False),
     "leak_1_large": ({"leak_1": 5e-10}, (2, "muscle 1"), ALL, False),
-    "pressure_bias_1": ({"pressure_bias_1": 30e3}, (2, "muscle 1: pressure reading off"), M1, False),
-    "pressure_bias_1_negative": ({"pressure_bias_1": -30e3}, (2, "muscle 1: pressure reading off"), M1, False),
+    # not detected in real time over the virtual bus (see the docstring); safety invariants only
+    "pressure_bias_1": ({"pressure_bias_1": 30e3}, None, None, False),
 }
 
 

@@ -7,8 +7,15 @@ offset changed (a bias arriving: a shifted reference, a connector) or its signal
 real pressure would also have moved the arm, which is why the loop may not regulate on it: the
 muscle's valves stay closed while the reading stays off the pressure its closed air must have
 (the last trusted reading carried along with the volume), and are driven again once the reading
-comes back to it. A bias that creeps in slower than the valves move air, or one present before
-the first sample, is not seen here. Pure: time is an argument, pressures are gauge Pa.
+comes back to it, or after ``retry`` seconds (judged afresh, as the other checks: a false alarm
+must not take a muscle out for good). The bound assumes a valve wide open whatever was commanded:
+a valve that closed late, one stuck open, or a starved simulated plant that applied a closing
+late all move real air. Samples are compared by when they were taken (a receive thread that
+stalled delivers them bunched); across a gap of more than ``GAP_S`` nothing is judged (a dropped
+bus, a stalled stream). A step of 30 kPa is seen while samples come at most about 2 ms apart. A
+bias that creeps in slower than the valves move air, one that arrives within a gap, or one
+present before the first sample is not seen here. Pure: time is an argument, pressures are gauge
+Pa.
 """
 from __future__ import annotations
 
@@ -18,28 +25,29 @@ from ..pneumatics import ChamberModel
 
 
 class _Muscle:
-    __slots__ = ("prev", "last_open", "ref", "offset")
+    __slots__ = ("prev", "ref", "offset", "since")
 
     def __init__(self):
         self.prev: tuple[float, float, float] | None = None  # (t, p, volume) of the previous sample
-        self.last_open = -math.inf  # when a valve of the muscle was last commanded open
         self.ref: tuple[float, float] | None = None  # (p, volume) last trusted, while suspected
         self.offset = 0.0  # reading minus the pressure the closed air must have, while suspected
+        self.since = 0.0  # when the suspicion began
 
 
 class ReadingSteps:
     """``model``: the regulator's chamber model; ``step``: Pa a reading may step beyond what the
-    valves and the motion explain before it is taken for a sensor fault."""
+    valves and the motion explain before it is taken for a sensor fault; ``retry``: seconds a
+    suspected muscle stays closed at most (0: until the reading is back or reset())."""
 
     #: the plant's valves may flow this much more than the model's (the parameter sets 25 % off,
     #: a smaller dead volume): a bound, not an estimate
     FLOW_MARGIN = 1.5
-    #: a valve commanded closed may still be open this long (switching delay, jitter): meanwhile the
-    #: wide-open rate is allowed, afterwards only the motion
-    VALVE_CLOSING_S = 0.02
+    #: samples further apart than this are not compared (the air may have moved unseen)
+    GAP_S = 0.2
 
-    def __init__(self, model: ChamberModel, *, step: float):
-        self.model, self.step = model, step
+    def __init__(self, model: ChamberModel, *, step: float, retry: float):
+        self.model, self.step, self.retry = model, step, retry
+        self.enabled = True  # off where the samples' times are not known (the valve driver decides)
         self.detections = 0  # since start
         self.peak = 0.0  # the largest |change| / bound a sample came to (≥ 1: a step): the margin left
         self.last: tuple[float, str] | None = None
@@ -52,37 +60,33 @@ class ReadingSteps:
     def suspected(self, i: int) -> bool:
         return self.m[i].ref is not None
 
-    def update(self, t: float, actions: tuple[int, int], pressures: tuple[float, float],
-               contractions: tuple[float, float]) -> tuple[bool, bool]:
-        """One sample (``actions``: the valves' commands until it, +1 fill, 0 closed, -1 exhaust);
-        returns per muscle whether its reading stepped at this sample (a fault arriving, or the
-        reading coming back): what came before is no baseline for the other checks."""
+    def update(self, t: float, pressures: tuple[float, float], contractions: tuple[float, float]) -> tuple[bool, bool]:
+        """One sample, taken at ``t``; returns per muscle whether its reading stepped at this sample
+        (a fault arriving, or the reading coming back): what came before is no baseline for the
+        other checks."""
         atm, n = self.model.atmospheric_pressure_pa, self.model.polytropic_index
         stepped = [False, False]
-        for i, (m, a, p, k) in enumerate(zip(self.m, actions, pressures, contractions)):
-            if a != 0:
-                m.last_open = t
+        if not self.enabled:
+            return False, False
+        for i, (m, p, k) in enumerate(zip(self.m, pressures, contractions)):
             if not math.isfinite(p):
                 m.prev = None
                 continue
             v = self.model.volume(k) if math.isfinite(k) else math.nan
             if m.ref is not None:  # suspected: is the reading back at what the closed air must have?
-                expected = self._carried(*m.ref, v, atm, n)
-                m.offset = p - expected
-                if abs(m.offset) < self.step:
+                m.offset = p - self._carried(*m.ref, v, atm, n)
+                if abs(m.offset) < self.step or (self.retry > 0 and t - m.since >= self.retry):
                     m.ref, m.offset = None, 0.0
                     stepped[i] = True
-            elif m.prev is not None:
+            elif m.prev is not None and t - m.prev[0] <= self.GAP_S:
                 t0, p0, v0 = m.prev
-                dt = min(max(t - t0, 0.0), 0.05)
                 change = p - self._carried(p0, v0, v, atm, n)  # motion removed
-                bound = self.step
-                if t - m.last_open <= self.VALVE_CLOSING_S:
-                    fastest = max(self.model.rate(p0, k, 1), -self.model.rate(p0, k, -1)) if math.isfinite(k) else 0.0
-                    bound += self.FLOW_MARGIN * fastest * dt
+                kk = k if math.isfinite(k) else 0.0  # (unknown: the smallest volume, the fastest rate)
+                fastest = max(self.model.rate(p0, kk, 1), -self.model.rate(p0, kk, -1))
+                bound = self.step + self.FLOW_MARGIN * fastest * max(t - t0, 0.0)
                 self.peak = max(self.peak, abs(change) / bound)
                 if abs(change) > bound:
-                    m.ref, m.offset = (p0, v0), change
+                    m.ref, m.offset, m.since = (p0, v0), change, t
                     stepped[i] = True
                     self.detections += 1
                     self.last = (t, self.message(i))
@@ -97,8 +101,9 @@ class ReadingSteps:
         return (p + atm) * (v_then / v_now) ** n - atm
 
     def message(self, i: int) -> str:
+        until = "until the reading is back" + (f" (at most {self.retry:g} s)" if self.retry > 0 else "")
         return (f"muscle {i + 1}: pressure reading off by {self.m[i].offset / 1e3:+.0f} kPa, stepped faster than its "
-                "valves move air (sensor bias or lost signal): its valves closed until the reading is back")
+                f"valves move air (sensor bias or lost signal): its valves closed {until}")
 
     @property
     def faults(self) -> list[str]:

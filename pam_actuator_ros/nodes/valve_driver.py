@@ -115,6 +115,12 @@ class ValveDriver(ManagedPamNode):
         self.atm = self.act.rig.atmospheric_pressure_pa
         self.pscale, self.escale = sensor_scales(p, self.atm)
         self.loop = PressureLoop(self.act, {q.name: p[q.name] for q in REGULATOR_PARAMS})
+        # the reading-step check compares samples by when they were taken: known in lockstep (the
+        # simulated clock) and on SocketCAN (the kernel's receive stamp); a frame relayed over the
+        # bridge or the virtual bus carries its sender's send time, which a starved simulated
+        # device sends tens of ms after sampling (measured: 13-23 false steps per demo run at
+        # 25-40 % host steal), so there it is off
+        self.loop.reading.enabled = self.sim_time or p["can.interface"] == "socketcan"
         self.rx: SensorReceiver | None = None
         self._lock = threading.Lock()  # the CAN callback and the executor both write outputs
         self.pressure_command = [None, None]  # gauge Pa
@@ -339,10 +345,12 @@ class ValveDriver(ManagedPamNode):
             sent = self.rx.last_frame_time if self.rx is not None else None  # bus time (same host)
             # the sample's age on the wire; in lockstep the plant waits, so the regulator's default applies
             age = min(max(time.time() - sent, 0.0), 0.1) if sent is not None and not self.sim_time else None
+            # when it was taken, unbounded (a stalled receive thread delivers samples bunched)
+            taken = t - (time.time() - sent) if sent is not None and not self.sim_time else t
             if self._command_fresh(t):
-                self.commanded = self.loop.update(t, self.pressures[0], self.pressures[1], self.phi, age)
+                self.commanded = self.loop.update(t, self.pressures[0], self.pressures[1], self.phi, age, taken)
             else:  # not driven: the reading is still watched (a sensor fault that comes and goes meanwhile)
-                self.loop.observe(t, self.pressures[0], self.pressures[1], self.phi, age)
+                self.loop.observe(t, self.pressures[0], self.pressures[1], self.phi, taken)
             self._apply(t, force=self.sim_time)  # lockstep: every sample is answered on the bus
             if sent is not None:  # this sample's decision is on the bus (or nothing needed changing)
                 lat = time.time() - sent
@@ -500,6 +508,7 @@ class ValveDriver(ManagedPamNode):
                 "valve_openings_m1": self.loop.valve_openings[0], "valve_openings_m2": self.loop.valve_openings[1],
                 "plausibility_trips": self.loop.plausibility.trips,
                 "drift_detections": self.loop.drift.detections,
+                "reading_check": "on" if self.loop.reading.enabled else "off (sample times unknown on this interface)",
                 "reading_steps": self.loop.reading.detections,
                 "reading_step_peak": round(self.loop.reading.peak, 3),  # ≥ 1 is a step: the margin a clean reading left
                 **{f"reading_offset_m{i + 1}_kpa": m.offset / 1e3 for i, m in enumerate(self.loop.reading.m)},
