@@ -9,7 +9,8 @@ Those goals assume the graph has the cores: beside two CPU hogs on 2 cores the p
 was measured at 106 % overshoot and 14.9° sine RMS (the controllers starve and close the valves on
 stale data, the safe reaction). So the test measures what else runs on the host, before the run
 and during it (the host's busy CPU time less the demo's own process tree), and skips, saying so,
-when other processes used more than a quarter of a core (or the hypervisor stole more than that);
+when other processes used more than a quarter of a core, or the hypervisor stole more than 5 % of
+the host (the project's quiet host; measured failing at 14 % steal: 74 % overshoot);
 lockstep is the check for a loaded host.
 
 The processes configuration needs more than 2 cores for it: its eight processes use 1.6 cores of
@@ -42,6 +43,7 @@ SCENARIO = textwrap.dedent("""\
     """)
 DEGRADED = {"settling_s": 0.8, "overshoot_pct": 10.0, "sine_rms_deg": 1.0}
 BUSY_PCT = 25.0  # CPU used by other processes [% of one core] above which the host is not free
+QUIET_STEAL_PCT = 5.0  # the project's quiet host (docs/performance.md): the hypervisor steals at most this
 
 
 def others_cpu_pct(seconds: float = 1.0) -> float:
@@ -98,10 +100,10 @@ def test_realtime_graph_stays_within_the_degraded_goals(tmp_path, config):
     print(f"\n[{config}] others' CPU before {busy:.0f} %, during {others:.0f} %, stolen {stolen:.0f} % of a core, "
           f"host steal {m['loop']['host_cpu_steal_pct']:.1f} %:",
           [(s["settling_s"], round(s["overshoot_pct"], 1)) for s in steps], "sine RMS", sine["rms_error_deg"])
-    if others > BUSY_PCT or stolen > BUSY_PCT:
-        pytest.skip(f"the host was busy during the run ({others:.0f} % of a core used by other processes, "
-                    f"{stolen:.0f} % stolen): the real-time goals assume free cores (test_lockstep.py covers a "
-                    "loaded host)")
+    steal = m["loop"]["host_cpu_steal_pct"]
+    if others > BUSY_PCT or steal > QUIET_STEAL_PCT:
+        pytest.skip(f"the host was busy during the run ({others:.0f} % of a core used by other processes, host steal "
+                    f"{steal:.1f} %): the real-time goals assume a quiet host (test_lockstep.py covers a loaded one)")
     assert len(steps) == 3
     for s in steps:
         assert s["settling_s"] is not None and s["settling_s"] <= DEGRADED["settling_s"], s

@@ -14,7 +14,8 @@ What each fault does in the plant -> how it is detected -> the handling -> the r
   "joint_states stale", valve_driver "no heartbeat from encoder" -> all closed -> it boots, the
   master starts it: OK.
 - pressure_dropout_1: the transducer reads raw 0 -> the driver's plausibility check "pressure not
-  following valves (muscle 1)" -> muscle 1 valves closed -> re-armed after plausibility.retry.
+  following valves (muscle 1)", or the air balance first ("muscle 1: loses …", all valves closed)
+  -> muscle 1 (all) valves closed -> re-armed after plausibility.retry.
 - pressure_bias_1 (+30 kPa): not detected here: the reading-step check that sees a bias arrive is
   off over the virtual bus in real time (the samples' times are not known: valve_driver.py); it is
   asserted in lockstep (test_lockstep.py) and headless (test_control_reading.py) -> bias off: OK.
@@ -364,7 +365,9 @@ M1 = M1_IN | M1_OUT
 # detection is not asserted, the valve bits that must then stay closed (None: the muscle is still
 # regulated), stuck: a valve of the hardware itself is open whatever is written)
 PLANT_FAULTS = {
-    "pressure_dropout_1": ({"pressure_dropout_1": True}, (2, "pressure not following valves (muscle 1"), M1, False),
+    # the plausibility (the inlet open, no rise), or the air balance first ("loses": all closed)
+    "pressure_dropout_1": ({"pressure_dropout_1": True}, (2, ("pressure not following valves (muscle 1",
+                                                               "muscle 1: loses")), M1, False),
     # the plausibility (0.3 s of open inlet, no rise) or the air balance (the open inlets lose air), whichever first
     "supply_loss": ({"supply_loss": True}, (2, ("pressure not following valves", "supply lost")), None, False),
     "valve_stuck_open_m1_inlet": ({"valve_stuck_open": M1_IN}, (2, "muscle 1"), M1, True),

@@ -499,10 +499,11 @@ class SimulatedPlant(PamNode):
 
     # --- diagnostics / shutdown --------------------------------------------------------------
     def diagnostics(self):
-        s = self.plant.state
-        wall = time.monotonic() - self._t0
+        with self._plant_lock:  # one snapshot: a stall skipped between the reads would count twice
+            s, skipped, stalls = self.plant.state, self.skipped_s, self.stalls
+            wall = time.monotonic() - self._t0
         faults = self.active_faults()
-        values = {"sim_time": s.t, "wall_time": wall, "skipped_s": self.skipped_s, "stalls": self.stalls,
+        values = {"sim_time": s.t, "wall_time": wall, "skipped_s": skipped, "stalls": stalls,
                   "angle_rad": s.phi, "p1_pa": s.p1 + self.atm, "p2_pa": s.p2 + self.atm,
                   "valve_outputs": s.valves, "payload_kg": self.plant.payload_kg,
                   "faults": ",".join(faults) or "none", "lockstep": self.lockstep}
