@@ -156,13 +156,12 @@ class SimulatedPlant(PamNode):
         self.lockstep = p["lockstep"]
         if self.lockstep:
             self._init_lockstep()
-        # set before the device thread can call _advance (it starts inside _open_rig: seen racing
-        # beside CPU hogs), and again once the devices are up: real time starts there
+        # real time starts before the device thread can call _advance (it starts inside _open_rig:
+        # seen racing beside CPU hogs); not again afterwards: the thread has advanced the plant
+        # from here meanwhile (a second start put simulated time 0.1 s ahead of wall time)
         self._t0 = self._last = time.monotonic()
         self._open_rig()
-        with self._plant_lock:
-            self._t0 = self._last = time.monotonic()
-        self._next_pub = self._last
+        self._next_pub = time.monotonic()
         self.timer = self.create_timer(1.0 / p["update_rate"], self._tick)
         if self.lockstep:
             self._step_thread.start()
