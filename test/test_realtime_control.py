@@ -99,7 +99,8 @@ def test_realtime_graph_stays_within_the_degraded_goals(tmp_path, config):
     (sine,) = [s for s in m["segments"] if s["kind"] == "sine"]
     print(f"\n[{config}] others' CPU before {busy:.0f} %, during {others:.0f} %, stolen {stolen:.0f} % of a core, "
           f"host steal {m['loop']['host_cpu_steal_pct']:.1f} %:",
-          [(s["settling_s"], round(s["overshoot_pct"], 1)) for s in steps], "sine RMS", sine["rms_error_deg"])
+          [(s["settling_s"], round(s["overshoot_pct"], 1)) for s in steps], "sine RMS", sine["rms_error_deg"],
+          "fault reports", m["safety"]["fault_reports"])
     steal = m["loop"]["host_cpu_steal_pct"]
     if others > BUSY_PCT or steal > QUIET_STEAL_PCT:
         pytest.skip(f"the host was busy during the run ({others:.0f} % of a core used by other processes, host steal "
