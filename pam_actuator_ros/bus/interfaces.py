@@ -2,14 +2,37 @@
 
 python-can-remote 0.3.0 breaks canopen's heartbeat: its client ``CyclicSendTask.modify_data``
 raises TypeError and the server's ``periodic_stop`` raises KeyError on a double stop and drops the
-connection. Workaround, tested: periodic tasks of a remote bus run
-client-side with python-can's own thread-based cyclic task.
+connection. Workaround, tested: periodic tasks of a remote bus run client-side with python-can's
+own thread-based cyclic task. That task stops quietly when the bridge goes away (its default
+re-raises in its thread and prints a traceback per task): the master reports the loss itself,
+once, and reconnects (seen beside CPU hogs when a bridge restarted mid-run).
 """
 from __future__ import annotations
 
+import logging
+import threading
+
 import can
+from can.broadcastmanager import ThreadBasedCyclicSendTask
 
 _PATCHED = False
+
+
+def _send_periodic_stopping_on_error(self, msgs, period, duration=None, autostart=True, modifier_callback=None):
+    """BusABC._send_periodic_internal, with a task that stops on a send error instead of raising."""
+    if not hasattr(self, "_lock_send_periodic"):
+        self._lock_send_periodic = threading.Lock()
+    return ThreadBasedCyclicSendTask(self, self._lock_send_periodic, msgs, period, duration, autostart=autostart,
+                                     modifier_callback=modifier_callback, on_error=lambda exc: False)
+
+
+class _NoLostBridgeTraceback(logging.Filter):
+    """python-can logs each failed cyclic send with a traceback; a closed bridge connection is
+    reported by the master instead."""
+
+    def filter(self, record):
+        exc = record.exc_info[1] if record.exc_info else None
+        return not isinstance(exc, (OSError, can.CanError))
 
 
 def _patch_remote():
@@ -17,7 +40,8 @@ def _patch_remote():
     if _PATCHED:
         return
     from can_remote.client import RemoteBus
-    RemoteBus._send_periodic_internal = can.BusABC._send_periodic_internal
+    RemoteBus._send_periodic_internal = _send_periodic_stopping_on_error
+    logging.getLogger("can.bcm").addFilter(_NoLostBridgeTraceback())  # (can/broadcastmanager.py's logger)
     _PATCHED = True
 
 
