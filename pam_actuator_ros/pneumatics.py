@@ -61,6 +61,12 @@ class ChamberModel:
         u = 1.0 - kappa
         return self.rest_volume_m3 * (beta2 - u * u) * u / (beta2 - 1.0) + self.dead_volume_m3
 
+    def carried(self, p_gauge: float, v_then: float, v_now: float) -> float:
+        """Gauge pressure of closed air that was at ``p_gauge`` in ``v_then``, now in ``v_now``
+        (polytropic): how the checks remove the arm's motion from a pressure change."""
+        atm = self.atmospheric_pressure_pa
+        return (p_gauge + atm) * (v_then / v_now) ** self.polytropic_index - atm
+
     def rate(self, p_gauge: float, kappa: float, action: int) -> float:
         """dp/dt [Pa/s] with the inlet (action +1) or the outlet (-1) open; 0 for a hold."""
         if action == 0:

@@ -72,7 +72,6 @@ class ClosedValveDrift:
                volumes: tuple[float, float]):
         """One sample: ``actions`` are the valves' states until this sample (+1 fill, 0 closed, -1
         exhaust), ``pressures`` gauge Pa, ``volumes`` of each muscle at its contraction [m³]."""
-        atm, n = self.model.atmospheric_pressure_pa, self.model.polytropic_index
         for m, a, p, v in zip(self.m, actions, pressures, volumes):
             if a != 0 or not (math.isfinite(p) and math.isfinite(v)):
                 m.last_open = t
@@ -84,7 +83,7 @@ class ClosedValveDrift:
                 m.current = _Interval(t, v, p)
                 m.intervals.append(m.current)
             # the pressure this air would have at the interval's first volume: motion removed
-            m.current.add(t, (p + atm) * (v / m.current.v0) ** n - atm)
+            m.current.add(t, self.model.carried(p, v, m.current.v0))
             while m.intervals and m.intervals[0].t_end < t - self.window:
                 m.intervals.popleft()
 
@@ -166,8 +165,7 @@ class AirBalance:
         (t0, f0, d0, p0, v0), (t1, f1, d1, p1, v1) = h[0], h[-1]
         if abs(v1 / v0 - 1.0) > self.MAX_VOLUME_CHANGE:
             return None
-        atm, n = self.model.atmospheric_pressure_pa, self.model.polytropic_index
-        x1 = (p1 + atm) * (v1 / v0) ** n - atm  # the end's air at the start's volume: motion removed
+        x1 = self.model.carried(p1, v1, v0)  # the end's air at the start's volume: motion removed
         span = t1 - t0
         fill, drain = f1 - f0, d1 - d0
         return ((fill + drain) - (x1 - p0)) / span, fill / span, drain / span

@@ -64,23 +64,22 @@ class ReadingSteps:
         """One sample, taken at ``t``; returns per muscle whether its reading stepped at this sample
         (a fault arriving, or the reading coming back): what came before is no baseline for the
         other checks."""
-        atm, n = self.model.atmospheric_pressure_pa, self.model.polytropic_index
-        stepped = [False, False]
         if not self.enabled:
             return False, False
+        stepped = [False, False]
         for i, (m, p, k) in enumerate(zip(self.m, pressures, contractions)):
             if not math.isfinite(p):
                 m.prev = None
                 continue
             v = self.model.volume(k) if math.isfinite(k) else math.nan
             if m.ref is not None:  # suspected: is the reading back at what the closed air must have?
-                m.offset = p - self._carried(*m.ref, v, atm, n)
+                m.offset = p - self._carried(*m.ref, v)
                 if abs(m.offset) < self.step or (self.retry > 0 and t - m.since >= self.retry):
                     m.ref, m.offset = None, 0.0
                     stepped[i] = True
             elif m.prev is not None and t - m.prev[0] <= self.GAP_S:
                 t0, p0, v0 = m.prev
-                change = p - self._carried(p0, v0, v, atm, n)  # motion removed
+                change = p - self._carried(p0, v0, v)  # motion removed
                 kk = k if math.isfinite(k) else 0.0  # (unknown: the smallest volume, the fastest rate)
                 fastest = max(self.model.rate(p0, kk, 1), -self.model.rate(p0, kk, -1))
                 bound = self.step + self.FLOW_MARGIN * fastest * max(t - t0, 0.0)
@@ -93,12 +92,9 @@ class ReadingSteps:
             m.prev = (t, p, v)
         return stepped[0], stepped[1]
 
-    @staticmethod
-    def _carried(p, v_then, v_now, atm, n):
-        """Gauge pressure of closed air that was at ``p`` in ``v_then``, now in ``v_now``."""
-        if not (math.isfinite(v_then) and math.isfinite(v_now)):
-            return p
-        return (p + atm) * (v_then / v_now) ** n - atm
+    def _carried(self, p, v_then, v_now):
+        """ChamberModel.carried; with a volume unknown (no encoder angle), no motion removed."""
+        return self.model.carried(p, v_then, v_now) if math.isfinite(v_then) and math.isfinite(v_now) else p
 
     def message(self, i: int) -> str:
         until = "until the reading is back" + (f" (at most {self.retry:g} s)" if self.retry > 0 else "")
