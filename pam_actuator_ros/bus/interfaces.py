@@ -10,20 +10,17 @@ once, and reconnects (seen beside CPU hogs when a bridge restarted mid-run).
 from __future__ import annotations
 
 import logging
-import threading
 
 import can
-from can.broadcastmanager import ThreadBasedCyclicSendTask
 
 _PATCHED = False
 
 
-def _send_periodic_stopping_on_error(self, msgs, period, duration=None, autostart=True, modifier_callback=None):
-    """BusABC._send_periodic_internal, with a task that stops on a send error instead of raising."""
-    if not hasattr(self, "_lock_send_periodic"):
-        self._lock_send_periodic = threading.Lock()
-    return ThreadBasedCyclicSendTask(self, self._lock_send_periodic, msgs, period, duration, autostart=autostart,
-                                     modifier_callback=modifier_callback, on_error=lambda exc: False)
+def _send_periodic_stopping_on_error(self, *args, **kwargs):
+    """python-can's own thread-based cyclic task, stopping on a send error instead of raising."""
+    task = can.BusABC._send_periodic_internal(self, *args, **kwargs)
+    task.on_error = lambda exc: False  # (read by the task's thread on each error)
+    return task
 
 
 class _NoLostBridgeTraceback(logging.Filter):

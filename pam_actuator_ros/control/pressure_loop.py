@@ -34,7 +34,6 @@ class PressureLoop:
                                 leak_warn=p["drift.leak_warn"], leak_error=p["drift.leak_error"],
                                 rise_error=p["drift.rise_error"], retry=p["plausibility.retry"])
         self.reading = ReadingSteps(model, step=p["sensor.step"], retry=p["plausibility.retry"])
-        self._kappas = (0.0, 0.0)
         self.set_points = None  # (p1, p2) gauge Pa, or None: hold (all closed)
         self.bits = 0
 
@@ -55,26 +54,27 @@ class PressureLoop:
         self.set_points = None
         self.bits = 0
 
-    def observe(self, t: float, p1: float, p2: float, phi: float, taken: float | None = None):
+    def observe(self, t: float, p1: float, p2: float, phi: float, taken: float | None = None) -> tuple[float, float]:
         """Every pressure sample, driven or not: the reading-step check, on ``taken``, when the
-        sample was taken (default ``t``; samples that arrive bunched are no fast change)."""
+        sample was taken (default ``t``; samples that arrive bunched are no fast change). Returns
+        the muscles' contractions at ``phi``."""
         k1, k2 = self.act.contractions(phi if math.isfinite(phi) else 0.0)
-        self._kappas = (float(k1), float(k2))
-        stepped = self.reading.update(t if taken is None else taken, (p1, p2), self._kappas)
+        kappas = (float(k1), float(k2))
+        stepped = self.reading.update(t if taken is None else taken, (p1, p2), kappas)
         for i in (0, 1):
             if stepped[i]:
                 self.drift.forget(i)
+        return kappas
 
     def update(self, t: float, p1: float, p2: float, phi: float, age: float | None = None,
                taken: float | None = None) -> int:
         """Valve bits for a pressure sample arriving at ``t``, ``age`` seconds old as the regulator
         predicts it (typical or measured, bounded), ``taken`` when it was taken (default
         ``t - age``)."""
-        self.observe(t, p1, p2, phi, taken if taken is not None else t - (age or 0.0))
+        k1, k2 = self.observe(t, p1, p2, phi, taken if taken is not None else t - (age or 0.0))
         if self.set_points is None or not (math.isfinite(p1) and math.isfinite(p2)):
             self.bits = 0
             return 0
-        k1, k2 = self._kappas
         # what the valves did until this sample, judged against what the pressures did
         shut = self.drift.update(t, actions_of(self.bits), (p1, p2), (k1, k2))
         shut = (shut[0] or self.reading.suspected(0), shut[1] or self.reading.suspected(1))

@@ -344,9 +344,10 @@ class ValveDriver(ManagedPamNode):
                 return
             sent = self.rx.last_frame_time if self.rx is not None else None  # bus time (same host)
             # the sample's age on the wire; in lockstep the plant waits, so the regulator's default applies
-            age = min(max(time.time() - sent, 0.0), 0.1) if sent is not None and not self.sim_time else None
+            wire = time.time() - sent if sent is not None and not self.sim_time else None
+            age = None if wire is None else min(max(wire, 0.0), 0.1)
             # when it was taken, unbounded (a stalled receive thread delivers samples bunched)
-            taken = t - (time.time() - sent) if sent is not None and not self.sim_time else t
+            taken = t if wire is None else t - wire
             if self._command_fresh(t):
                 self.commanded = self.loop.update(t, self.pressures[0], self.pressures[1], self.phi, age, taken)
             else:  # not driven: the reading is still watched (a sensor fault that comes and goes meanwhile)
