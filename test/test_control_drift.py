@@ -131,6 +131,57 @@ def test_a_stuck_closed_inlet_is_caught_when_the_loop_asks_for_air():
     assert faults and faults[0][0] == "ERROR" and "muscle 1: inlet open, pressure not rising" in faults[0][1]
 
 
+def stalled(seed, faults=None, seconds=4.0, gap=0.05, hold=0.012, dt=0.001, swing=30e3):
+    """The loop regulating moving set-points (±``swing``, 0.7 Hz) while its sample stream stalls
+    for ``gap`` every 25-75 ms, often back to back (a receive thread starved most of the time),
+    and the driver's watchdog closes the valves ``hold`` (max_open_time) into each stall, telling
+    the loop as the node does. ``faults`` from 1 s. Returns the loop and its first detection
+    (t, what) or None."""
+    rng = random.Random(seed)
+    plant = Plant(ACT, PlantParams(), seed=seed)
+    plant.phi_limit = 0.0
+    plant._k = plant._constants()
+    plant.reset(0.0, 0.0, 300e3, 300e3)
+    loop = PressureLoop(ACT, RP)
+    stall_at, first = 0.05, None
+    while plant.t < seconds:
+        if faults and plant.t >= 1.0 and plant.faults == PlantFaults():
+            plant.faults = PlantFaults(**faults)
+        dp = swing * math.sin(2 * math.pi * 0.7 * plant.t)
+        loop.set_point(300e3 + dp, 300e3 - dp)
+        if plant.t >= stall_at:
+            plant.advance(hold)
+            plant.set_valves(0)
+            loop.wrote(plant.t, 0)
+            plant.advance(gap - hold)
+            stall_at += gap * (0.5 + rng.random())  # from the last stall's start: often back to back
+        else:
+            plant.advance(dt)
+        m = plant.measure()
+        plant.set_valves(loop.update(plant.t, m.p1_abs - ATM, m.p2_abs - ATM, m.angle))
+        first = first or loop.drift.last
+    return loop, first
+
+
+@pytest.mark.core
+@pytest.mark.parametrize("seed", range(8))
+def test_valves_the_watchdog_closed_during_stalled_samples_are_no_leak_nor_stuck_valve(seed):
+    """A starved driver: the air balance judges the valves as written, with their times. Before, it
+    credited each stretch between two samples with the valve state of the stretch before (one
+    sample late) and never heard of the watchdog's closing: 7 of these 8 seeds reported 'muscle N:
+    gains / loses … kPa/s'. With the lag mended but the watchdog's writes ignored: 4 of 8."""
+    loop, _ = stalled(seed)
+    assert loop.drift.detections == 0, loop.drift.last
+    assert loop.plausibility.trips == 0
+
+
+@pytest.mark.core
+def test_a_stuck_open_inlet_is_still_caught_through_the_stalls():
+    _, first = stalled(3, faults={"valve_stuck_open": M1_IN})
+    assert first is not None and "muscle 1: gains" in first[1], first
+    assert first[0] <= 1.5, first  # within 0.5 s of the fault
+
+
 @pytest.mark.parametrize("scenario", ["default", "small_steps", "large_steps", "sines"])
 def test_no_false_alarm_over_the_scenarios_and_plants(scenario):
     """Fault-free runs of the headless closed loop (the graph's tuning) on every shipped scenario,

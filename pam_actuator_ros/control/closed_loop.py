@@ -218,9 +218,9 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
             run_to(at)
             handle(at, kind, payload)
         run_to(s_step)
-        if loop.bits and s_step - state["inner_at"] > hold_steps:
-            loop.bits = 0
-            plant.set_valves(0)  # the driver's max_open_time: a stalled stream of pressure samples
+        if loop.written and s_step - state["inner_at"] > hold_steps:
+            loop.wrote(s_step * h, 0)  # the driver's max_open_time: a stalled stream of pressure samples
+            plant.set_valves(0)
         t = plant.t
         changed = False
         while ev_i < len(events) and events[ev_i]["t"] <= t + 1e-9:

@@ -115,9 +115,18 @@ class ClosedValveDrift:
 
 class AirBalance:
     """Per muscle over the last ``window`` seconds: the pressure change the open valves explain
-    (the chamber model's rate of each sample's action, integrated) against the measured change
-    (motion removed as above). A muscle that needs its inlet open for long to hold, or its outlet
-    to stay level, loses or gains air elsewhere: a large leak, a valve stuck open."""
+    (the chamber model's rate of each valve state as written, integrated over the time it was in
+    force) against the measured change (motion removed as above). A muscle that needs its inlet
+    open for long to hold, or its outlet to stay level, loses or gains air elsewhere: a large leak,
+    a valve stuck open.
+
+    The valve states come from ``wrote()``, with their times: the driver's own watchdog closes
+    valves between two samples (a stalled sample stream), and crediting the regulator's decision
+    for the whole gap instead made frequent stalls look like a leak or a stuck inlet."""
+
+    #: longest stretch between two samples that is integrated (beyond it the model's rate at the
+    #: stretch's first pressure no longer describes the air that moved)
+    MAX_STRETCH = 0.05
 
     def __init__(self, model: ChamberModel, *, window: float):
         self.model, self.window = model, window
@@ -126,27 +135,49 @@ class AirBalance:
     def reset(self):
         self.hist = [deque(), deque()]  # (t, fill, drain, p, volume): cumulative predicted rise / fall
         self._sums = [(0.0, 0.0), (0.0, 0.0)]
-        self._prev = [None, None]  # (t, p, κ, action) of the previous sample
+        self._prev = [None, None]  # (t, p, κ) of the previous sample
+        self._valve = [(-math.inf, 0), (-math.inf, 0)]  # (since when, action) of each muscle's valves
+        self._part = [(0.0, 0.0), (0.0, 0.0)]  # (fill, drain) of valve states that ended since the last sample
 
     def forget(self, i: int):
         """Start muscle ``i`` afresh (its reading stepped: what came before is another baseline)."""
         self.hist[i].clear()
         self._prev[i] = None
+        self._part[i] = (0.0, 0.0)
 
-    def update(self, t, actions, pressures, contractions, volumes):
-        """``contractions`` κ (the model's flow rate depends on it), ``volumes`` at them [m³]."""
-        for i, (a, p, k, v) in enumerate(zip(actions, pressures, contractions, volumes)):
+    def _flow(self, i: int, until: float) -> tuple[float, float]:
+        """(fill, drain) the valve state now in force explains from its start (or the last sample)
+        to ``until``, within MAX_STRETCH of the last sample."""
+        prev = self._prev[i]
+        if prev is None:
+            return 0.0, 0.0
+        t0, p0, k0 = prev
+        since, a = self._valve[i]
+        span = min(until, t0 + self.MAX_STRETCH) - max(since, t0)
+        dp = self.model.rate(p0, k0, a) * span if span > 0.0 else 0.0
+        return (dp, 0.0) if dp > 0 else (0.0, dp)
+
+    def wrote(self, t: float, actions):
+        """The valves as written at ``t`` (+1 fill, 0 closed, -1 exhaust per muscle)."""
+        for i, a in enumerate(actions):
+            if a != self._valve[i][1]:
+                f, d = self._flow(i, t)
+                pf, pd = self._part[i]
+                self._part[i] = (pf + f, pd + d)
+                self._valve[i] = (t, a)
+
+    def update(self, t, pressures, contractions, volumes):
+        """A sample: ``contractions`` κ (the model's flow rate depends on it), ``volumes`` at them [m³]."""
+        for i, (p, k, v) in enumerate(zip(pressures, contractions, volumes)):
             if not (math.isfinite(p) and math.isfinite(k)):
                 self.reset()
                 return
+            f, d = self._flow(i, t)
+            pf, pd = self._part[i]
             fill, drain = self._sums[i]
-            prev = self._prev[i]
-            if prev is not None:
-                t0, p0, k0, a0 = prev
-                dp = self.model.rate(p0, k0, a0) * min(max(t - t0, 0.0), 0.05)
-                fill, drain = (fill + dp, drain) if dp > 0 else (fill, drain + dp)
-            self._sums[i] = (fill, drain)
-            self._prev[i] = (t, p, k, a)
+            self._sums[i] = fill, drain = fill + pf + f, drain + pd + d
+            self._part[i] = (0.0, 0.0)
+            self._prev[i] = (t, p, k)
             h = self.hist[i]
             h.append((t, fill, drain, p, v))
             while len(h) > 2 and h[1][0] <= t - self.window:
@@ -205,12 +236,17 @@ class DriftCheck:
         self.drift.m[i] = _Muscle()
         self.balance.forget(i)
 
+    def wrote(self, t: float, actions):
+        """The valves as written at ``t`` (AirBalance.wrote)."""
+        self.balance.wrote(t, actions)
+
     def update(self, t, actions, pressures, contractions) -> tuple[bool, bool]:
-        """Feed one sample (``contractions``: κ of each muscle; see ClosedValveDrift.update);
-        returns per muscle whether its valves must stay closed now."""
+        """Feed one sample (``actions``: was a valve open since the last one, per muscle;
+        ``contractions``: κ of each muscle; see ClosedValveDrift.update); returns per muscle whether
+        its valves must stay closed now."""
         volumes = [self.drift.model.volume(k) if math.isfinite(k) else math.nan for k in contractions]
         self.drift.update(t, actions, pressures, volumes)
-        self.balance.update(t, actions, pressures, contractions, volumes)
+        self.balance.update(t, pressures, contractions, volumes)
         for i in (0, 1):
             if self.error_at[i] is not None:
                 if self.retry > 0 and t - self.error_at[i] >= self.retry:

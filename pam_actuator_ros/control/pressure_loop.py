@@ -15,7 +15,12 @@ from .drift import AirBalance, ClosedValveDrift, DriftCheck
 from .params import chamber_model
 from .plausibility import PressurePlausibility
 from .reading import ReadingSteps
-from .valves import PressureRegulator, actions_of, bits_of, safe_bits
+from .valves import M1_IN, M1_OUT, M2_IN, M2_OUT, PressureRegulator, actions_of, bits_of, safe_bits
+
+
+def _open(bits: int) -> tuple[int, int]:
+    """Per muscle: 1 if any of its valves is among ``bits`` (ClosedValveDrift counts only closed time)."""
+    return int(bool(bits & (M1_IN | M1_OUT))), int(bool(bits & (M2_IN | M2_OUT)))
 
 
 class PressureLoop:
@@ -35,7 +40,9 @@ class PressureLoop:
                                 rise_error=p["drift.rise_error"], retry=p["plausibility.retry"])
         self.reading = ReadingSteps(model, step=p["sensor.step"], retry=p["plausibility.retry"])
         self.set_points = None  # (p1, p2) gauge Pa, or None: hold (all closed)
-        self.bits = 0
+        self.bits = 0  # the loop's last decision
+        self.written = 0  # the valves as written (the driver may close or vent what the loop decided)
+        self._opened = 0  # every valve bit written since the last sample
 
     def set_point(self, p1: float, p2: float):
         """New gauge set-points, clamped to 0…p_max."""
@@ -53,6 +60,15 @@ class PressureLoop:
         self.drift.reset()
         self.set_points = None
         self.bits = 0
+        self.written = self._opened = 0
+
+    def wrote(self, t: float, bits: int):
+        """The valves as written at ``t``: the loop's decisions are taken as written when made;
+        the driver reports what else it writes (its watchdog closing on stalled samples, venting,
+        a timeout), so the air balance judges the valves that were in force."""
+        self.written = bits
+        self._opened |= bits
+        self.drift.wrote(t, actions_of(bits))
 
     def observe(self, t: float, p1: float, p2: float, phi: float, taken: float | None = None) -> tuple[float, float]:
         """Every pressure sample, driven or not: the reading-step check, on ``taken``, when the
@@ -74,9 +90,11 @@ class PressureLoop:
         k1, k2 = self.observe(t, p1, p2, phi, taken if taken is not None else t - (age or 0.0))
         if self.set_points is None or not (math.isfinite(p1) and math.isfinite(p2)):
             self.bits = 0
+            self.wrote(t, 0)
             return 0
         # what the valves did until this sample, judged against what the pressures did
-        shut = self.drift.update(t, actions_of(self.bits), (p1, p2), (k1, k2))
+        opened, self._opened = self._opened | self.written, 0
+        shut = self.drift.update(t, _open(opened), (p1, p2), (k1, k2))
         shut = (shut[0] or self.reading.suspected(0), shut[1] or self.reading.suspected(1))
         a1 = self.regulators[0].update(t, self.set_points[0], p1, k1, age)
         a2 = self.regulators[1].update(t, self.set_points[1], p2, k2, age)
@@ -89,6 +107,7 @@ class PressureLoop:
         a1 = a1 if p1 > limit else c1
         a2 = a2 if p2 > limit else c2
         self.bits = safe_bits(bits_of(a1, a2))
+        self.wrote(t, self.bits)
         return self.bits
 
     @property

@@ -414,6 +414,8 @@ class ValveDriver(ManagedPamNode):
             self.write_error = f"write failed: {type(e).__name__}: {e}"
             return
         self.written, self.written_at = bits, now
+        if self.pressure_mode:  # what went out, for the air balance (it may not be the loop's decision)
+            self.loop.wrote(now, bits)
         if self.active:
             self.state_pub.publish(UInt8(data=bits))
 
