@@ -101,8 +101,12 @@ def test_over_pressure_vents_and_a_stalled_sample_stream_closes(rig, pressure_dr
     rig.set_pressures(660e3 + ATM, 300e3 + ATM)  # above pressure_limit (640 kPa)
     cmd.set_points = (590e3, 300e3)  # asks for more than there is: vent wins
     assert wait_for(lambda: rig.outputs == 0x02, 10), f"outputs 0x{rig.outputs:02X}"
+    seen = outputs_seen(rig)
     time.sleep(0.3)
-    assert rig.outputs == 0x02
+    # venting goes on; a sample stream stalled past max_open_time closes it meanwhile (seen on a
+    # loaded host: the outputs at one instant were 0), but nothing else is ever written
+    assert set(seen) <= {0x02, 0x00} and rig.outputs in (0x02, 0x00), seen
+    assert wait_for(lambda: rig.outputs == 0x02, 3), f"outputs 0x{rig.outputs:02X}"
     rig.set_pressures(400e3 + ATM, 300e3 + ATM)  # below the limit and the set-point: filled again
     assert wait_for(lambda: rig.outputs == 0x01, 3)
     rig.sensor_dropout(True)  # the pressure TPDO stops; pressure commands go on
