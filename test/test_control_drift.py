@@ -200,3 +200,33 @@ def test_no_false_alarm_over_the_scenarios_and_plants(scenario):
             alarms.append((plant, loop.drift.last, loop.plausibility.trips, loop.reading.last))
     assert not alarms
 
+
+
+class _Log:
+    def __init__(self):
+        self.lines = []
+
+    def error(self, text):
+        self.lines.append(("ERROR", text))
+
+    def warning(self, text):
+        self.lines.append(("WARN", text))
+
+
+def test_a_detection_cleared_by_a_reset_before_the_driver_logs_it_is_still_logged():
+    """The valve driver logs new detections on its 10 ms tick; a command timeout in between resets
+    the loop and clears the verdict (seen in a demo at 22 % steal: two detections counted, no line
+    in the log). The line is written from the detection's record."""
+    import types
+
+    from pam_actuator_ros.nodes.valve_driver import ValveDriver
+    first, loop, _ = hold({"valve_stuck_open": M1_IN})
+    assert first is not None
+    loop.reset()  # what a command timeout does before the tick
+    log = _Log()
+    fake = types.SimpleNamespace(loop=loop, _faults_seen=(0, 0, 0), get_logger=lambda: log)
+    ValveDriver._log_faults(fake)
+    assert log.lines == [("ERROR", loop.drift.last[1] + " (cleared since: the loop was reset)")]
+    assert "muscle 1: gains" in log.lines[0][1]
+    ValveDriver._log_faults(fake)  # once
+    assert len(log.lines) == 1

@@ -221,6 +221,7 @@ class DriftCheck:
         self.leak_warn, self.leak_error, self.rise_error, self.retry = leak_warn, leak_error, rise_error, retry
         self.detections = 0  # since start (as the plausibility's trips): a reset() does not forget them
         self.last: tuple[float, str] | None = None  # (t, what) of the latest detection
+        self.last_level = ""  # its level, "WARN" or "ERROR"
         self.reset()
 
     def reset(self):
@@ -282,7 +283,7 @@ class DriftCheck:
             elif rate <= -self.leak_warn:
                 if self.verdict[i] is None:
                     self.detections += 1
-                    self.last = (t, f"{name}: leak {-rate / 1e3:.1f} kPa/s")
+                    self.last, self.last_level = (t, f"{name}: leak {-rate / 1e3:.1f} kPa/s"), "WARN"
                 self.verdict[i] = ("WARN", f"{name}: leaking, pressure falls {-rate / 1e3:.1f} kPa/s with its valves "
                                            "closed (the loop holds)")
             elif rate > -0.5 * self.leak_warn:
@@ -295,7 +296,7 @@ class DriftCheck:
         self.closes_all[i] = closes_all
         self.verdict[i] = ("ERROR", message)
         self.detections += 1
-        self.last = (t, message)
+        self.last, self.last_level = (t, message), "ERROR"
 
     def rates(self) -> tuple[float | None, float | None]:
         return self.drift.rate(0), self.drift.rate(1)
