@@ -162,9 +162,10 @@ class PositionControllerNode(PamNode):
         return ", ".join(left) or None
 
     #: the log line of a stale episode waits this long [s] for a managed node's transition event
-    #: (a deactivation stops the data, and its event may arrive after the watchdog fired); the
-    #: reaction itself (no more pressure commands) does not wait
-    STOP_EVENT_GRACE_S = 1.0
+    #: (a deactivation stops the data, and its event may arrive after the watchdog fired; beside
+    #: two CPU hogs it came more than 1 s after, and a normal stop logged an ERROR); the reaction
+    #: itself (no more pressure commands) and the diagnostics do not wait
+    STOP_EVENT_GRACE_S = 3.0
 
     def _go_stale(self, reason):
         if not self.stale:
