@@ -215,18 +215,39 @@ class _Log:
 
 def test_a_detection_cleared_by_a_reset_before_the_driver_logs_it_is_still_logged():
     """The valve driver logs new detections on its 10 ms tick; a command timeout in between resets
-    the loop and clears the verdict (seen in a demo at 22 % steal: two detections counted, no line
-    in the log). The line is written from the detection's record."""
+    the loop, which clears a leak's WARN (seen in a demo at 22 % steal: two detections counted, no
+    line in the log). The line is written from the detection's record."""
     import types
 
     from pam_actuator_ros.nodes.valve_driver import ValveDriver
-    first, loop, _ = hold({"valve_stuck_open": M1_IN})
-    assert first is not None
+    first, loop, _ = hold({"leak_1_m3_s_pa": 1.5e-11})
+    assert first is not None and first[1] == "WARN"
     loop.reset()  # what a command timeout does before the tick
     log = _Log()
     fake = types.SimpleNamespace(loop=loop, _faults_seen=(0, 0, 0), get_logger=lambda: log)
     ValveDriver._log_faults(fake)
-    assert log.lines == [("ERROR", loop.drift.last[1] + " (cleared since: the loop was reset)")]
-    assert "muscle 1: gains" in log.lines[0][1]
+    assert log.lines == [("WARN", loop.drift.last[1] + " (cleared since: the loop was reset)")]
+    assert "muscle 1: leak" in log.lines[0][1]
     ValveDriver._log_faults(fake)  # once
     assert len(log.lines) == 1
+
+
+@pytest.mark.core
+@pytest.mark.parametrize("faults", [{"valve_stuck_open": M1_OUT}, {"valve_stuck_open": M1_IN}])
+def test_a_command_timeout_does_not_clear_a_fault_that_closed_valves(faults):
+    """A stuck valve is the hardware's state, not the loop's: the loop's reset at a command timeout
+    keeps the ERROR and its valves closed until the retry (seen in a fresh-clone run on a loaded
+    host: the graph drove muscle 1's inlet again 0.1-0.6 s after 'muscle 1: loses … all valves
+    closed'); the operator's re-arm (configure) clears it."""
+    first, loop, _ = hold(faults, seconds=1.5)
+    assert first is not None and first[1] == "ERROR", first
+    shut = M1_IN | M1_OUT if faults["valve_stuck_open"] == M1_IN else 0xF
+    loop.reset()  # the command timeout
+    loop.set_point(400e3, 200e3)  # commands again: asks for air in muscle 1
+    t = 2.0
+    bits = [loop.update(t + i * DT, 250e3, 300e3, 0.0) for i in range(100)]
+    assert all(b & shut == 0 for b in bits), sorted(set(bits))
+    assert loop.faults and loop.faults[0][0] == "ERROR"
+    loop.reset(rearm=True)
+    loop.set_point(400e3, 200e3)
+    assert loop.update(t + 0.3, 250e3, 300e3, 0.0) & M1_IN  # re-armed: driven again

@@ -41,6 +41,18 @@ def test_fill_without_rise_trips_and_closes_the_muscle():
     assert "pressure not following valves (muscle 1: inlet open, pressure not rising)" in check.faults
 
 
+def test_a_trip_outlives_a_reset_of_the_loop_until_its_retry():
+    """The loop's reset at a command timeout keeps a tripped muscle closed (a dropped-out sensor is
+    the hardware's state); a reset without ``latched`` (the operator's re-arm) clears it."""
+    check = shipped(timeout=0.3)
+    run(check, lambda t: 0.0, 1, 0.5)
+    assert check.tripped(0)
+    check.reset(latched=True)
+    assert check.tripped(0) and check.update(0.6, (1, 1), (0.0, 0.0)) == (0, 0)
+    check.reset()
+    assert not check.tripped(0) and check.update(0.7, (1, 1), (0.0, 0.0)) == (1, 1)
+
+
 def test_exhaust_without_fall_trips():
     check = shipped(timeout=0.3)
     out = run(check, lambda t: 300e3, -1, 0.5)  # e.g. an inlet stuck open against the outlet

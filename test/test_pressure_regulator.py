@@ -92,7 +92,7 @@ def run_steps(params, seed, regulator=RP):
     for base in (150e3, 300e3, 450e3):
         for d in (50e3, -50e3):
             plant.reset(0.0, 0.0, base, base)
-            loop.reset(readings=True)  # the plant was moved to a new state: no reading step
+            loop.reset(rearm=True)  # the plant was moved to a new state: no reading step
             loop.set_point(base, base)
             rows = []
             for i in range(600):  # 1.2 s at 500 Hz

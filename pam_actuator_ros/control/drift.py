@@ -224,9 +224,13 @@ class DriftCheck:
         self.last_level = ""  # its level, "WARN" or "ERROR"
         self.reset()
 
-    def reset(self):
+    def reset(self, latched: bool = False):
+        """Forget the pressure histories; with ``latched`` an ERROR stays until its retry."""
         self.drift.reset()
         self.balance.reset()
+        if latched and any(e is not None for e in self.error_at):
+            self.verdict = [v if e is not None else None for v, e in zip(self.verdict, self.error_at)]
+            return
         self.verdict: list[tuple[str, str] | None] = [None, None]  # ("WARN"|"ERROR", message) per muscle
         self.error_at: list[float | None] = [None, None]
         self.closes_all = [False, False]  # per muscle: its ERROR closes both muscles' valves

@@ -43,9 +43,12 @@ class PressurePlausibility:
         return cls(p_max, timeout=p["plausibility.timeout"], min_change=p["plausibility.min_change"],
                    margin=p["plausibility.margin"], retry=p["plausibility.retry"])
 
-    def reset(self):
+    def reset(self, latched: bool = False):
+        """Forget what the valves did; with ``latched`` a tripped muscle stays tripped (its retry
+        runs on)."""
         for m in self.m:
-            m.reset()
+            if not (latched and m.tripped_at is not None):
+                m.reset()
         self._t = None
         self._prev = (0, 0)
 

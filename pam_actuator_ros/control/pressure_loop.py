@@ -48,16 +48,17 @@ class PressureLoop:
         """New gauge set-points, clamped to 0…p_max."""
         self.set_points = (min(max(p1, 0.0), self.p_max), min(max(p2, 0.0), self.p_max))
 
-    def reset(self, readings: bool = False):
+    def reset(self, rearm: bool = False):
         """All closed, no set-point: the next set-point starts from the measured pressures. A
-        suspected pressure reading stays suspected (a sensor's state, not the loop's) unless
-        ``readings`` (a re-arm, or a simulated plant moved to a new state)."""
-        if readings:
+        fault that closed valves stays until its retry (a stuck valve, a leak, a suspected reading
+        are the hardware's state, not the loop's: a command timeout must not clear them) unless
+        ``rearm`` (the operator's configure, or a simulated plant moved to a new state)."""
+        if rearm:
             self.reading.reset()
         for r in self.regulators:
             r.reset()
-        self.plausibility.reset()
-        self.drift.reset()
+        self.plausibility.reset(latched=not rearm)
+        self.drift.reset(latched=not rearm)
         self.set_points = None
         self.bits = 0
         self.written = self._opened = 0
