@@ -116,12 +116,12 @@ class ValveDriver(ManagedPamNode):
         self.pscale, self.escale = sensor_scales(p, self.atm)
         self.loop = PressureLoop(self.act, {q.name: p[q.name] for q in REGULATOR_PARAMS})
         # the reading-step check compares samples by when they were taken: known in lockstep (the
-        # simulated clock), on SocketCAN (the kernel's receive stamp) and on the virtual bus (the
-        # emulated device stamps each TPDO with its sampling time); a frame relayed over the
-        # bridge carries the bridge's send time, which for a starved simulated device is tens of
-        # ms after sampling (measured: 13-23 false steps per demo run at 25-40 % host steal), so
-        # there it is off
-        self.loop.reading.enabled = self.sim_time or p["can.interface"] in ("socketcan", "virtual")
+        # simulated clock) and on SocketCAN (the kernel's receive stamp); a frame relayed over the
+        # bridge or the virtual bus carries its sender's send time, which a starved simulated
+        # device sends tens of ms after sampling (measured: 13-23 false steps per demo run at
+        # 25-40 % host steal), so there it is off. (Stamping the emulated TPDOs with their sampling
+        # time on the virtual bus was tried: 1-4 false steps per composed demo at 1-8 % steal.)
+        self.loop.reading.enabled = self.sim_time or p["can.interface"] == "socketcan"
         self.rx: SensorReceiver | None = None
         self._lock = threading.Lock()  # the CAN callback and the executor both write outputs
         self.pressure_command = [None, None]  # gauge Pa
