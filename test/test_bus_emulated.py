@@ -176,31 +176,3 @@ def test_connector_reports_once_then_recovers():
         bus.shutdown()
     finally:
         stop_bridge(proc)
-
-
-@pytest.mark.core
-def test_on_a_virtual_bus_a_tpdo_carries_the_time_its_inputs_were_sampled():
-    """The emulation can be preempted between sampling its inputs and sending them (a real device
-    is not): on the virtual bus the frame keeps the sampling time, so the valve driver judges
-    samples by when they were taken (its reading-step check is on there)."""
-    from pam_actuator_ros.bus.emulated import EmulatedRig
-    rig = EmulatedRig("stamp_test", interface="virtual", auto_transmit=False)
-    rx = open_bus("virtual", "stamp_test")
-    try:
-        for dev in (rig.io, rig.encoder):
-            dev.nmt.state = "OPERATIONAL"
-        rig.set_raw_inputs(1000, 2000, 5)
-        sampled = time.time()
-        time.sleep(0.05)  # the emulation's thread preempted between the two
-        rig.transmit()
-        frames = {}
-        while len(frames) < 2:
-            m = rx.recv(1.0)
-            assert m is not None, frames
-            if m.arbitration_id in (0x280 + 0x10, 0x180 + 0x20):
-                frames[m.arbitration_id] = m.timestamp
-        for cob, ts in frames.items():
-            assert sampled - 0.01 <= ts <= sampled, (hex(cob), ts - sampled)
-    finally:
-        rx.shutdown()
-        rig.close()

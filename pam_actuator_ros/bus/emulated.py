@@ -88,9 +88,7 @@ class EmulatedRig:
             self._bus, self._own_bus = bus_or_channel, False
         else:
             iface = "remote" if "://" in str(bus_or_channel) else interface
-            # on a virtual bus the TPDOs keep the time their inputs were sampled (below)
-            extra = {"preserve_timestamps": True} if iface == "virtual" else {}
-            self._bus, self._own_bus = open_bus(iface, str(bus_or_channel), **extra), True
+            self._bus, self._own_bus = open_bus(iface, str(bus_or_channel)), True
         self.pressure_scale, self.encoder_scale = pressure_scale, encoder_scale
         self.master_node_id = master_node_id
         self.auto_transmit = auto_transmit
@@ -118,7 +116,6 @@ class EmulatedRig:
         self._sensor_dropout = False
         self._malformed = {"pressure": 0, "encoder": 0}  # wrong TPDO length sent instead (0: off)
         self._raw = [0, 0]
-        self._sampled_at = None  # time.time() the inputs were last sampled (set_raw_inputs)
         self._counts = encoder_scale.angle_to_counts(0.0)
 
         self.network = canopen.Network(self._bus)
@@ -200,7 +197,6 @@ class EmulatedRig:
             self._raw = [int(raw1), int(raw2)]
             self._counts = int(counts) & 0xFFFFFFFF
             self._write_sensors()
-            self._sampled_at = time.time()
 
     @property
     def pdo_period_s(self) -> float:
@@ -231,27 +227,16 @@ class EmulatedRig:
                         if self._malformed["pressure"]:
                             self.send_malformed("pressure", self._malformed["pressure"])
                             return False
-                        self._send_pdo(pdo_map)
+                        pdo_map.transmit()
                         return True
                 elif self.encoder.nmt.state == OPERATIONAL and not self._encoder_lost:
                     if self._malformed["encoder"]:
                         self.send_malformed("encoder", self._malformed["encoder"])
                     else:
-                        self._send_pdo(pdo_map)
+                        pdo_map.transmit()
             except (can.CanError, OSError, RuntimeError):
                 pass  # a real device does not crash when the bus is gone either
             return False
-
-    def _send_pdo(self, pdo_map):
-        """A TPDO stamped with when its inputs were sampled, where the bus keeps a sender's stamp
-        (the virtual bus, see __init__): a real device samples and sends at once, while this
-        emulation's thread can be preempted between the two, and a receiver judging the samples'
-        spacing by their send times saw tens of ms of air arrive in a few ms."""
-        if getattr(self._bus, "preserve_timestamps", False) and self._sampled_at is not None:
-            self._bus.send(can.Message(arbitration_id=pdo_map.cob_id, data=bytes(pdo_map.data),
-                                       is_extended_id=False, timestamp=self._sampled_at))
-        else:
-            pdo_map.transmit()
 
     # --- fault hooks -----------------------------------------------------------------------
     def silence_heartbeat(self, silent: bool = True, node: str = "both"):
