@@ -46,3 +46,20 @@ def rebuild_after_failure(request, graph, probe):
     print(f"\n[infra] {request.node.name} left the graph broken ({why.splitlines()[0]}): rebuilding it")
     graph.stop()
     graph.start()
+
+
+class LogLines:
+    """Stands in for a node's rclpy logger in tests that call a node's method on a fake: records
+    (level, text)."""
+
+    def __init__(self):
+        self.lines = []
+
+    def error(self, text):
+        self.lines.append(("ERROR", text))
+
+    def warning(self, text):
+        self.lines.append(("WARN", text))
+
+    def info(self, text):
+        self.lines.append(("INFO", text))

@@ -9,6 +9,7 @@ import random
 
 import pytest
 import yaml
+from _infra import LogLines
 
 from pam_actuator_ros.control.closed_loop import default_actuator, graph_tuning, simulate
 from pam_actuator_ros.control.drift import ClosedValveDrift
@@ -202,17 +203,6 @@ def test_no_false_alarm_over_the_scenarios_and_plants(scenario):
 
 
 
-class _Log:
-    def __init__(self):
-        self.lines = []
-
-    def error(self, text):
-        self.lines.append(("ERROR", text))
-
-    def warning(self, text):
-        self.lines.append(("WARN", text))
-
-
 def test_a_detection_cleared_by_a_reset_before_the_driver_logs_it_is_still_logged():
     """The valve driver logs new detections on its 10 ms tick; a command timeout in between resets
     the loop, which clears a leak's WARN (seen in a demo at 22 % steal: two detections counted, no
@@ -223,7 +213,7 @@ def test_a_detection_cleared_by_a_reset_before_the_driver_logs_it_is_still_logge
     first, loop, _ = hold({"leak_1_m3_s_pa": 1.5e-11})
     assert first is not None and first[1] == "WARN"
     loop.reset()  # what a command timeout does before the tick
-    log = _Log()
+    log = LogLines()
     fake = types.SimpleNamespace(loop=loop, _faults_seen=(0, 0, 0), get_logger=lambda: log)
     ValveDriver._log_faults(fake)
     assert log.lines == [("WARN", loop.drift.last[1] + " (cleared since: the loop was reset)")]

@@ -5,6 +5,7 @@ import threading
 import types
 
 import pytest
+from _infra import LogLines
 
 from pam_actuator_ros import realtime
 
@@ -66,23 +67,12 @@ def test_lock_memory_refused(monkeypatch):
     assert not ok and "memlock" in text
 
 
-class _Log:
-    def __init__(self):
-        self.lines = []
-
-    def warning(self, text):
-        self.lines.append(("WARN", text))
-
-    def info(self, text):
-        self.lines.append(("INFO", text))
-
-
 def test_valve_driver_warns_once_and_goes_on(monkeypatch):
     """A refused priority: one warning for the first CAN thread, none for a later one (a bus
     reconnect starts a new receive thread), and the report says refused."""
     from pam_actuator_ros.nodes.valve_driver import ValveDriver
     monkeypatch.setattr(os, "sched_setscheduler", _refuse)
-    log = _Log()
+    log = LogLines()
     fake = types.SimpleNamespace(p={"thread_priority": 50}, rt={}, _rt_thread=None, get_logger=lambda: log)
     ValveDriver._realtime_thread(fake)
     th = threading.Thread(target=ValveDriver._realtime_thread, args=(fake,))
@@ -96,7 +86,7 @@ def test_valve_driver_warns_once_and_goes_on(monkeypatch):
 def test_valve_driver_granted_priority_is_reported(monkeypatch):
     from pam_actuator_ros.nodes.valve_driver import ValveDriver
     monkeypatch.setattr(os, "sched_setscheduler", lambda *a: None)
-    log = _Log()
+    log = LogLines()
     fake = types.SimpleNamespace(p={"thread_priority": 60}, rt={}, _rt_thread=None, get_logger=lambda: log)
     ValveDriver._realtime_thread(fake)
     assert fake.rt == {"thread_priority": "SCHED_FIFO 60"} and fake._rt_thread == threading.get_ident()
