@@ -9,7 +9,6 @@ import random
 
 import pytest
 import yaml
-from _infra import LogLines
 
 from pam_actuator_ros.control.closed_loop import default_actuator, graph_tuning, simulate
 from pam_actuator_ros.control.drift import ClosedValveDrift
@@ -203,25 +202,6 @@ def test_no_false_alarm_over_the_scenarios_and_plants(scenario):
 
 
 
-def test_a_detection_cleared_by_a_reset_before_the_driver_logs_it_is_still_logged():
-    """The valve driver logs new detections on its 10 ms tick; a command timeout in between resets
-    the loop, which clears a leak's WARN (seen in a demo at 22 % steal: two detections counted, no
-    line in the log). The line is written from the detection's record."""
-    import types
-
-    from pam_actuator_ros.nodes.valve_driver import ValveDriver
-    first, loop, _ = hold({"leak_1_m3_s_pa": 1.5e-11})
-    assert first is not None and first[1] == "WARN"
-    loop.reset()  # what a command timeout does before the tick
-    log = LogLines()
-    fake = types.SimpleNamespace(loop=loop, _faults_seen=(0, 0, 0), get_logger=lambda: log)
-    ValveDriver._log_faults(fake)
-    assert log.lines == [("WARN", loop.drift.last[1] + " (cleared since: the loop was reset)")]
-    assert "muscle 1: leak" in log.lines[0][1]
-    ValveDriver._log_faults(fake)  # once
-    assert len(log.lines) == 1
-
-
 @pytest.mark.core
 @pytest.mark.parametrize("faults", [{"valve_stuck_open": M1_OUT}, {"valve_stuck_open": M1_IN}])
 def test_a_command_timeout_does_not_clear_a_fault_that_closed_valves(faults):
@@ -241,3 +221,34 @@ def test_a_command_timeout_does_not_clear_a_fault_that_closed_valves(faults):
     loop.reset(rearm=True)
     loop.set_point(400e3, 200e3)
     assert loop.update(t + 0.3, 250e3, 300e3, 0.0) & M1_IN  # re-armed: driven again
+
+
+@pytest.mark.core
+@pytest.mark.parametrize("faults, text", [({"valve_stuck_open": M1_IN}, "muscle 1"),
+                                          ({"leak_1_m3_s_pa": 1.5e-11}, "muscle 1: leaking")])
+def test_faults_are_detected_through_command_timeouts_every_200_ms(faults, text):
+    """On a loaded host the controller's commands came late (> 100 ms) again and again, and the
+    driver's reset at each timeout restarted the checks: in a fresh-clone run neither a stuck-open
+    inlet nor a small leak was reported within 8 s. The checks' window now survives the reset (the
+    valves as written say what they did meanwhile). With timeouts every 200 ms a stuck inlet is
+    caught here; restarting the window at each reset, it was not. The small leak is caught either
+    way here, so what hid it in the graph is not shown by this test."""
+    plant = Plant(ACT, PlantParams(), seed=5)
+    plant.phi_limit = 0.0
+    plant._k = plant._constants()
+    plant.reset(0.0, 0.0, 300e3, 300e3)
+    loop = PressureLoop(ACT, RP)
+    loop.set_point(300e3, 300e3)
+    first = None
+    for i in range(int(3.0 / DT)):
+        if i == int(0.5 / DT):
+            plant.faults = PlantFaults(**faults)
+        if i % int(0.2 / DT) == 0 and i:  # a command timeout, then commands again
+            loop.reset()
+            loop.wrote(plant.t, 0)
+            loop.set_point(300e3, 300e3)
+        m = plant.measure()
+        plant.set_valves(loop.update(plant.t, m.p1_abs - ATM, m.p2_abs - ATM, m.angle))
+        first = first or (loop.faults[0] if loop.faults else None)
+        plant.advance(DT)
+    assert first is not None and text in first[1], first

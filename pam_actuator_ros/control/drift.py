@@ -221,16 +221,11 @@ class DriftCheck:
         self.leak_warn, self.leak_error, self.rise_error, self.retry = leak_warn, leak_error, rise_error, retry
         self.detections = 0  # since start (as the plausibility's trips): a reset() does not forget them
         self.last: tuple[float, str] | None = None  # (t, what) of the latest detection
-        self.last_level = ""  # its level, "WARN" or "ERROR"
         self.reset()
 
-    def reset(self, latched: bool = False):
-        """Forget the pressure histories; with ``latched`` an ERROR stays until its retry."""
+    def reset(self):
         self.drift.reset()
         self.balance.reset()
-        if latched and any(e is not None for e in self.error_at):
-            self.verdict = [v if e is not None else None for v, e in zip(self.verdict, self.error_at)]
-            return
         self.verdict: list[tuple[str, str] | None] = [None, None]  # ("WARN"|"ERROR", message) per muscle
         self.error_at: list[float | None] = [None, None]
         self.closes_all = [False, False]  # per muscle: its ERROR closes both muscles' valves
@@ -287,7 +282,7 @@ class DriftCheck:
             elif rate <= -self.leak_warn:
                 if self.verdict[i] is None:
                     self.detections += 1
-                    self.last, self.last_level = (t, f"{name}: leak {-rate / 1e3:.1f} kPa/s"), "WARN"
+                    self.last = (t, f"{name}: leak {-rate / 1e3:.1f} kPa/s")
                 self.verdict[i] = ("WARN", f"{name}: leaking, pressure falls {-rate / 1e3:.1f} kPa/s with its valves "
                                            "closed (the loop holds)")
             elif rate > -0.5 * self.leak_warn:
@@ -300,7 +295,7 @@ class DriftCheck:
         self.closes_all[i] = closes_all
         self.verdict[i] = ("ERROR", message)
         self.detections += 1
-        self.last, self.last_level = (t, message), "ERROR"
+        self.last = (t, message)
 
     def rates(self) -> tuple[float | None, float | None]:
         return self.drift.rate(0), self.drift.rate(1)

@@ -49,16 +49,18 @@ class PressureLoop:
         self.set_points = (min(max(p1, 0.0), self.p_max), min(max(p2, 0.0), self.p_max))
 
     def reset(self, rearm: bool = False):
-        """All closed, no set-point: the next set-point starts from the measured pressures. A
-        fault that closed valves stays until its retry (a stuck valve, a leak, a suspected reading
-        are the hardware's state, not the loop's: a command timeout must not clear them) unless
-        ``rearm`` (the operator's configure, or a simulated plant moved to a new state)."""
+        """All closed, no set-point: the next set-point starts from the measured pressures. What
+        the checks learnt of the valves and pressures stays (a stuck valve, a leak, a suspected
+        reading are the hardware's state, not the loop's: a command timeout must neither clear a
+        fault that closed valves nor restart the drift check's window, which on a loaded host,
+        with timeouts every few seconds, never filled) unless ``rearm`` (the operator's
+        configure, or a simulated plant moved to a new state)."""
         if rearm:
             self.reading.reset()
+            self.drift.reset()
         for r in self.regulators:
             r.reset()
         self.plausibility.reset(latched=not rearm)
-        self.drift.reset(latched=not rearm)
         self.set_points = None
         self.bits = 0
         self.written = self._opened = 0

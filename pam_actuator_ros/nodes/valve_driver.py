@@ -461,11 +461,6 @@ class ValveDriver(ManagedPamNode):
             if new[0] or new[1]:
                 reading = self.loop.reading.faults  # logged below, as detected
                 current = [(level, m) for level, m in self.loop.faults if m not in reading]
-                if new[0] and not any(self.loop.drift.verdict) and self.loop.drift.last is not None:
-                    # detected, then cleared before this tick by a reset of the loop (a command
-                    # timeout): still one line, as detected
-                    drift = self.loop.drift
-                    current.append((drift.last_level, drift.last[1] + " (cleared since: the loop was reset)"))
                 for level, message in current:  # (rclpy: one severity per call site)
                     if level == "ERROR":
                         self.get_logger().error(message)
