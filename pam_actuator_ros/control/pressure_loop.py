@@ -58,12 +58,12 @@ class PressureLoop:
         if rearm:
             self.reading.reset()
             self.drift.reset()
+            self.written = self._opened = 0
         for r in self.regulators:
             r.reset()
         self.plausibility.reset(latched=not rearm)
         self.set_points = None
-        self.bits = 0
-        self.written = self._opened = 0
+        self.bits = 0  # the decision; what was written stays until the driver writes again (wrote)
 
     def wrote(self, t: float, bits: int):
         """The valves as written at ``t``: the loop's decisions are taken as written when made;
