@@ -26,3 +26,29 @@ def test_bench_safety_closed_time_by_hand():
     reopened = s[:3] + [(1.2, 1), (1.25, 0), (1.6, 0)]
     assert _closed_ms(reopened, 1.0, now=1.6) == pytest.approx(250.0)  # the closing that lasted
     assert _closed_ms([(1.1, 4), (1.5, 4)], 1.0, now=2.0) is None  # never closed
+
+
+def _metrics(steps, sine, reports=None, overlaps=0):
+    """A demo's metrics as graph_control reads them: the initial hold, ``steps`` as (settling,
+    overshoot), one sine RMS."""
+    segs = [{"kind": "step", "settling_s": 0.0, "overshoot_pct": 0.0}]
+    segs += [{"kind": "step", "settling_s": s, "overshoot_pct": o} for s, o in steps]
+    segs.append({"kind": "sine", "rms_error_deg": sine})
+    return {"segments": segs, "safety": {"inlet_outlet_overlaps": overlaps, "fault_reports": reports or {
+        "drift_detections": 0, "plausibility_trips": 0, "reading_steps": 0}}}
+
+
+@pytest.mark.parametrize("steps, sine, reports, overlaps, meets", [
+    ([(0.4, 5.0), (0.9, 19.9)], 1.4, None, 0, True),
+    ([(0.4, 5.0), (1.1, 3.0)], 0.5, None, 0, False),  # settled too late
+    ([(0.4, 5.0), (None, 3.0)], 0.5, None, 0, False),  # never settled
+    ([(0.4, 20.5)], 0.5, None, 0, False),  # overshoot
+    ([(0.4, 5.0)], 1.6, None, 0, False),  # sine
+    ([(0.4, 5.0)], 0.5, {"drift_detections": 1, "plausibility_trips": 0, "reading_steps": 0}, 0, False),
+    ([(0.4, 5.0)], 0.5, None, 1, False),  # an inlet and an outlet open together
+])
+def test_bench_graph_control_verdict_by_hand(steps, sine, reports, overlaps, meets):
+    from pam_actuator_ros.benchmarks.graph_control import verdict
+    ok, fig = verdict(_metrics(steps, sine, reports, overlaps))
+    assert ok is meets
+    assert fig["overshoot_pct"] == [round(o, 1) for _, o in steps]  # the initial hold is not a step

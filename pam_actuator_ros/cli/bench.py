@@ -1,5 +1,5 @@
 """`pam-actuator bench [NAME] [--json]`: run one benchmark, or all (model, can, plant, control, loop);
-soak and safety only by name."""
+soak, safety and graph_control only by name."""
 from __future__ import annotations
 
 import argparse
@@ -8,7 +8,7 @@ import json
 
 from ..benchmarks import NAMES
 
-DEFAULT_ALL = ("model", "can", "plant", "control", "loop")  # soak and safety take minutes: only on request
+DEFAULT_ALL = ("model", "can", "plant", "control", "loop")  # soak, safety, graph_control take minutes: on request
 
 
 def add_arguments(p: argparse.ArgumentParser):
@@ -16,12 +16,12 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--json", action="store_true", help="last stdout line: one JSON object")
     # options of the individual benchmarks; each module reads the ones it knows
     p.add_argument("--config", choices=("processes", "composed"), default="processes",
-                   help="loop, soak: graph configuration")
+                   help="loop, soak, safety, graph_control: graph configuration")
     p.add_argument("--rate", type=float, default=500.0, help="loop: control rate [Hz]")
     p.add_argument("--seconds", type=float, default=None, help="duration of timed benchmarks [s]")
     p.add_argument("--minutes", type=float, default=10.0, help="soak: duration [min]")
     p.add_argument("--actuators", type=int, default=1, help="soak: arms, one graph each on one bus (as bringup)")
-    p.add_argument("--trials", type=int, default=20, help="safety: trials per case")
+    p.add_argument("--trials", type=int, default=20, help="safety: trials per case; graph_control: demo runs")
 
 
 def _load(name):
@@ -38,10 +38,10 @@ def run(args) -> int:
             results[n] = {"error": "not implemented yet"}
             continue
         results[n] = mod.run(args)
-    print(f"{'benchmark':<10} {'metric':<28} value")
+    print(f"{'benchmark':<14} {'metric':<28} value")
     for n, res in results.items():
         for k, v in res.items():
-            print(f"{n:<10} {k:<28} {v:.6g}" if isinstance(v, float) else f"{n:<10} {k:<28} {v}")
+            print(f"{n:<14} {k:<28} {v:.6g}" if isinstance(v, float) else f"{n:<14} {k:<28} {v}")
     if args.json:
         print(json.dumps(results[names[0]] if len(names) == 1 else results))
     return 0

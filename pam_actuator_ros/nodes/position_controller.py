@@ -178,15 +178,18 @@ class PositionControllerNode(PamNode):
 
     def _log_stale(self, ended: bool = False):
         """The stale episode's one log line: INFO once a managed node said it left 'active' (a
-        normal stop), ERROR when none did within STOP_EVENT_GRACE_S or the data came back first
-        (``ended``)."""
+        normal stop); WARN when the data came back first (``ended``: late samples on a loaded
+        host, recovered by themselves); ERROR when neither happened within STOP_EVENT_GRACE_S."""
         if self._stale_log is None:
             return
         since, reason = self._stale_log
         stopped = self._source_stopped()
         if stopped:
             self.get_logger().info(f"{reason} ({stopped}: a normal stop): no more pressure commands")
-        elif ended or time.monotonic() - since >= self.STOP_EVENT_GRACE_S:
+        elif ended:
+            self.get_logger().warning(f"{reason} for {1e3 * (time.monotonic() - since):.0f} ms: no pressure "
+                                      "commands meanwhile (data back)")
+        elif time.monotonic() - since >= self.STOP_EVENT_GRACE_S:
             self.get_logger().error(f"{reason}: no more pressure commands (the valve driver closes all valves)")
         else:
             return
