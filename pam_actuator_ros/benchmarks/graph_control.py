@@ -6,9 +6,10 @@ the degraded goals: every step into ±0.5° within 1 s with at most 20 % oversho
 Why a benchmark and not a test: in real time the host's scheduling moves these figures. On a
 quiet 2-core host (steal 0-1.1 %) 4 of 11 runs missed the earlier goals (10 %, 0.8 s, 1°): the
 graph's own processes share two cores, and a process of the loop not scheduled for 30-40 ms
-leaves the pressures frozen while the arm moves (docs/performance.md). A later run quiet by every
-measure here (steal 0.7 %, no other process busy) overshot 26 %, with the loop's period p99 far
-above a quiet run's. The deterministic control claims are asserted in lockstep (test_lockstep.py);
+leaves the pressures frozen while the arm moves (docs/performance.md). A later run quiet by host
+steal (0.7 %) and the other processes' CPU (0 %) overshot 26 %; a run of this benchmark soon after
+(steal 2.8 %) had a loop period p99 error of 16 ms, against 3.5-6.5 ms in quiet runs. The
+deterministic control claims are asserted in lockstep (test_lockstep.py);
 this prints each run with its host steal, the CPU other processes used, and the loop's period p99
 error, so a miss can be told from a busy host. Prints, asserts nothing."""
 from __future__ import annotations
