@@ -252,3 +252,24 @@ def test_faults_are_detected_through_command_timeouts_every_200_ms(faults, text)
         first = first or (loop.faults[0] if loop.faults else None)
         plant.advance(DT)
     assert first is not None and text in first[1], first
+
+
+def test_the_driver_reads_the_loop_for_its_diagnostics_under_the_lock():
+    """The CAN thread updates the pressure loop while the executor builds the diagnostics: the drift
+    check's intervals read mid-update raised 'deque mutated during iteration' and ended the valve
+    driver's process (a fresh-clone run). The diagnostics read the loop under the driver's lock."""
+    import threading
+    import types
+
+    from pam_actuator_ros.nodes.valve_driver import ValveDriver
+    _, loop, _ = hold({}, seconds=0.5)
+    lock = threading.Lock()
+    rates = loop.drift.rates
+
+    def locked_rates():
+        assert lock.locked(), "the drift check read without the driver's lock"
+        return rates()
+    loop.drift.rates = locked_rates
+    fake = types.SimpleNamespace(loop=loop, _lock=lock, pressure_mode=True)
+    vals, faults = ValveDriver._loop_values(fake)
+    assert "closed_valve_rate_m1_kpa_s" in vals and faults == []

@@ -496,29 +496,39 @@ class ValveDriver(ManagedPamNode):
                 self.reject("sdo_config_failed", f"SDO configuration of {name} failed: {type(e).__name__}: {e}")
 
     # --- diagnostics / shutdown ---------------------------------------------------------------
+    def _loop_values(self) -> tuple[dict, list]:
+        """The pressure loop's diagnostic values and faults, read under the lock: the CAN thread
+        updates the loop meanwhile (reading the drift check's intervals mid-update raised 'deque
+        mutated during iteration' and ended the process, fresh-clone run R)."""
+        with self._lock:
+            loop = self.loop
+            sp = loop.set_points
+            vals = {"p1_set_point_kpa_gauge": sp[0] / 1e3 if sp else math.nan,
+                    "p2_set_point_kpa_gauge": sp[1] / 1e3 if sp else math.nan,
+                    "valve_openings_m1": loop.valve_openings[0], "valve_openings_m2": loop.valve_openings[1],
+                    "plausibility_trips": loop.plausibility.trips,
+                    "drift_detections": loop.drift.detections,
+                    "reading_check": "on" if loop.reading.enabled else "off (sample times unknown on this interface)",
+                    "reading_steps": loop.reading.detections,
+                    "reading_step_peak": round(loop.reading.peak, 3),  # ≥ 1 is a step: the margin a clean reading left
+                    **{f"reading_offset_m{i + 1}_kpa": m.offset / 1e3 for i, m in enumerate(loop.reading.m)},
+                    **{f"closed_valve_rate_m{i + 1}_kpa_s": (math.nan if r is None else r / 1e3)
+                       for i, r in enumerate(loop.drift.rates())},
+                    "flow_correction_m1": "fill %.2f exhaust %.2f" % loop.flow_corrections[0],
+                    "flow_correction_m2": "fill %.2f exhaust %.2f" % loop.flow_corrections[1]}
+            return vals, (loop.faults if self.pressure_mode else [])
+
     def diagnostics(self):
         now = time.monotonic()
         lat = np.array(self.inner_latency) if self.inner_latency else None
-        sp = self.loop.set_points
+        loop_vals, faults = self._loop_values()
         vals = {"mode": self.p["mode"], "can.interface": self.p["can.interface"], "can.channel": self.p["can.channel"],
                 "outputs": f"0x{(self.written or 0):02X}", "commanded": f"0x{self.commanded:02X}",
                 "commands": self.counters.get("commands", 0), "command_rate_hz": self.command_rate.rate(),
                 "command_timeouts": self.counters.get("command_timeouts", 0),
                 "pressure_sample_rate_hz": self.sample_rate.rate(),
                 **{f"rt.{k}": v for k, v in self.rt.items()},
-                "p1_set_point_kpa_gauge": sp[0] / 1e3 if sp else math.nan,
-                "p2_set_point_kpa_gauge": sp[1] / 1e3 if sp else math.nan,
-                "valve_openings_m1": self.loop.valve_openings[0], "valve_openings_m2": self.loop.valve_openings[1],
-                "plausibility_trips": self.loop.plausibility.trips,
-                "drift_detections": self.loop.drift.detections,
-                "reading_check": "on" if self.loop.reading.enabled else "off (sample times unknown on this interface)",
-                "reading_steps": self.loop.reading.detections,
-                "reading_step_peak": round(self.loop.reading.peak, 3),  # ≥ 1 is a step: the margin a clean reading left
-                **{f"reading_offset_m{i + 1}_kpa": m.offset / 1e3 for i, m in enumerate(self.loop.reading.m)},
-                **{f"closed_valve_rate_m{i + 1}_kpa_s": (math.nan if r is None else r / 1e3)
-                   for i, r in enumerate(self.loop.drift.rates())},
-                "flow_correction_m1": "fill %.2f exhaust %.2f" % self.loop.flow_corrections[0],
-                "flow_correction_m2": "fill %.2f exhaust %.2f" % self.loop.flow_corrections[1],
+                **loop_vals,
                 "inner_latency_p50_ms": float(np.percentile(lat, 50) * 1e3) if lat is not None else math.nan,
                 "inner_latency_p99_ms": float(np.percentile(lat, 99) * 1e3) if lat is not None else math.nan,
                 "inner_latency_samples": len(self.inner_latency)}
@@ -535,7 +545,6 @@ class ValveDriver(ManagedPamNode):
             return ERROR, f"{self.fault}: all valves closed", vals
         if not self.active:
             return WARN, "inactive: all valves closed, devices PRE-OPERATIONAL (waiting for activate)", vals
-        faults = self.loop.faults if self.pressure_mode else []
         if faults:  # plausibility trips and closed-valve drift (leaks, stuck valves)
             level = ERROR if any(lv == "ERROR" for lv, _ in faults) else WARN
             return level, "; ".join(m for _, m in faults), vals
