@@ -61,13 +61,20 @@ def test_motion_with_the_valves_closed_is_no_drift():
     assert d.rate(0) is None
 
 
+def locked_plant(seed: int, p1: float, p2: float) -> Plant:
+    """The default plant with its end stops at 0 (the arm cannot move: the pressures are the
+    valves' and the faults' alone), at gauge ``p1``, ``p2``."""
+    plant = Plant(ACT, PlantParams(), seed=seed)
+    plant.phi_limit = 0.0
+    plant._k = plant._constants()
+    plant.reset(0.0, 0.0, p1, p2)
+    return plant
+
+
 def hold(faults, seconds=3.0, at=1.0, set_point=300e3, seed=1):
     """The pressure loop holding both muscles at ``set_point`` on the locked plant; ``faults`` from
     ``at`` s. Returns (first fault (t since injection, level, message) or None, loop, bits after)."""
-    plant = Plant(ACT, PlantParams(), seed=seed)
-    plant.phi_limit = 0.0  # end stops at 0: the arm cannot move
-    plant._k = plant._constants()
-    plant.reset(0.0, 0.0, set_point, set_point)
+    plant = locked_plant(seed, set_point, set_point)
     loop = PressureLoop(ACT, RP)
     loop.set_point(set_point, set_point)
     first, bits_after = None, []
@@ -115,10 +122,7 @@ def test_a_large_leak_or_a_stuck_open_valve_is_an_error_and_closes_the_valves(fa
 
 @pytest.mark.core
 def test_a_stuck_closed_inlet_is_caught_when_the_loop_asks_for_air():
-    plant = Plant(ACT, PlantParams(), seed=4)
-    plant.phi_limit = 0.0
-    plant._k = plant._constants()
-    plant.reset(0.0, 0.0, 200e3, 200e3)
+    plant = locked_plant(4, 200e3, 200e3)
     plant.faults = PlantFaults(valve_stuck_closed=M1_IN)
     loop = PressureLoop(ACT, RP)
     loop.set_point(300e3, 200e3)
@@ -138,10 +142,7 @@ def stalled(seed, faults=None, seconds=4.0, gap=0.05, hold=0.012, dt=0.001, swin
     the loop as the node does. ``faults`` from 1 s. Returns the loop and its first detection
     (t, what) or None."""
     rng = random.Random(seed)
-    plant = Plant(ACT, PlantParams(), seed=seed)
-    plant.phi_limit = 0.0
-    plant._k = plant._constants()
-    plant.reset(0.0, 0.0, 300e3, 300e3)
+    plant = locked_plant(seed, 300e3, 300e3)
     loop = PressureLoop(ACT, RP)
     stall_at, first = 0.05, None
     while plant.t < seconds:
@@ -233,10 +234,7 @@ def test_faults_are_detected_through_command_timeouts_every_200_ms(faults, text)
     valves as written say what they did meanwhile). With timeouts every 200 ms a stuck inlet is
     caught here; restarting the window at each reset, it was not. The small leak is caught either
     way here, so what hid it in the graph is not shown by this test."""
-    plant = Plant(ACT, PlantParams(), seed=5)
-    plant.phi_limit = 0.0
-    plant._k = plant._constants()
-    plant.reset(0.0, 0.0, 300e3, 300e3)
+    plant = locked_plant(5, 300e3, 300e3)
     loop = PressureLoop(ACT, RP)
     loop.set_point(300e3, 300e3)
     first = None

@@ -8,6 +8,7 @@ import math
 import random
 
 import pytest
+from test_control_drift import locked_plant
 
 from pam_actuator_ros.control.closed_loop import default_actuator
 from pam_actuator_ros.control.params import REGULATOR_PARAMS, chamber_model
@@ -15,7 +16,6 @@ from pam_actuator_ros.control.pressure_loop import PressureLoop
 from pam_actuator_ros.control.reading import ReadingSteps
 from pam_actuator_ros.control.valves import M1_IN, M1_OUT, M2_IN, M2_OUT
 from pam_actuator_ros.params import validate
-from pam_actuator_ros.plant import Plant, PlantParams
 from pam_actuator_ros.plant.core import PlantFaults
 
 pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
@@ -143,10 +143,7 @@ def moving_hold(faults, at=1.0, until=None, seconds=3.0, seed=1):
     """The pressure loop on the locked plant with both set-points moving (200–400 kPa, opposite,
     0.5 Hz: the valves keep switching); ``faults`` from ``at`` to ``until`` s. Returns
     (per sample: t, bits, loop.faults), the loop."""
-    plant = Plant(ACT, PlantParams(), seed=seed)
-    plant.phi_limit = 0.0  # end stops at 0: the arm cannot move
-    plant._k = plant._constants()
-    plant.reset(0.0, 0.0, 300e3, 300e3)
+    plant = locked_plant(seed, 300e3, 300e3)
     loop, rows = PressureLoop(ACT, RP), []
     for i in range(int(seconds / DT)):
         t = plant.t

@@ -39,19 +39,20 @@ DEGRADED = {"settling_s": 1.0, "overshoot_pct": 20.0, "sine_rms_deg": 1.5}
 
 
 def _cpu():
-    """(host busy CPU s, host steal s, this process's and its waited-for children's CPU s, wall)."""
+    """(host busy CPU s, this process's and its waited-for children's CPU s, wall); the host steal
+    comes with each demo's own metrics."""
     import psutil
     t = psutil.cpu_times()
     own = sum(resource.getrusage(w).ru_utime + resource.getrusage(w).ru_stime
               for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
     busy = t.user + t.nice + t.system + getattr(t, "irq", 0.0) + getattr(t, "softirq", 0.0)
-    return busy, getattr(t, "steal", 0.0), own, time.monotonic()
+    return busy, own, time.monotonic()
 
 
 def others_pct(before, after) -> float:
     """CPU used by processes outside this one's tree between two _cpu() readings [% of a core]."""
-    wall = max(after[3] - before[3], 1e-6)
-    return 100.0 * max((after[0] - before[0]) - (after[2] - before[2]), 0.0) / wall
+    wall = max(after[2] - before[2], 1e-6)
+    return 100.0 * max((after[0] - before[0]) - (after[1] - before[1]), 0.0) / wall
 
 
 def verdict(m: dict) -> tuple[bool, dict]:
@@ -71,8 +72,8 @@ def verdict(m: dict) -> tuple[bool, dict]:
 
 
 def run(args) -> dict:
-    config = getattr(args, "config", "composed")
-    trials = max(1, int(getattr(args, "trials", 3) or 3))
+    config = args.config
+    trials = max(1, int(getattr(args, "trials", 3)))
     exe = str(Path(sys.executable).parent / "pam-actuator")
     met, worst_over, worst_sine, steals = 0, [], [], []
     with tempfile.TemporaryDirectory() as tmp:

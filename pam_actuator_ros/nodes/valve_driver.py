@@ -460,8 +460,9 @@ class ValveDriver(ManagedPamNode):
             new = [n > m for n, m in zip(seen, self._faults_seen)]
             if new[0] or new[1]:
                 reading = self.loop.reading.faults  # logged below, as detected
-                current = [(level, m) for level, m in self.loop.faults if m not in reading]
-                for level, message in current:  # (rclpy: one severity per call site)
+                for level, message in self.loop.faults:  # (rclpy: one severity per call site)
+                    if message in reading:
+                        continue
                     if level == "ERROR":
                         self.get_logger().error(message)
                     else:
