@@ -316,18 +316,21 @@ def test_command_sets_targets_and_parameters_without_the_ros2_cli(bringup):
         assert wait_for(lambda: abs(math.degrees(truth[-1].position[0]) - 12.0) < 1.0, 10), truth[-1].position
         r = subprocess.run(cmd + ["--payload", "30"], capture_output=True, text=True, timeout=60)
         assert r.returncode == 1 and "feedforward: payload_kg refused" in r.stdout, r.stdout + r.stderr
-        w = subprocess.Popen(cmd + ["--watch"], stdout=subprocess.PIPE, text=True)
+        w = subprocess.Popen(cmd + ["--watch"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            # 2 lines per second; the first ones come before DDS has matched its subscriptions, which
-            # took more than 2.5 s in a fresh-clone run: read until one has data (at most 15 s)
+            # 2 lines per second; the first ones come before DDS has matched its subscriptions (more
+            # than 2.5 s in a fresh-clone run; beside two CPU hogs valves/state matched a line before
+            # joint_states): read until one has both (at most 15 s)
             lines = []
-            while len(lines) < 30 and not any("valves 0x" in ln for ln in lines):
+            while len(lines) < 30 and not any("valves 0x" in ln and "°" in ln for ln in lines):
                 lines.append(w.stdout.readline())
             assert all(ln.startswith("angle ") for ln in lines), lines
             assert any("valves 0x" in ln and "°" in ln for ln in lines), lines
         finally:
             w.send_signal(signal.SIGINT)
-            w.wait(10)
+            _, err = w.communicate(timeout=10)
+        # Ctrl-C ends the watch quietly (it printed rclpy's ExternalShutdownException before)
+        assert w.returncode == 0 and "Traceback" not in err, err
         rc, _ = b.stop(signal.SIGINT)
     finally:
         probe.close()

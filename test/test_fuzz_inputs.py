@@ -8,9 +8,11 @@ tables) says which messages are invalid. Two phases per topic:
 - flood: N_PER_TOPIC messages as fast as the probe can publish them in batches. The nodes'
   depth-10 subscriptions drop what they cannot process in time (measured and printed), so the
   counters can only be bounded: 0 < counted <= invalid;
-- accounting: N_PACED messages, paced so that nothing is lost: each node's rejection counter
-  must grow by the number of invalid ones, plus at most the subscription's depth (10) of flood
-  messages still queued when the counters looked settled (seen under load: 145 counted for 138)."""
+- accounting: N_PACED messages with flow control, so that nothing can be lost: batches of the
+  subscription's depth, each ending on an invalid sentinel, the next sent only once every node has
+  counted the last one. Each node's rejection counter must grow by the number of invalid ones,
+  plus at most a queue's depth (10) of flood messages still queued when the counters looked
+  settled (seen under load: 145 counted for 138)."""
 from __future__ import annotations
 
 import math
@@ -34,9 +36,8 @@ from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
 N_PER_TOPIC = 2_000  # per topic (the bounds below hold for any number; 10 000 found nothing new)
 BATCH = 100
 N_PACED = 200
-PACE_S = 0.02  # paced: ~50 msg/s, so only a stall > 200 ms could overflow a depth-10 queue (beside two
-# CPU hogs stalls past 100 ms were seen: 183 and 191 of 200 counted at 0.01 s)
-QUEUE_DEPTH = 10  # the nodes' subscription depth
+QUEUE_DEPTH = 10  # the nodes' subscription depth: a paced batch (timed pacing at 50 msg/s lost 2-4 of ~150
+# beside two CPU hogs, a node not scheduled for over 200 ms)
 MAX_ANGLE = 0.6109  # rig.yaml rig.max_angle_rad
 MAX_STIFFNESS = 200.0  # stiffness_manager max_stiffness default
 JOINT = "pam_joint"
@@ -125,8 +126,9 @@ def snapshot(probe, wanted, settle_s=15.0, stable_s=1.0):
             return now
 
 
-def fuzz(probe, publish, strategy, n=N_PER_TOPIC, batch=BATCH, pause=0.004):
-    """Publish n hypothesis-drawn messages in batches; returns the number the oracle calls invalid."""
+def fuzz(probe, publish, strategy, n=N_PER_TOPIC, batch=BATCH, after_batch=None):
+    """Publish n hypothesis-drawn messages in batches; returns the number the oracle calls invalid.
+    ``after_batch(invalid so far)`` runs after each batch (default: a 4-ms spin)."""
     state = {"sent": 0, "invalid": 0}
 
     @settings(max_examples=n // batch, deadline=None, database=None, derandomize=True,
@@ -138,12 +140,33 @@ def fuzz(probe, publish, strategy, n=N_PER_TOPIC, batch=BATCH, pause=0.004):
                 return
             state["invalid"] += publish(it)
             state["sent"] += 1
-        probe.spin_for(pause)
+        if after_batch is None:
+            probe.spin_for(0.004)
+        else:
+            after_batch(state["invalid"])
 
     while state["sent"] < n:  # a small value space (UInt8) is exhausted before n examples
         run()
     assert state["sent"] == n
     return state["invalid"]
+
+
+def fuzz_paced(probe, publish, strategy, sentinel, keys, n=N_PACED):
+    """n messages in batches of QUEUE_DEPTH, the last of each the (invalid) ``sentinel``: the next
+    batch goes out once every counter in ``keys`` shows it, so no queue holds more than its depth
+    whatever the host's load. Returns the number invalid (a counter that never catches up ends
+    the phase after 15 s and fails the count)."""
+    base = {k: counter(probe, *k) for k in keys}
+    drawn = QUEUE_DEPTH - 1
+    sent = {"n": 0}
+
+    def confirm(invalid):
+        assert publish(sentinel), "the sentinel must be invalid by the oracle"
+        sent["n"] += 1
+        probe.spin_until(lambda: all(counter(probe, *k) >= base[k] + invalid + sent["n"] for k in keys), 15)
+
+    assert n % QUEUE_DEPTH == 0
+    return fuzz(probe, publish, strategy, n=n // QUEUE_DEPTH * drawn, batch=drawn, after_batch=confirm) + sent["n"]
 
 
 def check_safe(g, probe, t0):
@@ -159,8 +182,9 @@ def check_safe(g, probe, t0):
     assert [t for t, _ in probe.valves if t > time.monotonic() - 0.5], "plant stopped publishing valve outputs"
 
 
-def fuzz_and_account(g, probe, name, publish, strategy, keys, quiet=None):
-    """Flood then paced accounting (module docstring); returns the figures."""
+def fuzz_and_account(g, probe, name, publish, strategy, keys, sentinel, quiet=None):
+    """Flood then paced accounting (module docstring); ``sentinel``: an item ``publish`` sends as
+    an invalid message. Returns the figures."""
     t0 = time.monotonic()
     before = snapshot(probe, keys)
     invalid = fuzz(probe, publish, strategy)
@@ -173,7 +197,7 @@ def fuzz_and_account(g, probe, name, publish, strategy, keys, quiet=None):
     if stopped:
         os.kill(stopped.pid, signal.SIGSTOP)
     try:
-        invalid_paced = fuzz(probe, publish, strategy, n=N_PACED, batch=1, pause=PACE_S)
+        invalid_paced = fuzz_paced(probe, publish, strategy, sentinel, keys)
     finally:
         if stopped:
             os.kill(stopped.pid, signal.SIGCONT)
@@ -199,14 +223,16 @@ def test_fuzz_target_angle_and_stiffness(graph):
         return not _finite_in(v, -MAX_ANGLE, MAX_ANGLE)
 
     fuzz_and_account(g, probe, "target_angle", send, FLOATS,
-                     [("stiffness_manager", "rejected.target_angle"), ("feedforward", "rejected.target_angle")])
+                     [("stiffness_manager", "rejected.target_angle"), ("feedforward", "rejected.target_angle")],
+                     math.nan)
     pub_k = matched_publisher(probe, Float64, "target_stiffness", 10)
 
     def send_k(v):
         pub_k.publish(Float64(data=v))
         return not _finite_in(v, 0.0, MAX_STIFFNESS)
 
-    fuzz_and_account(g, probe, "target_stiffness", send_k, FLOATS, [("stiffness_manager", "rejected.target_stiffness")])
+    fuzz_and_account(g, probe, "target_stiffness", send_k, FLOATS, [("stiffness_manager", "rejected.target_stiffness")],
+                     math.nan)
 
 
 def test_fuzz_joint_command(graph):
@@ -220,7 +246,8 @@ def test_fuzz_joint_command(graph):
         return joint_invalid(names, pos, MAX_ANGLE)
 
     fuzz_and_account(g, probe, "joint_command", send, st.tuples(NAMES, POSITIONS),
-                     [("stiffness_manager", "rejected.joint_command"), ("feedforward", "rejected.joint_command")])
+                     [("stiffness_manager", "rejected.joint_command"), ("feedforward", "rejected.joint_command")],
+                     ([JOINT], []))
 
 
 def test_fuzz_controller_inputs(graph):
@@ -236,7 +263,7 @@ def test_fuzz_controller_inputs(graph):
         return joint_invalid(names, pos)
 
     fuzz_and_account(g, probe, "joint_states", send, st.tuples(NAMES, POSITIONS),
-                     [("position_controller", "rejected.joint_states")], quiet="sensor_bridge")
+                     [("position_controller", "rejected.joint_states")], ([JOINT], []), quiet="sensor_bridge")
     for i in (1, 2):
         pub_p = matched_publisher(probe, FluidPressure, f"muscle_{i}/pressure", 10)
 
@@ -245,7 +272,7 @@ def test_fuzz_controller_inputs(graph):
             return not _finite_in(v, 0.0, 1e7)
 
         fuzz_and_account(g, probe, f"muscle_{i}/pressure", send_p, FLOATS,
-                         [("position_controller", f"rejected.muscle_{i}_pressure")], quiet="sensor_bridge")
+                         [("position_controller", f"rejected.muscle_{i}_pressure")], math.nan, quiet="sensor_bridge")
 
 
 def test_fuzz_valve_commands(graph):
@@ -260,7 +287,7 @@ def test_fuzz_valve_commands(graph):
         return True
 
     fuzz_and_account(g, probe, "valves/command", send, st.integers(0, 255),
-                     [("valve_driver", "rejected.valves_command_in_pressure_mode")])
+                     [("valve_driver", "rejected.valves_command_in_pressure_mode")], 0)
 
 
 def test_fuzz_pressure_commands(graph):
@@ -274,7 +301,8 @@ def test_fuzz_pressure_commands(graph):
             return not _finite_in(v, 0.0, 1e7)
 
         fuzz_and_account(g, probe, f"muscle_{i}/pressure_command", send, FLOATS,
-                         [("valve_driver", f"rejected.muscle_{i}_pressure_command")], quiet="position_controller")
+                         [("valve_driver", f"rejected.muscle_{i}_pressure_command")], math.nan,
+                         quiet="position_controller")
 
 
 def test_random_can_frames(graph):

@@ -112,23 +112,28 @@ def test_velocity_is_the_filtered_derivative(setup):
     def ramp():
         t0 = time.monotonic()
         while not stop.is_set():
-            rig.set_angle(-0.5 + w * (time.monotonic() - t0))
+            rig.set_angle(-0.8 + w * (time.monotonic() - t0))
             time.sleep(0.001)
     th = threading.Thread(target=ramp, daemon=True)
     th.start()
+    msgs = topics["joint_states"]
+    stamp = lambda m: m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec  # noqa: E731  (receive times)
     try:
         time.sleep(0.3)
-        topics["joint_states"].clear()
-        assert wait_for(lambda: len(topics["joint_states"]) > 100, 10)
+        msgs.clear()
+        assert wait_for(lambda: len(msgs) > 100 and stamp(msgs[-1]) - stamp(msgs[0]) > 1.0, 10)
     finally:
         stop.set()
         th.join()
-    # weighted by the time each value stood (header stamps = receive times): under CPU starvation
-    # the PDOs arrive in bursts, and a plain mean over messages would over-weight the bursts
-    msgs = topics["joint_states"][-100:]
-    t = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in msgs]
-    v = [m.velocity[0] for m in msgs]
-    mean = sum(vi * (t1 - t0) for vi, t0, t1 in zip(v, t, t[1:])) / (t[-1] - t[0])
+    t, x, v = [stamp(m) for m in msgs], [m.position[0] for m in msgs], [m.velocity[0] for m in msgs]
+    span = t[-1] - t[0]
+    # the filter (bus/codec.py FilteredDerivative) keeps tau·(v_N − v_0) + Σ v_i·(t_i − t_{i−1}) =
+    # x_N − x_0 over the receive times it differentiates on: each value weighted by the interval
+    # that made it. Under CPU starvation the PDOs arrive in bursts; this holds whatever the bursts.
+    tau = 0.005  # velocity_time_constant default
+    mean = sum(vi * (t1 - t0) for vi, t0, t1 in zip(v[1:], t, t[1:])) / span
+    assert mean == pytest.approx((x[-1] - x[0] - tau * (v[-1] - v[0])) / span, rel=0.05)
+    # and it is the ramp's rate: over 1 s, a receive stall at either end moves this by its length / 1 s
     assert mean == pytest.approx(w, rel=0.25)
 
 

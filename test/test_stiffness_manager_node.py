@@ -45,8 +45,10 @@ def test_set_point_chain(bin_dir):
                                 and cmds and abs(cmds[-1].k_requested - 18.0) < 1e-9)
 
         assert until_angle(0.3, lambda: (k_pub.publish(Float64(data=18.0)), a_pub.publish(Float64(data=0.3))))
-        h.spin_for(0.3)
+        # the set-point that followed both inputs (the feed-forward publishes on each; under load its
+        # copy of the stiffness command can come after the angle: run R's 541 kPa for 497 after 0.3 s)
         ref = act.inverse(0.3, stiffness=18.0)
+        h.spin_until(lambda: abs(sps[-1][1] - float(ref.p1) - ATM) < 1.0, 10)
         assert sps[-1][1] == pytest.approx(float(ref.p1) + ATM, rel=1e-6)
         assert sps[-1][2] == pytest.approx(float(ref.p2) + ATM, rel=1e-6)
         # invalid targets are rejected; the last valid set-point stays

@@ -63,6 +63,7 @@ def run(args) -> int:
     if not any(v is not None for v in (args.angle, args.stiffness, args.method, args.payload)) and not args.watch:
         raise UsageError("nothing to do: give --angle, --stiffness, --method, --payload or --watch")
     import rclpy
+    from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
     from std_msgs.msg import Float64
 
@@ -92,7 +93,7 @@ def run(args) -> int:
             print(f"target_angle {args.angle:g}° published")
         if args.watch:
             _watch(node, executor)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):  # Ctrl-C: rclpy's handler may see it first
         pass
     finally:
         node.destroy_node()

@@ -16,6 +16,7 @@ inputs and its output compared with the measurement, so sensor noise is not diff
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -67,7 +68,8 @@ def _psi(x, b):
 
 
 def _valve_events(writes, bit, delay):
-    """(times, states): the instants one valve bit changes (shifted by its delay) and its state after."""
+    """(times, states): the instants one valve bit changes (shifted by its delay) and its state
+    after, as lists (the fits look them up per integration step: bisect, not numpy)."""
     times, states, last = [], [], False
     for t, bits in writes:
         on = bool(bits & bit)
@@ -75,13 +77,13 @@ def _valve_events(writes, bit, delay):
             times.append(t + delay)
             states.append(on)
             last = on
-    return np.array(times, float), np.array(states, bool)
+    return times, states
 
 
 def _state(events, x) -> bool:
     times, states = events
-    i = int(np.searchsorted(times, x, side="right")) - 1
-    return bool(states[i]) if i >= 0 else False
+    i = bisect_right(times, x) - 1
+    return states[i] if i >= 0 else False
 
 
 def _segments(trace: Trace, muscle: int, quiet: float = 0.03, span: float = 0.25):
@@ -124,24 +126,24 @@ def simulate_muscle(theta: dict, trace: Trace, muscle: int, geom: Geometry, kapp
     c_in, c_out = theta["inlet_conductance"] * tfac, theta["outlet_conductance"] * tfac
     b_in, b_out = theta["inlet_b"], theta["outlet_b"]
     psup = theta["supply_pressure"] + atm
-    vol = geom.braid_volume(kappa) + theta["dead_volume"]
-    t = trace.t
+    vol = (geom.braid_volume(kappa) + theta["dead_volume"]).tolist()
+    t = trace.t.tolist()
     ins = _valve_events(trace.writes, 1 << (2 * muscle), theta["inlet_delay"])
     outs = _valve_events(trace.writes, 2 << (2 * muscle), theta["outlet_delay"])
-    switch = np.union1d(ins[0], outs[0])
+    switch = sorted(set(ins[0]) | set(outs[0]))
     out = np.full(len(t), np.nan)
     p_meas = trace.p[:, muscle]
     for s, e in segs:
         pa = float(np.mean(p_meas[s - 2:s + 1])) + atm
         out[s] = pa - atm
-        j0 = int(np.searchsorted(switch, t[s], side="right"))
+        j0 = bisect_right(switch, t[s])
         for k in range(s, e):
             ta, tb = t[k], t[k + 1]
             va, vb = vol[k], vol[k + 1]
             cuts = [ta]
             while j0 < len(switch) and switch[j0] < tb:  # instants inside (ta, tb) where a valve switches
                 if switch[j0] > ta:
-                    cuts.append(float(switch[j0]))
+                    cuts.append(switch[j0])
                 j0 += 1
             cuts.append(tb)
             for c0, c1 in zip(cuts, cuts[1:]):
@@ -246,28 +248,61 @@ def fit_leak(trace: Trace, name: str, geom: Geometry, kappa: np.ndarray, dead_vo
 MECHANIC_KEYS = ("inertia", "viscous_friction", "coulomb_friction")
 
 
-def simulate_arm(theta: dict, t: np.ndarray, torque_of, phi0: float, omega0: float, stiction_velocity: float,
-                 step: float = 0.001) -> np.ndarray:
-    """Arm angle at the sample times ``t`` from φ0, ω0 under ``torque_of(t, φ)`` (muscles and
-    gravity) with viscous and Coulomb friction (Karnopp stiction band, as the plant models it)."""
-    inv_j = 1.0 / theta["inertia"]
-    bv, tc, vs = theta["viscous_friction"], theta["coulomb_friction"], stiction_velocity
-    phi, omega = phi0, omega0
-    out = np.empty(len(t))
-    out[0] = phi
+def arm_plan(t: np.ndarray, p: np.ndarray, k_free: int, step: float = 0.001) -> list:
+    """The integration sub-steps of each sample interval, worked out once per window: [(h, p1,
+    p2)], the measured pressures interpolated linearly, or (h, None, None) from sample ``k_free``
+    on, where the closed-chamber law gives them from the angle."""
+    t, p1, p2 = t.tolist(), p[:, 0].tolist(), p[:, 1].tolist()
+    plan = []
     for k in range(len(t) - 1):
         n = max(1, int(round((t[k + 1] - t[k]) / step)))
         h = (t[k + 1] - t[k]) / n
-        for j in range(n):
-            tau = torque_of(k, j / n, phi)
+        if k >= k_free:
+            plan.append([(h, None, None)] * n)
+        else:
+            plan.append([(h, p1[k] + (p1[k + 1] - p1[k]) * (j / n), p2[k] + (p2[k + 1] - p2[k]) * (j / n))
+                         for j in range(n)])
+    return plan
+
+
+def simulate_arm(theta: dict, plan: list, torque_model, free_torque, phi0: float, omega0: float,
+                 stiction_velocity: float) -> np.ndarray:
+    """Arm angle at the samples of ``plan`` (``arm_plan``) from φ0, ω0 under ``torque_model(p1,
+    p2, φ)`` (muscles and gravity), or ``free_torque(φ)`` where the plan has no pressures, with
+    viscous and Coulomb friction (Karnopp stiction band, as the plant models it)."""
+    inv_j = 1.0 / theta["inertia"]
+    bv, tc, vs = theta["viscous_friction"], theta["coulomb_friction"], stiction_velocity
+    phi, omega = phi0, omega0
+    out = [phi]
+    for subs in plan:
+        for h, p1, p2 in subs:
+            tau = torque_model(p1, p2, phi) if p1 is not None else free_torque(phi)
             if -vs < omega < vs:
                 omega = 0.0 if -tc <= tau <= tc else omega + (tau - math.copysign(tc, tau) - bv * omega) * inv_j * h
             else:
                 w_new = omega + (tau - math.copysign(tc, omega) - bv * omega) * inv_j * h
                 omega = 0.0 if (w_new > 0) != (omega > 0) and -tc <= tau <= tc else w_new
             phi += omega * h
-        out[k + 1] = phi
-    return out
+        out.append(phi)
+    return np.array(out)
+
+
+def tabulated(f, lo: float, hi: float, step: float = 1e-4):
+    """``f(φ)`` interpolated linearly on a grid over [lo, hi] (exact outside): the closed-chamber
+    torque is a fixed function of the angle over a fit, and its pressure law costs ten times the
+    lookup at every integration step. At 1e-4 rad the error is ~1e-8 N·m where the torque is
+    smooth and ~1e-4 N·m across a muscle's force clamp (0.1 % of the Coulomb friction fitted)."""
+    n = max(1, int(math.ceil((hi - lo) / step)))
+    grid = [f(lo + i * step) for i in range(n + 1)]
+    inv = 1.0 / step
+
+    def g(phi):
+        x = (phi - lo) * inv
+        if 0.0 <= x < n:
+            i = int(x)
+            return grid[i] + (grid[i + 1] - grid[i]) * (x - i)
+        return f(phi)
+    return g
 
 
 def closed_pressures(trace: Trace, idx: np.ndarray, geom: Geometry, contractions, dead_volume: float):
@@ -316,26 +351,23 @@ def fit_mechanics(trace: Trace, names, torque_model, stiction_velocity: float, g
         still = pre.size > 3 and np.ptp(trace.phi[pre]) == 0.0
         slope, icpt = np.polyfit(trace.t[pre] - t[0], trace.phi[pre], 1) if pre.size > 1 else (0.0, phi[0])
         k_free, fn = free_pressures(idx) if free_pressures else (len(idx), None)
-        windows.append((t, p, phi, float(phi[0] if still else icpt), 0.0 if still else float(slope), k_free, fn,
-                        still))
+        free = None if fn is None else tabulated(lambda ph, fn=fn: torque_model(*fn(ph), ph),
+                                                 float(phi.min()) - 0.05, float(phi.max()) + 0.05)
+        windows.append((arm_plan(t, p, k_free), phi, float(phi[0] if still else icpt), 0.0 if still else float(slope),
+                        free, still))
 
     # each window's start state (angle, velocity) is fitted with the arm's parameters: an
     # oscillating arm's velocity cannot be read off a few quantised encoder samples
     def residual(x):
         theta = dict(zip(MECHANIC_KEYS, x[:3]))
         res = []
-        for w, (t, p, phi, _, _, k_free, fn, _) in enumerate(windows):
-            p1, p2 = p[:, 0].tolist(), p[:, 1].tolist()
-
-            def torque_of(k, frac, ph, p1=p1, p2=p2, k_free=k_free, fn=fn):
-                if k >= k_free:
-                    return torque_model(*fn(ph), ph)
-                return torque_model(p1[k] + (p1[k + 1] - p1[k]) * frac, p2[k] + (p2[k + 1] - p2[k]) * frac, ph)
-            res.append(simulate_arm(theta, t, torque_of, x[3 + 2 * w], x[4 + 2 * w], stiction_velocity) - phi)
+        for w, (plan, phi, _, _, free, _) in enumerate(windows):
+            res.append(simulate_arm(theta, plan, torque_model, free, x[3 + 2 * w], x[4 + 2 * w], stiction_velocity)
+                       - phi)
         return np.concatenate(res) * 1e3
 
     n = len(windows)
-    x0 = np.array([guess[k] for k in MECHANIC_KEYS] + [v for w in windows for v in w[3:5]], float)
+    x0 = np.array([guess[k] for k in MECHANIC_KEYS] + [v for w in windows for v in w[2:4]], float)
     lo = np.array([1e-5, 0.0, 0.0] + [-2.0, -20.0] * n)
     hi = np.array([1.0, 10.0, 5.0] + [2.0, 20.0] * n)
     scale = np.array([1e-3, 0.05, 0.02] + [1e-3, 0.05] * n)

@@ -28,14 +28,14 @@ def _torque_function(actuator, grav: float):
     r, d_per_rad, ksu = actuator.r, actuator.r / actuator.l0 * 100.0, rig.setup_contraction * 100.0
     exp, sin = math.exp, math.sin
 
-    def force(p, k):
-        pk = p * 1e-3
-        f = (a1 * pk + a2) * exp(a3 * k) + a4 * k * pk + a5 * pk + a6
-        return 0.0 if f < 0.0 else (fmax if f > fmax else f)
-
-    def torque(p1, p2, phi):
+    def torque(p1, p2, phi):  # the muscle force law written out twice: a call costs as much as the law
         d = d_per_rad * phi
-        return r * (force(p1, ksu + d) - force(p2, ksu - d)) - grav * sin(phi)
+        k1, k2, q1, q2 = ksu + d, ksu - d, p1 * 1e-3, p2 * 1e-3
+        f1 = (a1 * q1 + a2) * exp(a3 * k1) + a4 * k1 * q1 + a5 * q1 + a6
+        f2 = (a1 * q2 + a2) * exp(a3 * k2) + a4 * k2 * q2 + a5 * q2 + a6
+        f1 = 0.0 if f1 < 0.0 else (fmax if f1 > fmax else f1)
+        f2 = 0.0 if f2 < 0.0 else (fmax if f2 > fmax else f2)
+        return r * (f1 - f2) - grav * sin(phi)
     return torque
 
 
