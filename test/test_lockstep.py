@@ -9,7 +9,7 @@ import textwrap
 import time
 
 import pytest
-from _infra import GraphNotReady, ready  # noqa: E402
+from _infra import FAST_STATUS, GraphNotReady, ready  # noqa: E402
 
 from pam_actuator_ros.bus.codec import decode_time_of_day, encode_time_of_day
 
@@ -80,7 +80,8 @@ def test_lockstep_graph_meets_the_step_targets(tmp_path, config):
 def _leaky_graph(config="composed"):
     """The graph in lockstep (composed, or every node its own process over the CAN bridge), a leak
     on muscle 1 (the pressure loop keeps pulsing its inlet at a hold), a probe holding 0.2 rad;
-    yields (graph, probe, plant(key) -> float)."""
+    yields (graph, probe, plant(key) -> float). Statuses at 5 Hz: the checks read the plant's
+    figures from them."""
     from pam_actuator_ros.bringup import NodeGraph
     from pam_actuator_ros.paths import config_file
     from pam_actuator_ros.reliability.probe import GraphProbe
@@ -90,10 +91,10 @@ def _leaky_graph(config="composed"):
     if config == "composed":
         g = NodeGraph(config_file("sim.yaml"), nodes=("composed_rig", "stiffness_manager", "feedforward",
                                                       "position_controller"),
-                      bridge=False, overlay={"can.interface": "virtual", "can.channel": "lockstep_leak"},
+                      bridge=False, overlay={**FAST_STATUS, "can.interface": "virtual", "can.channel": "lockstep_leak"},
                       node_args=leak, lockstep=True)
     else:
-        g = NodeGraph(config_file("sim.yaml"), node_args=leak, lockstep=True)
+        g = NodeGraph(config_file("sim.yaml"), node_args=leak, lockstep=True, overlay=FAST_STATUS)
     g.start()
     probe = GraphProbe()
 
