@@ -209,8 +209,10 @@ def test_composed_hosts_three_nodes_in_one_process(bringup):
     probe, topics, ok = drive_and_wait_for_data("/pam")
     try:
         ready(ok, b.output())
-        names = {n for n, ns in probe.node.get_node_names_and_namespaces() if ns == "/pam"}
-        assert {"valve_driver", "sensor_bridge", "simulated_plant"} <= names, names
+        # node names come with DDS discovery's participant info, which can trail the topics' data
+        # (a fresh-clone run at 12 % steal listed none of the composed process's three while its data flowed)
+        names = lambda: {n for n, ns in probe.node.get_node_names_and_namespaces() if ns == "/pam"}  # noqa: E731
+        assert wait_for(lambda: {"valve_driver", "sensor_bridge", "simulated_plant"} <= names(), 15), names()
         # all three live in the one composed process: no other process hosts them
         assert len([c for c in psutil.Process(b.proc.pid).children(recursive=True) if role(c)]) == 4
         cpu = psutil.Process(by_role["composed_rig"][0].pid).cpu_percent(interval=1.0)

@@ -83,6 +83,13 @@ def loop_running(probe, since):
     return ok
 
 
+def graph_view(probe) -> dict:
+    """What DDS discovery shows this probe: publishers / subscribers per loop topic."""
+    n = probe.node
+    return {t: (n.count_publishers(f"/pam/{t}"), n.count_subscribers(f"/pam/{t}"))
+            for t in ("feedforward/set_point", "joint_states", "muscle_1/pressure_command", "target_angle")}
+
+
 def restart(g, name):
     if name == "can_bridge":
         port = int(g.channel.rstrip("/").rsplit(":", 1)[1])
@@ -151,4 +158,5 @@ def test_kill_9_closes_valves_and_restart_resumes(graph, name):
     assert first is not None, f"valves never all closed after killing {name}: {window[-10:]}"
     if name in SAFETY_PATH:
         assert settled is not None, f"valves did not stay closed after killing {name}: {window[-20:]}"
-    assert back, f"loop not back after restarting {name}: { {k: v[:2] for k, v in probe.diag.items()} }"
+    assert back, (f"loop not back after restarting {name}: { {k: v[:2] for k, v in probe.diag.items()} }; "
+                  f"the probe sees {graph_view(probe)}")

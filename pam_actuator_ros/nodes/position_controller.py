@@ -218,8 +218,10 @@ class PositionControllerNode(PamNode):
             return WARN, f"{self.stale_reason} ({stopped}): no pressure commands", vals
         if self.stale:
             return ERROR, f"{self.stale_reason}: no pressure commands (the valve driver closes all valves)", vals
-        if c.set_point_value is None:
-            return WARN, "no feedforward/set_point: holding the measured state", vals
+        if c.set_point_value is None:  # with how many publishers DDS has matched: 0 is discovery, not the feed-forward
+            vals["set_point_publishers"] = self.count_publishers("feedforward/set_point")
+            return WARN, (f"no feedforward/set_point: holding the measured state ({vals['set_point_publishers']} "
+                          "publisher(s) of it discovered)"), vals
         return OK, "running", vals
 
 
