@@ -394,7 +394,10 @@ def test_plant_fault(graph, name):
     msgs = {n: probe.diag[n][1] for n in ("sensor_bridge", "position_controller", "valve_driver")}
     res = {"detected": det, "reported_within_s": round(t_det - t_inj, 2) if det else None, "messages": msgs}
     if expect:
-        assert det, f"{name} not reported as {expect}: {msgs}"
+        vd = probe.diag.get("valve_driver", (0, "", {}, 0))[2]  # what the drift check saw, for a miss
+        seen = {k: vd.get(k) for k in ("closed_valve_rate_m1_kpa_s", "closed_valve_rate_m2_kpa_s", "drift_detections",
+                                       "valve_openings_m1", "valve_openings_m2")}
+        assert det, f"{name} not reported as {expect}: {msgs}; valve_driver saw {seen}"
         t_check = time.monotonic() + 0.1  # what was written before the report arrived has passed
         probe.spin_for(0.6, each=each)
         after = [b for t, b in probe.valve_state if t > t_check]
