@@ -14,7 +14,7 @@ import yaml
 from pam_actuator_ros.bus.codec import make_safe
 from pam_actuator_ros.control.params import CONTROLLER_PARAMS, REGULATOR_PARAMS
 from pam_actuator_ros.identify.excitation import Excitation
-from pam_actuator_ros.identify.fits import fit_leak
+from pam_actuator_ros.identify.fits import fit_leak, tabulated
 from pam_actuator_ros.identify.identification import geometry, identify, run_headless
 from pam_actuator_ros.model import Muscle, RotaryActuator, load_load, load_muscle, load_rig
 from pam_actuator_ros.paths import config_file
@@ -124,6 +124,19 @@ def test_leak_rate_matches_the_leak_physics():
     assert expected > 5e3  # a leak the reliability goals want found
     assert rates[0] == pytest.approx(expected, rel=0.1)
     assert abs(rates[1]) < 300
+
+
+@pytest.mark.core
+def test_the_arm_fits_torque_table_keeps_the_interpolation_bound_and_is_exact_outside():
+    """Linear interpolation on a 1e-4 grid: within h²/8·max|f''| where f is smooth, within h/4 of
+    the slope's jump at a kink (a muscle's force clamp), f itself outside the grid."""
+    f = lambda x: math.sin(3.0 * x) + 0.2 * max(x - 0.1, 0.0)  # noqa: E731  (kink at 0.1, slope jump 0.2)
+    g = tabulated(f, -0.5, 0.5)
+    xs = np.random.default_rng(3).uniform(-0.5, 0.5, 5000)
+    assert max(abs(g(x) - f(x)) for x in xs if abs(x - 0.1) > 1e-4) <= (1e-4) ** 2 / 8 * 9.0 + 1e-15
+    assert max(abs(g(x) - f(x)) for x in np.linspace(0.1 - 1e-4, 0.1 + 1e-4, 101)) <= 0.2 * 1e-4 / 4 + 1e-15
+    for x in (-0.7, 0.6, 0.9):
+        assert g(x) == f(x)
 
 
 def run_cli(*args, timeout=240):
