@@ -114,3 +114,33 @@ def test_malformed_scenario_is_one_line_exit_2(tmp_path):
     err = r.stderr.strip().splitlines()
     assert len(err) == 1 and "angle_deg" in err[0] and "events[0]" in err[0], r.stderr
     assert "Traceback" not in r.stderr and not (tmp_path / "out" / "recording").exists()
+
+
+def test_ctrl_c_stops_the_demo_and_its_graph(tmp_path):
+    """Ctrl-C during the scenario: the graph is stopped, one line says so, exit 130, no traceback
+    (rclpy's own handler raised KeyboardInterrupt inside the executor's C++ call)."""
+    import os
+    import signal
+    import time
+    long = dict(SCENARIO, duration=60.0)
+    (tmp_path / "long.yaml").write_text(yaml.safe_dump(long))
+    p = subprocess.Popen([str(Path(sys.executable).parent / "pam-actuator"), "demo", "--scenario",
+                          str(tmp_path / "long.yaml"), "--out", str(tmp_path / "out")],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                         env=dict(os.environ, ROS_DOMAIN_ID=str(101 + (os.getpid() + 7) % 100)))
+    try:
+        lines = []
+        while not any("t=  1.0" in ln for ln in lines) and p.poll() is None and len(lines) < 200:
+            lines.append(p.stdout.readline())  # a progress line every 0.5 s of the scenario
+        assert any("t=  1.0" in ln for ln in lines), lines
+        children = [int(c) for c in Path(f"/proc/{p.pid}/task/{p.pid}/children").read_text().split()]
+        assert children, "the demo started no processes"
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err, err
+    time.sleep(0.5)
+    assert not [c for c in children if Path(f"/proc/{c}").exists()], "a node of the graph outlived the demo"

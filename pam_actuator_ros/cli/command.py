@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import time
 
+from ..nodes.signals import catch_signals, spin_once
 from .main import UsageError
 
 PAYLOAD_NODES = ("simulated_plant", "stiffness_manager", "feedforward", "position_controller")
@@ -34,11 +35,11 @@ def _publish_when_matched(node, executor, msg_type, topic, value, timeout) -> No
     while pub.get_subscription_count() == 0:
         if time.monotonic() > deadline:
             raise UsageError(f"no node subscribes to {node.get_namespace()}/{topic} (is the graph running?)")
-        executor.spin_once(timeout_sec=0.05)
+        spin_once(executor, 0.05)
     pub.publish(msg_type(data=value))
     end = time.monotonic() + 0.2  # let it go out before the process ends
     while time.monotonic() < end:
-        executor.spin_once(timeout_sec=0.02)
+        spin_once(executor, 0.02)
 
 
 def _set_parameter(node, executor, target, name, value, timeout) -> str:
@@ -49,12 +50,12 @@ def _set_parameter(node, executor, target, name, value, timeout) -> str:
     while not cli.service_is_ready():
         if time.monotonic() > deadline:
             return f"{target}: not running (no set_parameters service)"
-        executor.spin_once(timeout_sec=0.05)
+        spin_once(executor, 0.05)
     fut = cli.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
     while not fut.done():
         if time.monotonic() > deadline:
             return f"{target}: no answer"
-        executor.spin_once(timeout_sec=0.05)
+        spin_once(executor, 0.05)
     res = fut.result().results[0]
     return f"{target}: {name} = {value}" if res.successful else f"{target}: {name} refused: {res.reason}"
 
@@ -69,7 +70,7 @@ def run(args) -> int:
 
     from ..nodes._runtime import network_defaults
     network_defaults()
-    rclpy.init()
+    rclpy.init(**catch_signals())
     node = rclpy.create_node("pam_command", namespace=args.namespace)
     executor = EventsExecutor()
     executor.add_node(node)
@@ -93,7 +94,7 @@ def run(args) -> int:
             print(f"target_angle {args.angle:g}° published")
         if args.watch:
             _watch(node, executor)
-    except (KeyboardInterrupt, ExternalShutdownException):  # Ctrl-C: rclpy's handler may see it first
+    except (KeyboardInterrupt, ExternalShutdownException):  # Ctrl-C or SIGTERM
         pass
     finally:
         node.destroy_node()
@@ -115,7 +116,7 @@ def _watch(node, executor):
     while True:
         end = time.monotonic() + 0.5
         while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
+            spin_once(executor, 0.05)
         phi = "-" if state["phi"] is None else f"{math.degrees(state['phi']):+7.2f}°"
         p = ["-" if v is None else f"{(v - ATMOSPHERIC_PA) / 1e3:6.1f}" for v in (state["p1"], state["p2"])]
         v = "-" if state["valves"] is None else f"0x{state['valves']:02X}"

@@ -18,6 +18,7 @@ import numpy as np
 import yaml
 
 from ..benchmarks.hoststeal import StealMeter
+from ..nodes.signals import catch_signals, spin_once
 from ..paths import config_file
 from .bringup import plant_file_arg
 from .main import UsageError
@@ -164,7 +165,7 @@ def _check_parameter_sets(param_sets, executor, say, timeout: float = 3.0) -> li
     loop, so a slow answer never stalls it): each refusal or silence is said and returned."""
     deadline = time.monotonic() + timeout
     while any(not f.done() for *_, f in param_sets) and time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.01)
+        spin_once(executor, 0.01)
     refused = []
     for t, target, name, value, f in param_sets:
         result = f.result().results[0] if f.done() and f.result() is not None else None
@@ -253,7 +254,7 @@ def run(args) -> int:
     graph = make_graph(args, params_file, plant_file)
     from ..nodes._runtime import network_defaults, set_stamp
     network_defaults()
-    rclpy.init(args=["pam_demo"])
+    rclpy.init(args=["pam_demo"], **catch_signals())
     from rclpy.parameter import Parameter
     # in lockstep the scenario runs on the plant's /clock: its set-points follow simulated time
     node = rclpy.create_node("demo_driver", namespace=ns,
@@ -296,7 +297,7 @@ def run(args) -> int:
         deadline = time.monotonic() + args.ready_timeout
         need = [f"{ns}/sim/joint_states", f"{ns}/joint_states", f"{ns}/muscle_1/pressure_command"]
         while time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
+            spin_once(executor, 0.05)
             graph.check_alive()
             if all(recorder.counts.get(t, 0) > 20 for t in need):
                 break
@@ -323,7 +324,7 @@ def run(args) -> int:
             # which then published no samples, so the clock stood still and the flood went on)
             synced, start_ns, acked_ns, deadline = False, None, None, time.monotonic() + 10.0
             while not synced and time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.01)
+                spin_once(executor, 0.01)
                 now_ns = node.get_clock().now().nanoseconds
                 if now_ns != acked_ns:
                     acked_ns = now_ns
@@ -380,7 +381,7 @@ def run(args) -> int:
                 acked_ns = now_ns
                 set_stamp(ack.stamp, now_ns)
                 pub_ack.publish(ack)
-            executor.spin_once(timeout_sec=0.001)
+            spin_once(executor, 0.001)
         wall_s = time.monotonic() - wall_start
         if ack is not None:  # the driver's part is over: the plant no longer waits for it
             set_stamp(ack.stamp, END_OF_TIME_NS)
@@ -389,13 +390,16 @@ def run(args) -> int:
         # its clock: beside CPU hogs the last 0.6 s were missing from a lockstep run's record)
         deadline = time.monotonic() + 5.0
         while (not col.angle or col.angle[-1][0] < scenario.duration - 0.02) and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.01)
+            spin_once(executor, 0.01)
         refused = _check_parameter_sets(param_sets, executor, say)
         if args.lockstep:
             say(f"[demo] lockstep: {scenario.duration:.1f} s simulated in {wall_s:.1f} s of wall time")
     except GraphError as e:
         print(f"[demo] error: {e}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print("[demo] interrupted: the graph is stopped, nothing evaluated", file=sys.stderr)
+        return 130
     finally:
         codes = graph.stop()
         if live is not None:

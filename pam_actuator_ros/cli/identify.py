@@ -85,6 +85,9 @@ def run(args) -> int:
     except SessionAborted as e:
         print(f"pam-actuator identify: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # before the excitation (after it started: a SessionAborted)
+        print("pam-actuator identify: interrupted: all valves closed, nothing written", file=sys.stderr)
+        return 130
     except ParamsFileError as e:
         raise UsageError(str(e))
     say(f"excitation done: {ctx['rig_time_s']:.1f} s of rig time, {len(trace.t)} samples, "

@@ -59,7 +59,8 @@ def record(params_file: Path, excitation: Excitation, *, sim: bool, plant_file: 
         args += ["--params-file", str(f)]
     args += ["--params-file", str(overlay)]
     from ..nodes._runtime import autostart, init_ros
-    init_ros(args)
+    from ..nodes.signals import catch_signals, spin_once
+    init_ros(args, **catch_signals())
     nodes, rx = [], None
     stop = threading.Event()
     failure: list[str] = []
@@ -77,7 +78,7 @@ def record(params_file: Path, excitation: Excitation, *, sim: bool, plant_file: 
             ex.add_node(n)
         deadline = time.monotonic() + ready_timeout
         while driver.master is None or driver.fault:
-            ex.spin_once(timeout_sec=0.01)
+            spin_once(ex, 0.01)
             if time.monotonic() > deadline:
                 raise SessionAborted(f"the devices did not come up within {ready_timeout:.0f} s "
                                      f"({driver.fault or 'bus not open'}): check the bus and the node-IDs")
@@ -132,7 +133,7 @@ def record(params_file: Path, excitation: Excitation, *, sim: bool, plant_file: 
         last_name = None
         try:
             while worker.is_alive():
-                ex.spin_once(timeout_sec=0.01)
+                spin_once(ex, 0.01)
                 if time.monotonic() - t0 > max_s:
                     failure.append(f"excitation did not finish within {max_s:.0f} s")
                     break
