@@ -17,7 +17,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.eds")),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.eds") + glob("config/*.xml")),
         (f"share/{PACKAGE}/config/scenarios", glob("config/scenarios/*.yaml")),
         (f"share/{PACKAGE}/config/plants", glob("config/plants/*.yaml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),

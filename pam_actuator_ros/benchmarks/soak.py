@@ -1,12 +1,13 @@
 """`bench soak --minutes N [--actuators K] [--config composed|processes]`: the whole graph (one per
 arm, all on one bus, as `bringup --sim --actuators K`) against the simulated plant for N minutes,
 every arm running the same looping scenario (slow sine, steps, stiffness changes). Reports, per
-arm and per process: memory (RSS) at start (after warm-up) and end; per time window the outer loop
-(the controller's pressure commands: period p99, gaps longer than the nominal period + 5 ms) and
-the inner loop (the valve driver's own count of pressure samples whose valve decision took
-> 5 ms); inlet+outlet overlaps on the ground truth; and the steps of the first and of the last
-whole cycle against the demo's targets (settling into ±0.5°, overshoot, steady-state error), so
-a control that degrades over time shows. Benchmark: prints, asserts nothing."""
+arm and per process: memory (RSS) at start (after warm-up), after each time window and at the end;
+per window the outer loop (the controller's pressure commands: period p99, gaps longer than the
+nominal period + 5 ms) and the inner loop (the valve driver's own count of pressure samples
+whose valve decision took > 5 ms); inlet+outlet overlaps on the ground truth; and the steps of
+the first and of the last whole cycle against the demo's targets (settling into ±0.5°,
+overshoot, steady-state error), so a control that degrades over time shows. Benchmark: prints,
+asserts nothing."""
 from __future__ import annotations
 
 import argparse
@@ -166,6 +167,7 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
                                        "inner_misses_over_5ms": inner1 - inner0[k]}
                 inner0[k] = inner1
                 del cmd_t[k][:k0[k]]
+            row["rss_mb"] = _rss(named)  # the curve: bounded buffers filling level off, a leak does not
             windows.append(row)
         rss1 = _rss(named)
         last_cycle = int((time.monotonic() - t_start) // CYCLE_S) - 1

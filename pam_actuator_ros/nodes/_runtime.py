@@ -6,7 +6,6 @@ import gc
 import importlib
 import os
 import re
-import signal
 import sys
 import time
 from pathlib import Path
@@ -22,12 +21,21 @@ from rclpy.lifecycle import LifecycleNodeMixin, LifecycleState, TransitionCallba
 from rclpy.node import Node
 
 from ..params import Param, ParamError
+from .signals import catch_signals, signalled
 
 
 def network_defaults():
     """Call before rclpy.init in every process of the package: DDS must not multicast on the LAN
-    unless the user asked for it (README: two hosts), and a pip install's ament index is its venv."""
+    unless the user asked for it (README: two hosts), participants announce themselves often enough
+    for a restarted node to be found at once (config/fastdds_discovery.xml, unless the user names a
+    profile), and a pip install's ament index is its venv."""
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if not {"FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"} & set(os.environ):
+        from ..paths import config_file  # faster participant announcements (the file says why)
+        try:
+            os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(config_file("fastdds_discovery.xml"))
+        except FileNotFoundError:  # no config directory: the node itself will say so
+            pass
     if "AMENT_PREFIX_PATH" not in os.environ:
         os.environ["AMENT_PREFIX_PATH"] = sys.prefix
 
@@ -163,6 +171,9 @@ def describe(prm: Param, runtime: bool) -> ParameterDescriptor:
     return d
 
 
+FIRST_REPORT_WAIT_S = 10.0
+
+
 class PamNode(Node):
     """A node whose parameters come from a declarative table and that reports diagnostics.
 
@@ -199,6 +210,10 @@ class PamNode(Node):
         self._last_warn: dict[str, float] = {}
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._diag_timer = self.create_timer(self.p.get("diagnostic_updater.period", 1.0), self._publish_diagnostics)
+        # the first status as soon as someone listens, not one period later: a restarted node is seen
+        # back at once (a status published before discovery matched a subscriber would be lost)
+        self._started_at = time.monotonic()
+        self._first_report = self.create_timer(0.05, self._report_started)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
         if self.sim_time and self.ACKS_SIM_TIME:
@@ -294,6 +309,14 @@ class PamNode(Node):
 
     def diagnostics(self):
         return OK, "running", {}
+
+    def _report_started(self):
+        """The first status once /diagnostics has a subscriber (discovery takes 0.05-3 s here), or
+        after FIRST_REPORT_WAIT_S with none."""
+        if self._diag_pub.get_subscription_count() == 0 and time.monotonic() - self._started_at < FIRST_REPORT_WAIT_S:
+            return
+        self._first_report.cancel()
+        self._publish_diagnostics()
 
     def _publish_diagnostics(self):
         level, message, values = self.diagnostics()
@@ -429,6 +452,28 @@ class RateMeter:
         return (self.count - n0) / (now - t0) if now > t0 else 0.0
 
 
+class LatestValues:
+    """The last ``n`` floats, in an array filled at start: the memory is all there before the
+    first value (a deque of Python floats grows as it fills, which a soak reads as growth)."""
+
+    def __init__(self, n: int):
+        import numpy as np
+        self._a = np.full(n, np.nan)  # written now, so its pages count in RSS from the start
+        self._i = self._n = 0
+
+    def append(self, x: float):
+        self._a[self._i] = x
+        self._i = (self._i + 1) % len(self._a)
+        self._n = min(self._n + 1, len(self._a))
+
+    def __len__(self) -> int:
+        return self._n
+
+    def values(self):
+        """A copy of the values held (oldest first order not kept: for percentiles)."""
+        return self._a[:self._n].copy()
+
+
 def _fmt(v) -> str:
     if isinstance(v, float):
         return f"{v:.6g}"
@@ -453,18 +498,8 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
     (exit 2); any other exception while building the node is a bug and keeps its traceback.
     """
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-    from rclpy.signals import SignalHandlerOptions
-    # our own handlers: a signal sets a flag checked between callbacks, so no KeyboardInterrupt
-    # is ever raised inside a callback (which rclpy would log as a fatal callback exception)
-    stop = {"signal": None}
-
-    def on_signal(signum, frame):
-        stop["signal"] = signum
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
     try:
-        init_ros(args, signal_handler_options=SignalHandlerOptions.NO)
+        init_ros(args, **catch_signals())
     except _rclpy.RCLError as e:  # e.g. an unparsable --params-file: one line, no traceback
         print(f"[ERROR] {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
@@ -490,7 +525,7 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
         gc.freeze()
         gc.set_threshold(20000, 50, 50)
         try:
-            while rclpy.ok() and stop["signal"] is None:
+            while rclpy.ok() and not signalled():
                 executor.spin_once(timeout_sec=0.05)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass

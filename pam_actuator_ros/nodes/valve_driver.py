@@ -33,7 +33,6 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections import deque
 
 import numpy as np
 from sensor_msgs.msg import FluidPressure
@@ -55,6 +54,7 @@ from ._runtime import (
     LOCKSTEP_ACK_TOPIC,
     OK,
     WARN,
+    LatestValues,
     ManagedPamNode,
     RateMeter,
     load_actuator,
@@ -128,7 +128,7 @@ class ValveDriver(ManagedPamNode):
         self.phi = math.nan  # latest encoder angle
         self.sample_at = None  # monotonic time of the last pressure sample
         self.pressures = (math.nan, math.nan)
-        self.inner_latency = deque(maxlen=30000)  # PDO on the bus -> its valve decision made (and written) [s]
+        self.inner_latency = LatestValues(30000)  # PDO on the bus -> its valve decision made (and written) [s]
         self.sample_rate = RateMeter()
         self.write_error = None
         self.shutting_down = False
@@ -515,13 +515,15 @@ class ValveDriver(ManagedPamNode):
                     **{f"reading_offset_m{i + 1}_kpa": m.offset / 1e3 for i, m in enumerate(loop.reading.m)},
                     **{f"closed_valve_rate_m{i + 1}_kpa_s": (math.nan if r is None else r / 1e3)
                        for i, r in enumerate(loop.drift.rates())},
+                    **{f"closed_samples_m{i + 1}": "{1} in {0} intervals".format(*loop.drift.drift.evidence(i))
+                       for i in (0, 1)},
                     "flow_correction_m1": "fill %.2f exhaust %.2f" % loop.flow_corrections[0],
                     "flow_correction_m2": "fill %.2f exhaust %.2f" % loop.flow_corrections[1]}
             return vals, (loop.faults if self.pressure_mode else [])
 
     def diagnostics(self):
         now = time.monotonic()
-        lat = np.array(self.inner_latency) if self.inner_latency else None
+        lat = self.inner_latency.values() if len(self.inner_latency) else None
         loop_vals, faults = self._loop_values()
         vals = {"mode": self.p["mode"], "can.interface": self.p["can.interface"], "can.channel": self.p["can.channel"],
                 "outputs": f"0x{(self.written or 0):02X}", "commanded": f"0x{self.commanded:02X}",

@@ -1,0 +1,61 @@
+"""How a (re)started node is found: the package's Fast DDS profile (faster participant
+announcements, config/fastdds_discovery.xml) is loaded unless the user names one, Fast DDS
+parses it, and a node's first status goes out once /diagnostics has a subscriber instead of
+one diagnostics period after start."""
+import os
+import subprocess
+import sys
+import time
+
+import rclpy  # noqa: F401  (a missing ROS install fails here, never skips)
+from diagnostic_msgs.msg import DiagnosticArray
+from test_control_harness import Harness, start, stop
+
+from pam_actuator_ros.nodes._runtime import network_defaults
+
+PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+def test_the_package_profile_is_the_default_and_a_users_own_wins(monkeypatch):
+    for var in PROFILE_VARS:
+        monkeypatch.delenv(var, raising=False)
+    network_defaults()
+    path = os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"]
+    assert path.endswith("fastdds_discovery.xml") and os.path.isfile(path)
+    for var in PROFILE_VARS:
+        for v in PROFILE_VARS:
+            monkeypatch.delenv(v, raising=False)
+        monkeypatch.setenv(var, "/somewhere/mine.xml")
+        network_defaults()
+        assert os.environ[var] == "/somewhere/mine.xml"
+        assert all(v not in os.environ for v in PROFILE_VARS if v != var)
+
+
+def test_fast_dds_parses_the_profile(monkeypatch):
+    for var in PROFILE_VARS:
+        monkeypatch.delenv(var, raising=False)
+    network_defaults()
+    code = "import rclpy; rclpy.init(); n = rclpy.create_node('profile_check'); n.destroy_node(); rclpy.shutdown()"
+    r = subprocess.run([sys.executable, "-c", code], env=dict(os.environ), capture_output=True, text=True,
+                       timeout=60)
+    out = r.stdout + r.stderr  # (Fast DDS logs to stdout)
+    assert r.returncode == 0, out
+    assert "XMLPARSER" not in out and "Error" not in out, out  # (a broken file prints both)
+
+
+def test_first_status_once_someone_listens_not_one_period_later(bin_dir):
+    """With a 30-s diagnostics period the only status within 15 s is the first one."""
+    h = Harness()
+    got = []
+
+    def on_diag(m):
+        got.extend(time.monotonic() for st in m.status if st.name == "/pam/stiffness_manager")
+    h.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+    t0 = time.monotonic()
+    proc = start(bin_dir, "stiffness_manager", "diagnostic_updater.period:=30.0")
+    try:
+        assert h.spin_until(lambda: got, 15.0), "no status within 15 s"
+        print(f"first status {got[0] - t0:.2f} s after the process started")
+    finally:
+        print(stop(proc)[-2000:])
+        h.close()
