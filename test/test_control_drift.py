@@ -45,6 +45,9 @@ def test_closed_valve_rate_is_the_decay_between_refills_not_the_sawtooth_mean():
                  (MODEL.volume(0.1), MODEL.volume(0.1)))
     assert d.rate(0) == pytest.approx(-6e3, abs=0.6e3)
     assert d.rate(1) is None  # noise only: not 5 standard errors clear of zero
+    # muscle 2, always closed: 0.25-s chunks of 125 samples; those ending within the last 1 s are
+    # chunks 3…7 (chunk k ends at sample 125k + 124, which must be ≥ 499)
+    assert d.evidence(1) == (5, 625)
 
 
 @pytest.mark.core
@@ -109,13 +112,16 @@ def test_a_small_leak_is_reported_within_2_s_and_the_loop_holds_on(seed):
 @pytest.mark.core
 @pytest.mark.parametrize("faults, level, text, closed", [
     ({"leak_1_m3_s_pa": 5e-10}, "ERROR", "muscle 1: loses", 0xF),  # ~160 kPa/s: all valves closed
-    ({"valve_stuck_open": M1_IN}, "ERROR", "muscle 1: gains", M1_IN | M1_OUT),
+    # a stuck inlet: the plausibility check ("outlet open, pressure not falling") may come first
+    # now that the air balance needs its loss in two stretches apart (0.31 s after, was 0.02 s)
+    ({"valve_stuck_open": M1_IN}, "ERROR", ("muscle 1: gains", "muscle 1: outlet open"), M1_IN | M1_OUT),
     ({"valve_stuck_open": M1_OUT}, "ERROR", "muscle 1: loses", 0xF),
 ])
 def test_a_large_leak_or_a_stuck_open_valve_is_an_error_and_closes_the_valves(faults, level, text, closed):
     first, loop, after = hold(faults)
     assert first is not None and first[0] <= 0.5, first
-    assert (first[1], text in first[2]) == (level, True), first
+    texts = text if isinstance(text, tuple) else (text,)
+    assert (first[1], any(x in first[2] for x in texts)) == (level, True), first
     # closed until the retry (2 s) re-arms the check
     assert after and all(b & closed == 0 for b in after[:int(1.5 / DT)]), sorted(set(after))
 
@@ -203,6 +209,37 @@ def test_no_false_alarm_over_the_scenarios_and_plants(scenario):
 
 
 
+def sine_hold(seed, plant=None, leak=None, seconds=3.0, at=1.0):
+    """The graph fault tests' moving target, headless: 0.05 rad plus a 2° 0.5 Hz sine as targets
+    every 20 ms (test_reliability_faults.Hold), the graph's tuning, the `loaded` delays; muscle 1
+    leaking ``leak`` [m³/(s·Pa)] from ``at`` s. Returns the simulate() result."""
+    cp, rp, max_open = graph_tuning(config_file("sim.yaml"))
+    events = [{"t": i * 0.02, "angle": 0.05 + math.radians(2.0) * math.sin(math.pi * i * 0.02)}
+              for i in range(int(seconds / 0.02))]
+    if leak:
+        events[int(round(at / 0.02))]["faults"] = {"leak_1_m3_s_pa": leak}
+    pp = load_plant_params(config_file(plant)) if plant else PlantParams()
+    return simulate(events, seconds, controller_params=cp, regulator_params=rp, plant_params=pp, seed=seed,
+                    delay="loaded", max_open_time=max_open)
+
+
+@pytest.mark.core
+@pytest.mark.parametrize("plant", [None, "plants/plant_slow_valves.yaml", "plants/plant_id_mixed.yaml"])
+@pytest.mark.parametrize("leak", [1.5e-11, 3e-11])  # about 5 and 10-16 kPa/s
+def test_a_small_leak_on_a_moving_target_is_reported_within_2_s(leak, plant):
+    """The valves switch all the time on a moving target, so the closed intervals are short: the
+    leak is still reported (WARN, muscle 1) within 2 s, the muscle still regulated after it, and
+    the same run without the leak reports nothing. (The real-time graph's version of this case,
+    test_plant_fault[leak_1_small], depends on the host: see there.)"""
+    seed = 3 + int(leak * 1e12) + len(str(plant))
+    clean = sine_hold(seed, plant)["pressure_loop"].drift
+    assert clean.detections == 0, clean.last
+    r = sine_hold(seed, plant, leak)
+    d = r["pressure_loop"].drift
+    assert d.detections >= 1 and d.last[0] >= 1.0 and "muscle 1: leak" in d.last[1], d.last
+    assert any(v & M1_IN for v in r["valves"][r["t"] > d.last[0]]), "the leaking muscle was no longer regulated"
+
+
 @pytest.mark.core
 @pytest.mark.parametrize("faults", [{"valve_stuck_open": M1_OUT}, {"valve_stuck_open": M1_IN}])
 def test_a_command_timeout_does_not_clear_a_fault_that_closed_valves(faults):
@@ -271,3 +308,39 @@ def test_the_driver_reads_the_loop_for_its_diagnostics_under_the_lock():
     fake = types.SimpleNamespace(loop=loop, _lock=lock, pressure_mode=True)
     vals, faults = ValveDriver._loop_values(fake)
     assert "closed_valve_rate_m1_kpa_s" in vals and faults == []
+
+
+def unanswered_writes(stuck: bool, open_s=0.04, seconds=4.0):
+    """The drift check at a hold, pressures steady (noise 1 kPa): muscle 1's inlet is written open
+    for ``open_s`` every 0.5 s from 1.5 s, or (not ``stuck``) once at 1.5 s, and its pressure never
+    moves. Once: a write the plant took late or not at all (a starved CAN bridge or plant process:
+    in the real-time graph beside two CPU hogs, an inlet written open for 26 ms whose pressure did
+    not move, then "muscle 1: loses … kPa/s"). Every 0.5 s: air that goes elsewhere all along.
+    Returns the check's first detection (t, what) or None."""
+    rng = random.Random(1)
+    check = PressureLoop(ACT, RP).drift
+    k = float(ACT.contractions(0.0)[0])
+    opens = [1.5 + 0.5 * j for j in range(int((seconds - 1.5) / 0.5) + 1)] if stuck else [1.5]
+    t, state = 0.0, 0
+    while t < seconds:
+        want = 1 if any(t0 <= t < t0 + open_s for t0 in opens) else 0
+        if want != state:
+            check.wrote(t, (want, 0))
+            state = want
+        check.update(t, (state, 0), (300e3 + rng.gauss(0, 1e3), 300e3 + rng.gauss(0, 1e3)), (k, k))
+        if check.last is not None:
+            return check.last
+        t += DT
+    return None
+
+
+@pytest.mark.core
+def test_one_write_the_plant_did_not_answer_is_no_leak_but_air_lost_all_along_is():
+    """The air balance credits a write from when it was written. One unanswered 40-ms inlet write
+    is about 80 kPa of air the balance cannot find, in one stretch of its window: before an ERROR
+    also needed the loss in two stretches 0.1 s apart (AirBalance.recent), this raised "muscle 1:
+    loses … kPa/s … all valves closed" (the real-time graph beside two CPU hogs: 9 and 15 such
+    ERRORs in two 20-s demos, processes configuration)."""
+    assert unanswered_writes(stuck=False) is None
+    first = unanswered_writes(stuck=True)
+    assert first is not None and "muscle 1: loses" in first[1], first

@@ -26,6 +26,7 @@ from pam_actuator_ros.reliability.analysis import overlaps, peak_deviation, time
 from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
 
 OBSERVE_S = 0.6  # window after the kill in which the valves must close
+RESUMED_S = 0.1  # the window runs on until samples have been arriving this long after it
 RESUME_S = 2.0  # window after the loop is back in which the deviation is measured
 RESULTS: dict = {}
 
@@ -129,13 +130,21 @@ def test_kill_9_closes_valves_and_restart_resumes(graph, name):
     t_kill = time.monotonic()
     kill(g, name)
     sine.hold = sine.value
+    stalls_before = probe.diag_value("simulated_plant", "stalls")
     probe.spin_for(OBSERVE_S, each=sine)
-    # the samples are timed on arrival: a probe stalled right after the kill (seen in a suite run:
-    # none arrived in the last 0.5 s of the window) gets them late, so the window ends at the first
-    # one that arrived after it: the verdict is never drawn before the data is in
-    probe.spin_until(lambda: probe.valves and probe.valves[-1][0] > t_kill + OBSERVE_S, 5.0, each=sine)
-    end = next((t for t, _ in probe.valves if t > t_kill + OBSERVE_S), t_kill + OBSERVE_S)
+    # the samples are timed on arrival. After a stall of the plant or of this probe (seen in suite
+    # runs: none arrived in the last 0.5 s of the window, then one that still showed the valves
+    # open: the state before the stall, published or taken in late) the first sample after the
+    # window is stale, so the window ends only once samples have been arriving for RESUMED_S
+    # after it: the verdict is never drawn before fresh data is in
+    t_obs = t_kill + OBSERVE_S
+    probe.spin_until(lambda: probe.valves and probe.valves[-1][0] > t_obs, 5.0, each=sine)
+    resumed = next((t for t, _ in probe.valves if t > t_obs), t_obs)
+    probe.spin_until(lambda: probe.valves[-1][0] > resumed + RESUMED_S, 5.0, each=sine)
+    end = max(t_obs, probe.valves[-1][0])
     window = [(t, b) for t, b in probe.valves if t_kill - 0.5 <= t <= end]
+    arrivals = [t for t, _ in window if t > t_kill]
+    longest_gap = max((b - a for a, b in zip([t_kill] + arrivals, arrivals)), default=None)
     settled, first = time_to_closed(window, t_kill)
     # restart; the deviation is measured against the angle just before the restart
     t_restart = time.monotonic()
@@ -151,11 +160,13 @@ def test_kill_9_closes_valves_and_restart_resumes(graph, name):
            "restart_to_loop_s": round(t_back - t_restart, 2), "loop_back": back,
            "angle_before_restart_deg": round(math.degrees(angle_before), 2),
            "target_deg": round(math.degrees(sine.hold), 2),
-           "peak_deviation_after_restart_deg": round(math.degrees(dev), 2)}
+           "peak_deviation_after_restart_deg": round(math.degrees(dev), 2),
+           "longest_arrival_gap_ms": None if longest_gap is None else round(longest_gap * 1e3),
+           "plant_stalls": f"{stalls_before} -> {probe.diag_value('simulated_plant', 'stalls')}"}
     RESULTS[name] = res
     print(f"\n[process fault] kill -9 {name}: {res}")
     assert not overlaps(probe.valves), f"inlet+outlet overlap: {overlaps(probe.valves)[:5]}"
-    assert first is not None, f"valves never all closed after killing {name}: {window[-10:]}"
+    assert first is not None, f"valves never all closed after killing {name}: {window[-10:]}; {res}"
     if name in SAFETY_PATH:
         assert settled is not None, f"valves did not stay closed after killing {name}: {window[-20:]}"
     assert back, (f"loop not back after restarting {name}: { {k: v[:2] for k, v in probe.diag.items()} }; "

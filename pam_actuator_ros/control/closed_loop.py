@@ -134,10 +134,12 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
     ``regulator_params``: the valve driver's REGULATOR_PARAMS. Samples are taken every
     1/rate_hz; delays are rounded to the plant's physics step. The graph's stall guards apply:
     the controller's ``max_sample_age`` (an older sample is not acted on) and the driver's
-    ``max_open_time`` (no fresh pressure sample for that long: all valves closed)."""
+    ``max_open_time`` (no fresh pressure sample for that long: all valves closed). An event may
+    carry ``faults`` (PlantFaults fields) for the plant from then on."""
     import heapq
 
     from ..plant import Plant
+    from ..plant.core import PlantFaults
     from .pressure_loop import PressureLoop
     act = actuator or default_actuator()
     cp = validate(CONTROLLER_PARAMS, controller_params or {})
@@ -229,6 +231,8 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
                 sm.set_method(ev["method"])
             if "stiffness" in ev:
                 sm.stiffness = float(ev["stiffness"])
+            if "faults" in ev:  # the plant's faults from now on (PlantFaults fields; {} clears them)
+                plant.faults = PlantFaults(**ev["faults"])
             if "payload_kg" in ev:  # on the arm, and told to the control nodes (as the demo does)
                 plant.payload_kg = float(ev["payload_kg"])
                 for core in (sm, ff):

@@ -13,6 +13,7 @@ pressures are gauge Pa.
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 from collections import deque
 
 from ..pneumatics import ChamberModel
@@ -97,6 +98,12 @@ class ClosedValveDrift:
                 r = stx / stt
                 n += r <= threshold if threshold < 0 else r >= threshold
         return n
+
+    def evidence(self, i: int) -> tuple[int, int]:
+        """(closed intervals, samples) of muscle ``i`` in the window: what a rate of None rests on
+        (a moving target's short intervals hold few samples each, diagnostics)."""
+        ivs = self.m[i].intervals
+        return len(ivs), int(sum(iv.n for iv in ivs))
 
     def rate(self, i: int) -> float | None:
         """Muscle ``i``'s pooled closed-valve rate [Pa/s] (negative: a decay), or None when it
@@ -191,10 +198,34 @@ class AirBalance:
         """(lost air as pressure [Pa/s] — negative: gained —, predicted fill, predicted drain) over
         the window, or None before a whole window was seen or while the arm moves."""
         h = self.hist[i]
-        if len(h) < 2 or h[-1][0] - h[0][0] < 0.9 * self.window:
-            return None
-        (t0, f0, d0, p0, v0), (t1, f1, d1, p1, v1) = h[0], h[-1]
-        if abs(v1 / v0 - 1.0) > self.MAX_VOLUME_CHANGE:
+        return self._between(h[0], h[-1]) if self._whole(h) else None
+
+    #: ``recent`` judges two stretches of this share of the window apart, this share between them
+    PART, GAP = 0.2, 0.1
+
+    def recent(self, i: int) -> tuple[tuple[float, float, float] | None, tuple[float, float, float] | None]:
+        """``unexplained`` over the window's last fifth and over the fifth before it that ends a
+        tenth earlier, older first (None, None before a whole window). A valve stuck open, or a
+        large leak, shows in both; one write that acted late or never (a starved bridge or plant
+        process), shorter than the gap, in one at most. Short stretches, so a fault shows in the
+        older one about 0.3 windows after it began."""
+        h = self.hist[i]
+        if not self._whole(h):
+            return None, None
+        t_end, w = h[-1][0], self.window
+        # the first entry at or after each time (deque indexing is cheap; every time ≤ t_end)
+        a, b, c = (bisect_left(h, t_end - share * w, key=lambda e: e[0])
+                   for share in (2 * self.PART + self.GAP, self.PART + self.GAP, self.PART))
+        return ((self._between(h[a], h[b]) if a < b else None),
+                (self._between(h[c], h[-1]) if c < len(h) - 1 else None))
+
+    def _whole(self, h) -> bool:
+        """A whole window seen (nearly: 0.9 of it)."""
+        return len(h) >= 2 and h[-1][0] - h[0][0] >= 0.9 * self.window
+
+    def _between(self, a, b) -> tuple[float, float, float] | None:
+        (t0, f0, d0, p0, v0), (t1, f1, d1, p1, v1) = a, b
+        if t1 <= t0 or abs(v1 / v0 - 1.0) > self.MAX_VOLUME_CHANGE:
             return None
         x1 = self.model.carried(p1, v1, v0)  # the end's air at the start's volume: motion removed
         span = t1 - t0
@@ -255,18 +286,18 @@ class DriftCheck:
                 continue
             name = f"muscle {i + 1}"
             bal = self.balance.unexplained(i)
-            if bal is not None:
-                lost, fill, drain = bal
-                # most of what the valves moved went elsewhere, and fast: no model error looks like that
-                flow = fill - drain
-                if lost >= self.leak_error and lost >= self.BALANCE_SHARE * flow:
+            sign = self._unbalanced(bal)
+            # and in two stretches of the window apart: one write that acted late or never (seen over
+            # a starved CAN bridge: an inlet written open for 26 ms that never filled) bends one only
+            if sign and all(self._unbalanced(b) == sign for b in self.balance.recent(i)):
+                lost = bal[0]
+                if sign > 0:
                     self._error(i, t, f"{name}: loses {lost / 1e3:.0f} kPa/s of air the valves do not explain (large "
                                       "leak, outlet stuck open or supply lost): all valves closed", closes_all=True)
-                    continue
-                if -lost >= self.leak_error and -lost >= self.BALANCE_SHARE * flow:
+                else:
                     self._error(i, t, f"{name}: gains {-lost / 1e3:.0f} kPa/s of air the valves do not explain (inlet "
                                       "stuck open): its valves closed", closes_all=False)
-                    continue
+                continue
             rate = self.drift.rate(i)
             if rate is None:  # no evidence (left the window, or not clear of the noise): no WARN either
                 self.verdict[i] = None
@@ -289,6 +320,19 @@ class DriftCheck:
                 self.verdict[i] = None  # (hysteresis between half and the whole threshold)
         self.all_closed = any(e is not None and c for e, c in zip(self.error_at, self.closes_all))
         return (self.all_closed or self.error_at[0] is not None, self.all_closed or self.error_at[1] is not None)
+
+    def _unbalanced(self, bal) -> int:
+        """+1 (air lost) / -1 (air gained) when most of what the valves moved went elsewhere, and
+        fast (no model error looks like that); 0 otherwise or without a balance."""
+        if bal is None:
+            return 0
+        lost, fill, drain = bal
+        flow = fill - drain
+        if lost >= self.leak_error and lost >= self.BALANCE_SHARE * flow:
+            return 1
+        if -lost >= self.leak_error and -lost >= self.BALANCE_SHARE * flow:
+            return -1
+        return 0
 
     def _error(self, i, t, message, closes_all: bool):
         self.error_at[i] = t
