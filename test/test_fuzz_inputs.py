@@ -24,7 +24,7 @@ import zlib
 
 import pytest
 import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
-from _infra import FAST_STATUS, ready, rebuild_after_failure  # noqa: E402
+from _infra import ready, rebuild_after_failure  # noqa: E402
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
@@ -72,9 +72,9 @@ def joint_invalid(names, positions, max_abs=math.inf) -> bool:
 @pytest.fixture(scope="module")
 def graph(tmp_path_factory):
     os.environ["ROS_DOMAIN_ID"] = str(101 + (zlib.crc32(b"fuzz_inputs") + os.getpid()) % 100)
-    # statuses at 5 Hz: each count waits for two unchanged ones (snapshot), 2 s per phase at 1 Hz
+    # statuses at 20 Hz: the paced phase waits for a status after each of its 20 batches
     g = NodeGraph(config_file("sim.yaml"), log_dir=tmp_path_factory.mktemp("graph"),
-                  overlay=FAST_STATUS)
+                  overlay={"diagnostic_updater.period": 0.05})
     g.start()
     probe = GraphProbe(name="fuzz_probe")
     try:
@@ -179,7 +179,13 @@ def check_safe(g, probe, t0):
     assert writes, "the valve driver wrote nothing during the fuzzing"
     bad = [b for b in writes if (b & 0x3) == 0x3 or (b & 0xC) == 0xC]
     assert not bad, f"inlet+outlet overlap written by the valve driver: {[hex(b) for b in bad[:5]]}"
-    assert [t for t, _ in probe.valves if t > time.monotonic() - 0.5], "plant stopped publishing valve outputs"
+    # the plant still publishes: a sample that arrives from now on (3 s, as _infra.graph_broken). Not
+    # the last 0.5 s of what the probe has taken in: right after a flood the probe itself has not
+    # spun for a while (fresh-clone run DD beside two hogs failed so, with the plant publishing)
+    since = time.monotonic()
+    stalls = probe.diag_value("simulated_plant", "stalls")
+    assert probe.spin_until(lambda: bool(probe.valves) and probe.valves[-1][0] > since, 3.0), \
+        f"plant stopped publishing valve outputs (none for 3 s; plant stalls {stalls})"
 
 
 def fuzz_and_account(g, probe, name, publish, strategy, keys, sentinel, quiet=None):

@@ -13,14 +13,19 @@ from _infra import FAST_STATUS, GraphNotReady, ready  # noqa: E402
 
 from pam_actuator_ros.bus.codec import decode_time_of_day, encode_time_of_day
 
-# a short scenario the controller was not tuned on: a hold, two steps of different size and sign
+# a short scenario the controller was not tuned on: a hold, two steps of different size and sign.
+# Each step is held 2 s, so its steady state (the segment's last 0.5 s) is judged 1.5-2 s after it:
+# early in a hold the integral still moves the arm out of friction's grip in hops (one 2-ms pulse
+# moves it 0.2-0.5 deg). Judged 1-1.5 s after the step, 7 of 144 headless holds (3 plants, 4
+# scenarios) were beyond 0.3 deg and CI failed on one at 0.33 deg; 1.5-2 s after it, 0 of 144
+# (docs/performance.md, "The steady-state window")
 STEPS = textwrap.dedent("""\
     description: lockstep check, two steps
-    duration: 4.0
+    duration: 5.0
     events:
       - {t: 0.0, angle_deg: 0.0, stiffness: 20.0, method: stiffness}
       - {t: 1.0, angle_deg: 15.0}
-      - {t: 2.5, angle_deg: -10.0}
+      - {t: 3.0, angle_deg: -10.0}
     """)
 
 
@@ -60,7 +65,7 @@ def test_lockstep_graph_meets_the_step_targets(tmp_path, config):
     within 0.5 s and hold within 0.3° (the project's quiet-host goals), whatever the host's load."""
     m = _demo(tmp_path, config)
     # the plant stepped in lockstep (its count is from the last 1-Hz status the demo received, so
-    # it trails the run: beside two hogs it read 3 s of a 4-s scenario); that the record covers
+    # it trails the run: beside two hogs it trailed by 1 s); that the record covers
     # the scenario shows in the step figures below (each needs its segment's last 0.5 s)
     assert m["lockstep"] is True and m["loop"]["lockstep"]["steps"] > 0
     print("lockstep counters:", m["loop"]["lockstep"], "wall s:", round(m["loop"]["wall_s"], 1),

@@ -56,27 +56,39 @@ def test_colcon_puts_every_executable_where_ros2_run_looks(colcon_install):
         assert (lib / n).exists() and os.access(lib / n, os.X_OK), n
 
 
-@pytest.mark.parametrize("node", NODES)
-def test_colcon_installed_executable_starts(colcon_install, node):
-    """Start the colcon-installed script as `ros2 run` would and stop it with SIGINT."""
-    exe = colcon_install / "pam_actuator_ros" / "lib" / "pam_actuator_ros" / node
-    site = next((colcon_install / "pam_actuator_ros" / "lib").glob("python3*/site-packages"))
+@pytest.fixture(scope="module")
+def started(colcon_install):
+    """Every colcon-installed script started as `ros2 run` would, all at once (one 2-s wait, not
+    one per node), each in its own namespace, then stopped with SIGINT: node -> (exit code, output)."""
+    lib = colcon_install / "pam_actuator_ros" / "lib"
+    site = next(lib.glob("python3*/site-packages"))
     env = dict(os.environ, PYTHONPATH=f"{site}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
                AMENT_PREFIX_PATH=f"{colcon_install / 'pam_actuator_ros'}{os.pathsep}{sys.prefix}")
     cwd = colcon_install.parent  # not the checkout: `ros2 run` works from anywhere
-    proc = subprocess.Popen([sys.executable, str(exe), "--ros-args", "-r", "__ns:=/pam_test"], env=env, cwd=cwd,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        time.sleep(2.0)
-        assert proc.poll() is None, proc.communicate()[0]
-    finally:
-        proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=15)
-    assert proc.returncode == 0, out
-    assert "Traceback" not in out
-    # the package that script imports is the colcon-installed one, not the venv's editable checkout
+    procs = {n: subprocess.Popen([sys.executable, str(lib / "pam_actuator_ros" / n), "--ros-args",
+                                  "-r", f"__ns:=/pam_test_{n}"], env=env, cwd=cwd,
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for n in NODES}
+    time.sleep(2.0)
+    alive = {n: p.poll() is None for n, p in procs.items()}
+    for p in procs.values():
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    results = {n: (alive[n], p.returncode if not alive[n] else p.wait(timeout=15), p.communicate(timeout=15)[0])
+               for n, p in procs.items()}
+    # the package those scripts import is the colcon-installed one, not the venv's editable checkout
     where = subprocess.run([sys.executable, "-c", "import pam_actuator_ros; print(pam_actuator_ros.__file__)"],
                            env=env, cwd=cwd, capture_output=True, text=True, timeout=30).stdout.strip()
+    return results, where
+
+
+@pytest.mark.parametrize("node", NODES)
+def test_colcon_installed_executable_starts(colcon_install, started, node):
+    """Still running 2 s after the start, then a clean exit on SIGINT, from the colcon install."""
+    results, where = started
+    alive, code, out = results[node]
+    assert alive, out
+    assert code == 0, out
+    assert "Traceback" not in out
     assert Path(where).resolve().is_relative_to(colcon_install.resolve()), where
 
 
