@@ -175,7 +175,10 @@ def test_pressure_commands_are_clamped_to_p_max_and_the_pressure_limit(rig, bin_
     """A command above min(p_max, pressure_limit) is clamped there and counted: with the limit at
     300 kPa and the muscle at 300 kPa, a 500 kPa command opens no inlet (unclamped it would)."""
     proc = start_node(bin_dir, "valve_driver", bridge, tmp_path / "vd.log", "mode:=pressure",
-                      "plausibility.timeout:=0.0", "sensor.step:=1000000.0", "pressure_limit:=300000.0")
+                      "plausibility.timeout:=0.0", "sensor.step:=1000000.0", "pressure_limit:=300000.0",
+                      # the emulated pressures stay put whatever the valves do: without these the air
+                      # balance would close every valve (an unclamped command went unseen so)
+                      "drift.leak_error:=10000000.0", "drift.rise_error:=10000000.0")
     probe = RosProbe()
     try:
         cmd, seen = PressureCommander(probe), outputs_seen(rig)
@@ -184,6 +187,10 @@ def test_pressure_commands_are_clamped_to_p_max_and_the_pressure_limit(rig, bin_
         cmd.set_points = (500e3, 200e3)
         assert wait_for(lambda: int(probe.diag.get(DIAG, (0, "", {}))[2]
                                     .get("rejected.muscle_1_pressure_command_clamped", 0)) > 0, 5)
+        # the node's first status goes out once the probe matched, possibly with the first command,
+        # before the loop had settled on the 299 kPa samples (a fresh-clone run saw an inlet
+        # opening after it): the window starts once the inlet is closed; unclamped it reopens at once
+        assert wait_for(lambda: not rig.outputs & 0x01, 3), f"inlet open: 0x{rig.outputs:02X}"
         n = len(seen)
         time.sleep(0.5)
         assert not any(b & 0x01 for b in seen[n:]) and not rig.outputs & 0x01  # held at the limit
