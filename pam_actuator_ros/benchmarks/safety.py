@@ -68,10 +68,12 @@ def _summary(rows: list) -> dict:
 
 def respawn_trial(graph, probe, name) -> dict:
     """Hold 10°, kill -9 ``name``, start it again after RESPAWN_DELAY_S; then a 10° step."""
-    target = {"deg": HOLD_DEG}
+    target = {"deg": HOLD_DEG, "next": 0.0}
 
-    def drive(now):
-        probe.target(math.radians(target["deg"]))
+    def drive(now):  # at 50 Hz, as a user's node would: on every spin it loaded two nodes 30 % each
+        if now >= target["next"]:
+            target["next"] = now + 0.02
+            probe.target(math.radians(target["deg"]))
     probe.spin_for(2.0, each=drive)  # settled at the hold
     t_kill = time.monotonic()
     graph.kill_node(name)
