@@ -42,7 +42,9 @@ def setup(tmp_path_factory):
     probe = RosProbe(domain_id=domain)
     from sensor_msgs.msg import FluidPressure, JointState
     topics = {t: probe.subscribe(FluidPressure, t) for t in ("muscle_1/pressure", "muscle_2/pressure")}
-    topics["joint_states"] = probe.subscribe(JointState, "joint_states")
+    # the velocity test sums over every sample: a queue of 50 (0.1 s at 500 Hz) lets a stall of
+    # this busy process drop some (a quiet fresh-clone run read a 10 % low mean once)
+    topics["joint_states"] = probe.subscribe(JointState, "joint_states", depth=5000)
     assert wait_for(lambda: rig.states == {"io": "OPERATIONAL", "encoder": "OPERATIONAL"}, 15)
     yield rig, probe, topics
     rig.sensor_dropout(False)

@@ -38,9 +38,9 @@ class RosProbe:
         self.command = None  # when set, published at 100 Hz by the spin thread
         self.node.create_timer(0.01, self._send)
 
-    def subscribe(self, msg_type, topic):
+    def subscribe(self, msg_type, topic, depth=50):
         self.msgs[topic] = []
-        self.node.create_subscription(msg_type, topic, self.msgs[topic].append, 50)
+        self.node.create_subscription(msg_type, topic, self.msgs[topic].append, depth)
         return self.msgs[topic]
 
     def _send(self):
