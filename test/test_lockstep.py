@@ -162,26 +162,23 @@ def _closed_by_the_command_timeout(probe, plant):
 
 
 def test_max_open_time_closes_valves_a_stalled_sample_stream_left_open(leaky_graph):
-    """The I/O module stops sending pressure samples while a valve is open: the valve driver closes
-    it within max_open_time (+ its watchdog period, + a sample, + the CAN hop), simulated time."""
+    """The I/O module stops sending pressure samples while a valve is open (the plant's stall armed
+    to start at the first sample with an output driven): the valve driver closes it within
+    max_open_time (+ its watchdog period, + a sample, + the CAN hop), simulated time."""
     g, probe, plant = leaky_graph
     max_open, watchdog = 0.012, 0.01  # sim.yaml max_open_time, watchdog_period
-    for attempt in range(20):  # until the stall catches a valve open (the inlet pulses ~4 ms at a time)
-        before = plant("lockstep.fault_changes")  # (a count: simulated time may stand still meanwhile)
-        res = probe.set_params("simulated_plant", **{"fault.pressure_tpdo_silent": True})
-        assert all(ok for ok, _ in res), res
-        assert probe.spin_until(lambda: plant("lockstep.fault_changes") > before, 30)  # the plant's report of it
-        fault_at, bits = plant("lockstep.fault_at_s"), int(plant("lockstep.outputs_at_fault"))
-        if bits:
-            assert probe.spin_until(lambda: plant("lockstep.outputs_closed_s") > fault_at, 30), probe.diag
-            closed = plant("lockstep.outputs_closed_s")
-            print(f"stall at {fault_at:.4f} s with outputs 0x{bits:02X}, all closed {closed:.4f} s (simulated), "
-                  f"attempt {attempt + 1}")
-            assert closed <= fault_at + max_open + watchdog + PERIOD + HOP + 1e-6
-            return
-        assert all(ok for ok, _ in probe.set_params("simulated_plant", **{"fault.pressure_tpdo_silent": False}))
-        probe.spin_for(0.2, each=at_50_hz(probe, 0.2))
-    pytest.fail("in 20 tries the stall never caught a valve open")
+    before = plant("lockstep.fault_changes")  # (a count: simulated time may stand still meanwhile)
+    res = probe.set_params("simulated_plant", **{"fault.pressure_tpdo_silent_when_open": True})
+    assert all(ok for ok, _ in res), res
+    # the leak keeps the inlet pulsing, so the stall catches one within a second or so
+    assert probe.spin_until(lambda: plant("lockstep.fault_changes") > before, 30), probe.diag.get("simulated_plant")
+    fault_at, bits = plant("lockstep.fault_at_s"), int(plant("lockstep.outputs_at_fault"))
+    assert bits, "the stall started with no output driven"
+    assert probe.spin_until(lambda: plant("lockstep.outputs_closed_s") > fault_at, 30), probe.diag
+    closed = plant("lockstep.outputs_closed_s")
+    print(f"stall at {fault_at:.4f} s with outputs 0x{bits:02X}, all closed {closed:.4f} s (simulated)")
+    assert closed <= fault_at + max_open + watchdog + PERIOD + HOP + 1e-6
+    assert all(ok for ok, _ in probe.set_params("simulated_plant", **{"fault.pressure_tpdo_silent_when_open": False}))
 
 
 def test_a_pressure_bias_arriving_closes_that_muscle_until_it_is_gone():

@@ -65,6 +65,9 @@ FAULT_PARAMS = (
     Param("fault.pressure_dropout_2", bool, False, "", None, "muscle 2 transducer signal lost: reads raw 0"),
     Param("fault.pressure_tpdo_silent", bool, False, "", None,
           "the I/O module stops sending its analog TPDO (heartbeat continues)"),
+    Param("fault.pressure_tpdo_silent_when_open", bool, False, "", None,
+          "lockstep: the analog TPDO stops at the first sample with a valve output driven (a stall that "
+          "catches a valve open, for the driver's max_open_time); false: sent again"),
     Param("fault.pressure_bias_1", float, 0.0, "Pa", (-1e6, 1e6), "offset added to the muscle 1 reading"),
     Param("fault.pressure_bias_2", float, 0.0, "Pa", (-1e6, 1e6), "offset added to the muscle 2 reading"),
     Param("fault.encoder_loss", bool, False, "", None, "encoder unplugged: no heartbeat, no PDOs, reading frozen"),
@@ -123,6 +126,7 @@ class SimulatedPlant(PamNode):
         from ..paths import config_file
         from ..plant import Plant, load_plant_params
         p = self.p
+        self._silent_when_open = "off"  # fault.pressure_tpdo_silent_when_open: off | armed | caught
         self.actuator = load_actuator(self)
         self.atm = self.actuator.rig.atmospheric_pressure_pa
         params = load_plant_params(config_file(p["plant_file"]))
@@ -412,6 +416,10 @@ class SimulatedPlant(PamNode):
                     self._publish(due, self._clock_msg.clock)
                     if due:
                         self._next_pub_sim = max(self._next_pub_sim + self._pub_period, t_ns * 1e-9)
+                if self._silent_when_open == "armed" and rig.outputs:  # this sample is not sent
+                    self._silent_when_open = "caught"
+                    rig.sensor_dropout(True)
+                    self.fault_at = (t_ns * 1e-9, rig.outputs, self.fault_at[2] + 1)
                 self._push_sensors()
             n0 = rig.rpdo_count
             if rig.transmit_sample(t_ns) and (self._following["inner"] or rig.rpdo_count > n0):
@@ -456,6 +464,9 @@ class SimulatedPlant(PamNode):
             self.plant.payload_kg = self.actuator.load.payload_kg if value < 0 else value
         elif name == "external_torque":
             self.plant.external_torque_nm = value
+        elif name == "fault.pressure_tpdo_silent_when_open":  # its time is when it catches (_step_loop)
+            self._silent_when_open = "armed" if value else "off"
+            self._apply_rig_faults()
         elif name.startswith("fault."):
             self._apply_plant_faults()
             self._apply_rig_faults()
@@ -484,7 +495,7 @@ class SimulatedPlant(PamNode):
         if p["fault.encoder_loss"] != getattr(self, "_encoder_lost", False):
             rig.encoder_loss(p["fault.encoder_loss"])
             self._encoder_lost = p["fault.encoder_loss"]
-        rig.sensor_dropout(p["fault.pressure_tpdo_silent"])
+        rig.sensor_dropout(p["fault.pressure_tpdo_silent"] or self._silent_when_open == "caught")
         bad = p["fault.malformed_pdo"]
         rig.malformed_pdos("pressure", 3 if bad in ("pressure", "both") else 0)
         rig.malformed_pdos("encoder", 3 if bad in ("encoder", "both") else 0)
