@@ -173,3 +173,22 @@ def test_malformed_frames_are_counted_and_dropped(setup):
     assert all(abs(m.position[0]) < 0.5 for m in topics["joint_states"])
     js = topics["joint_states"]
     assert wait_for(lambda: len(js) > 0 and js[-1].position[0] == pytest.approx(0.1, abs=2e-3), 3)
+
+
+def test_a_sample_is_timed_when_its_frame_was_on_the_bus():
+    """The receipt less the frame's time on the wire (bus timestamp, same host), bounded to 0 … 0.1 s;
+    the receipt itself without a frame time or under sim time. Through the websocket CAN bridge a
+    frame spends 0.5-7 ms on the way; timed at receipt, the controller took samples for fresher
+    than they were (a 10-deg hold of the processes graph rang 4-11 times in 120 s, 1-5 times timed
+    on the bus: 3 runs each)."""
+    import types
+
+    from pam_actuator_ros.nodes.sensor_bridge import SensorBridge
+    now = time.time()
+    fake = lambda sent, sim=False: types.SimpleNamespace(rx=types.SimpleNamespace(last_frame_time=sent),  # noqa: E731
+                                                         sim_time=sim)
+    assert SensorBridge._on_bus(fake(now - 0.004), 100.0) == pytest.approx(99.996, abs=5e-4)
+    assert SensorBridge._on_bus(fake(now - 5.0), 100.0) == pytest.approx(99.9)  # bounded
+    assert SensorBridge._on_bus(fake(now + 1.0), 100.0) == 100.0  # a clock step: never later than receipt
+    assert SensorBridge._on_bus(fake(None), 100.0) == 100.0
+    assert SensorBridge._on_bus(fake(now - 0.004, sim=True), 100.0) == 100.0

@@ -2,10 +2,12 @@
 and joint_states (position, filtered-derivative velocity, effort = model torque).
 
 joint_states is published on the arrival of each encoder sample (the controller acts on arrival),
-from the CAN receive thread, stamped with the receive time (under ``use_sim_time``: with the
-sample's simulated time, from the CANopen TIME frame the lockstep plant sends before it). Stale data (no PDO within
-stale_timeout) -> diagnostics ERROR and nothing is published until fresh data arrives, so the
-downstream watchdogs trip. Wrong-length / out-of-range frames are counted and dropped.
+from the CAN receive thread, stamped with the time its frame was on the bus (the receipt less the
+frame's time on the wire, from its bus timestamp), so the controller predicts over the transport's
+delay too; under ``use_sim_time`` with the sample's simulated time, from the CANopen TIME frame the
+lockstep plant sends before it. Stale data (no PDO within stale_timeout) -> diagnostics ERROR and
+nothing is published until fresh data arrives, so the downstream watchdogs trip. Wrong-length /
+out-of-range frames are counted and dropped.
 
 A managed (lifecycle) node: configure opens the bus (retried with back-off while it cannot be
 opened) and loads the EDS files; activate publishes; deactivate publishes nothing (the samples are
@@ -85,7 +87,14 @@ class SensorBridge(ManagedPamNode):
         now = self.get_clock().now()
         return (now - rclpy_duration(time.monotonic() - t_mono)).to_msg()
 
+    def _on_bus(self, t):
+        """When the frame being handled was on the bus: its receipt ``t`` less its time on the wire
+        (the frame's bus timestamp, same host), so a stamp carries the transport's delay as age."""
+        sent = self.rx.last_frame_time if self.rx is not None and not self.sim_time else None
+        return t if sent is None else t - min(max(time.time() - sent, 0.0), 0.1)
+
     def on_pressures(self, p1, p2, t):
+        t = self._on_bus(t)
         with self._lock:
             self.pressures, self.pressure_at = (p1, p2), t
             self._n_pressure += 1
@@ -98,6 +107,7 @@ class SensorBridge(ManagedPamNode):
                 pub.publish(msg)
 
     def on_counts(self, counts, t):
+        t = self._on_bus(t)
         with self._lock:
             was_stale = self.encoder_at is None or t - self.encoder_at > self.p["stale_timeout"]
             if was_stale:
