@@ -10,6 +10,7 @@ scenario is one error line naming the field, exit 2. Control accuracy is not ass
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -129,10 +130,15 @@ def test_ctrl_c_stops_the_demo_and_its_graph(tmp_path):
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
                          env=dict(os.environ, ROS_DOMAIN_ID=str(101 + (os.getpid() + 7) % 100)))
     try:
+        # a progress line every 0.5 s of the scenario, "t=  1.0/60.0 s ..." (beside two CPU hogs
+        # a fresh-clone run printed t=  1.1 and this waited for "t=  1.0" to the demo's end)
+        def progressed(ln):
+            m = re.search(r"t=\s*([\d.]+)/", ln)
+            return m is not None and float(m.group(1)) >= 1.0
         lines = []
-        while not any("t=  1.0" in ln for ln in lines) and p.poll() is None and len(lines) < 200:
-            lines.append(p.stdout.readline())  # a progress line every 0.5 s of the scenario
-        assert any("t=  1.0" in ln for ln in lines), lines
+        while not any(progressed(ln) for ln in lines) and p.poll() is None and len(lines) < 200:
+            lines.append(p.stdout.readline())
+        assert any(progressed(ln) for ln in lines), lines
         children = [int(c) for c in Path(f"/proc/{p.pid}/task/{p.pid}/children").read_text().split()]
         assert children, "the demo started no processes"
         p.send_signal(signal.SIGINT)
