@@ -81,19 +81,6 @@ def test_lockstep_graph_meets_the_step_targets(tmp_path, config):
     assert m["safety"]["inlet_outlet_overlaps"] == 0
 
 
-def at_50_hz(probe, angle):
-    """A probe's ``each`` that publishes the target ``angle`` (a value, or a function of the time)
-    every 20 ms of wall time, as a user's node would: published on every spin of the probe
-    (thousands a second) it kept feedforward and stiffness_manager busy on 2 cores."""
-    due = [0.0]
-
-    def each(now):
-        if now >= due[0]:
-            due[0] = now + 0.02
-            probe.target(angle(now) if callable(angle) else angle)
-    return each
-
-
 @contextlib.contextmanager
 def _leaky_graph(config="composed"):
     """The graph in lockstep (composed, or every node its own process over the CAN bridge), a leak
@@ -119,9 +106,9 @@ def _leaky_graph(config="composed"):
     def plant(key):
         return float(probe.diag_value("simulated_plant", key, "-1"))
     try:
-        probe.spin_until(lambda: plant("lockstep.last_command_s") > 1.0, timeout=60, each=at_50_hz(probe, 0.2))
+        probe.spin_until(lambda: plant("lockstep.last_command_s") > 1.0, timeout=60, each=probe.paced(0.2))
         ready(plant("lockstep.last_command_s") > 1.0, f"the graph did not come up: {probe.diag}")
-        probe.spin_for(1.0, each=at_50_hz(probe, 0.2))
+        probe.spin_for(1.0, each=probe.paced(0.2))
         yield g, probe, plant
     finally:
         probe.close()
@@ -188,7 +175,7 @@ def test_a_pressure_bias_arriving_closes_that_muscle_until_it_is_gone():
     from pam_actuator_ros.control.valves import M1_IN, M1_OUT, M2_IN, M2_OUT
     with _leaky_graph() as (g, probe, plant):
         assert all(ok for ok, _ in probe.set_params("simulated_plant", **{"fault.leak_1": 0.0}))
-        hold = at_50_hz(probe, lambda now: 0.2 + 0.05 * math.sin(2 * math.pi * 0.5 * now))  # valves switch
+        hold = probe.paced(lambda now: 0.2 + 0.05 * math.sin(2 * math.pi * 0.5 * now))  # valves switch
         probe.spin_for(1.0, each=hold)
         assert probe.diag_value("valve_driver", "reading_check") == "on"
         t_inj = time.monotonic()

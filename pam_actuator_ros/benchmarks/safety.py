@@ -68,12 +68,8 @@ def _summary(rows: list) -> dict:
 
 def respawn_trial(graph, probe, name) -> dict:
     """Hold 10°, kill -9 ``name``, start it again after RESPAWN_DELAY_S; then a 10° step."""
-    target = {"deg": HOLD_DEG, "next": 0.0}
-
-    def drive(now):  # at 50 Hz, as a user's node would: on every spin it loaded two nodes 30 % each
-        if now >= target["next"]:
-            target["next"] = now + 0.02
-            probe.target(math.radians(target["deg"]))
+    target = {"deg": HOLD_DEG}
+    drive = probe.paced(lambda now: math.radians(target["deg"]))
     probe.spin_for(2.0, each=drive)  # settled at the hold
     t_kill = time.monotonic()
     graph.kill_node(name)
@@ -111,12 +107,7 @@ def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
     else:
         graph = NodeGraph(config_file("sim.yaml"), log_dir=log_dir)
     probe = GraphProbe(name="safety_probe")
-    state = {"next": 0.0}
-
-    def drive(now):
-        if now >= state["next"]:
-            state["next"] = now + 0.02
-            probe.target(math.radians(5.0) * math.sin(2 * math.pi * 0.5 * now))
+    drive = probe.paced(lambda now: math.radians(5.0) * math.sin(2 * math.pi * 0.5 * now))
 
     def switching(timeout=30.0) -> bool:
         t = time.monotonic()

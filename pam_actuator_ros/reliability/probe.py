@@ -86,6 +86,19 @@ class GraphProbe:
     def target(self, angle_rad: float):
         self.pub_angle.publish(self._Float64(data=float(angle_rad)))
 
+    def paced(self, angle, period: float = 0.02):
+        """An ``each`` for spin_for/spin_until that publishes the target ``angle`` (rad, or a
+        function of the time) every ``period`` s of wall time, as a user's node would: published
+        on every spin (thousands a second) it kept feedforward and stiffness_manager at 30 % of a
+        core each."""
+        due = [0.0]
+
+        def each(now):
+            if now >= due[0]:
+                due[0] = now + period
+                self.target(angle(now) if callable(angle) else angle)
+        return each
+
     def set_params(self, node: str, timeout: float = 5.0, **values) -> list[tuple[bool, str]]:
         """Set parameters of ``node`` (name within the namespace) and wait for the answer."""
         from rcl_interfaces.srv import SetParameters
