@@ -87,19 +87,23 @@ def _leaky_graph(config="composed"):
     on muscle 1 (the pressure loop keeps pulsing its inlet at a hold), a probe holding 0.2 rad;
     yields (graph, probe, plant(key) -> float). Statuses at 5 Hz: the checks read the plant's
     figures from them."""
+    import tempfile
+
     from pam_actuator_ros.bringup import NodeGraph
     from pam_actuator_ros.paths import config_file
     from pam_actuator_ros.reliability.probe import GraphProbe
     # ~150 kPa/s: the valve driver would report it as a large leak and close every valve (its
     # drift check); here the leak only keeps the inlet pulsing, so that check is set out of reach
     leak = {"simulated_plant": {"fault.leak_1": 5e-10}, "valve_driver": {"drift.leak_error": 1e7}}
+    logs = tempfile.TemporaryDirectory(prefix="lockstep-leak-")  # each process's log, for a failure's report
     if config == "composed":
         g = NodeGraph(config_file("sim.yaml"), nodes=("composed_rig", "stiffness_manager", "feedforward",
                                                       "position_controller"),
                       bridge=False, overlay={**FAST_STATUS, "can.interface": "virtual", "can.channel": "lockstep_leak"},
-                      node_args=leak, lockstep=True)
+                      node_args=leak, lockstep=True, log_dir=logs.name)
     else:
-        g = NodeGraph(config_file("sim.yaml"), node_args=leak, lockstep=True, overlay=FAST_STATUS)
+        g = NodeGraph(config_file("sim.yaml"), node_args=leak, lockstep=True, overlay=FAST_STATUS,
+                      log_dir=logs.name)
     g.start()
     probe = GraphProbe()
 
@@ -113,6 +117,7 @@ def _leaky_graph(config="composed"):
     finally:
         probe.close()
         g.stop()
+        logs.cleanup()
 
 
 @pytest.fixture
@@ -133,18 +138,22 @@ def test_command_timeout_closes_the_valves_on_simulated_time(config, killed):
     not a quiet hold)."""
     with _leaky_graph(config) as (g, probe, plant):
         g.kill_node(killed)
-        _closed_by_the_command_timeout(probe, plant)
+        _closed_by_the_command_timeout(g, probe, plant)
 
 
-def _closed_by_the_command_timeout(probe, plant):
-    done = lambda: plant("lockstep.outputs_closed_s") > plant("lockstep.last_command_s") > 0 \
-        and plant("sim_time") > plant("lockstep.last_command_s") + 0.5  # noqa: E731
-    assert probe.spin_until(done, timeout=120), probe.diag.get("simulated_plant")
+def _closed_by_the_command_timeout(g, probe, plant):
+    # half a simulated second past the last command: the timeout has long closed the valves
+    done = lambda: plant("sim_time") > plant("lockstep.last_command_s") + 0.5 > 0.5  # noqa: E731
+
+    def why():  # what the plant and the driver last reported, who exited, each process's log tail
+        return "\n".join([f"{n}: {probe.diag.get(n)}" for n in ("simulated_plant", "valve_driver")]
+                          + [f"exited: {g.exited()}"] + [f"--- {n}{g._tail(n, 15)}" for n in g.procs])
+    assert probe.spin_until(done, timeout=120), why()
     last_cmd, opened, closed = (plant(k) for k in ("lockstep.last_command_s", "lockstep.outputs_opened_s",
                                                     "lockstep.outputs_closed_s"))
     timeout = 0.1  # sim.yaml command_timeout
     print(f"last command {last_cmd:.4f} s, last opening {opened:.4f} s, all closed {closed:.4f} s (simulated)")
-    assert opened > last_cmd + 0.5 * timeout  # the loop kept pulsing against the leak after the kill
+    assert opened > last_cmd + 0.5 * timeout, why()  # the loop kept pulsing against the leak after the kill
     assert opened < closed <= last_cmd + timeout + 2 * PERIOD + HOP + 1e-6
 
 
@@ -174,7 +183,7 @@ def test_a_pressure_bias_arriving_closes_that_muscle_until_it_is_gone():
     every write while muscle 2 is still driven; bias off: reported no more, muscle 1 driven again."""
     from pam_actuator_ros.control.valves import M1_IN, M1_OUT, M2_IN, M2_OUT
     with _leaky_graph() as (g, probe, plant):
-        assert all(ok for ok, _ in probe.set_params("simulated_plant", **{"fault.leak_1": 0.0}))
+        assert all(ok for ok, _ in probe.set_params("simulated_plant", **{"fault.leak_1": 5e-10}))
         hold = probe.paced(lambda now: 0.2 + 0.05 * math.sin(2 * math.pi * 0.5 * now))  # valves switch
         probe.spin_for(1.0, each=hold)
         assert probe.diag_value("valve_driver", "reading_check") == "on"
