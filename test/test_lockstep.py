@@ -183,7 +183,7 @@ def test_a_pressure_bias_arriving_closes_that_muscle_until_it_is_gone():
     every write while muscle 2 is still driven; bias off: reported no more, muscle 1 driven again."""
     from pam_actuator_ros.control.valves import M1_IN, M1_OUT, M2_IN, M2_OUT
     with _leaky_graph() as (g, probe, plant):
-        assert all(ok for ok, _ in probe.set_params("simulated_plant", **{"fault.leak_1": 5e-10}))
+        assert all(ok for ok, _ in probe.set_params("simulated_plant", **{"fault.leak_1": 0.0}))
         hold = probe.paced(lambda now: 0.2 + 0.05 * math.sin(2 * math.pi * 0.5 * now))  # valves switch
         probe.spin_for(1.0, each=hold)
         assert probe.diag_value("valve_driver", "reading_check") == "on"
