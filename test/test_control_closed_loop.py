@@ -82,6 +82,20 @@ def test_zero_delay_model_equals_the_ideal_loop():
     assert np.array_equal(ideal["phi"], zero["phi"]) and np.array_equal(ideal["command"], zero["command"])
 
 
+def test_a_write_delay_holds_the_valves_back_by_that_long():
+    """The RPDO's hop: with a fixed 4-ms write delay the valves first open 4 ms (two samples) later
+    than with none, the same valves (the decision before it has any feedback is the same)."""
+    ev = [START, {"t": 0.05, "angle_deg": 10.0}]
+    first = []
+    for write in (None, PathDelay(0.004)):
+        r = simulate(ev, 0.2, seed=2, delay=DelayModel(PathDelay(), PathDelay(), PathDelay(), write=write))
+        v = np.asarray(r["valves"])
+        i = int(np.argmax(v != 0))
+        first.append((round(float(r["t"][i]), 6), int(v[i])))
+    assert first[0][1] and first[1] == (round(first[0][0] + 0.004, 6), first[0][1]), first
+    assert delay_model("bridge").write is not None and delay_model("loaded").write is None
+
+
 def test_loaded_outer_loop_still_meets_the_loaded_targets():
     """The "loaded" delays (10-40 ms spikes on 3 % of the outer loop's messages, 2-10 ms stalls of
     the CAN hop) with the graph's stall guards, four seeds: every step settles within 0.8 s and the

@@ -7,7 +7,9 @@ time series; ``segment_metrics(result)`` evaluates each event's segment like the
 (ground truth angle, stiffness from true pressures and angle via the model).
 
 The loop is split as in the node graph: the valve driver's pressure loop (``PressureLoop``) acts
-on each pressure sample after the *inner* delay (one CAN hop: PDO to the driver, RPDO back); the
+on each pressure sample after the *inner* delay (the PDO's CAN hop to the driver) and its valve
+outputs reach the valves after the *write* delay (the RPDO's hop back; none unless the model has
+one); the
 position controller (``Controller``) acts on each sample after the *outer* sensor-path delay
 (sensor_bridge → ROS → position_controller), and its pressure set-points reach the driver after the
 outer command-path delay. ``delay=`` (default None: no delay anywhere) picks a ``DelayModel``; all
@@ -52,13 +54,16 @@ class PathDelay:
 @dataclass(frozen=True)
 class DelayModel:
     """Outer loop: sensor path (plant sample → position controller) and command path (controller →
-    valve driver); inner loop: ``inner`` (pressure PDO → driver → valves, one CAN hop each way);
-    ``seed`` makes the delays reproducible (independent of the plant's noise)."""
+    valve driver); inner loop: ``inner`` (pressure PDO → driver) and ``write`` (the driver's valve
+    outputs → I/O module; None: at once). The driver measures the first (the sample's age), not
+    the second: a write that dwells lengthens a pulse. ``seed`` makes the delays reproducible
+    (independent of the plant's noise)."""
 
     sensor: PathDelay = field(default_factory=PathDelay)
     command: PathDelay = field(default_factory=PathDelay)
     inner: PathDelay = field(default_factory=PathDelay)
     seed: int = 0
+    write: PathDelay | None = None
 
     def total_stats(self, n: int = 20000) -> dict:
         """Median/p99/max [s] of the outer loop's sensor+command delay (Monte Carlo, for reports)."""
@@ -71,6 +76,8 @@ def _paths(fixed, median, prob=0.0, lo=0.010, hi=0.020, inner=None):
     p = PathDelay(fixed, median, 0.6, prob, lo, hi)
     return {"sensor": p, "command": p, "inner": inner or PathDelay(0.0003, 0.0002)}
 
+
+_BRIDGE_HOP = PathDelay(0.0003, 0.0003, 0.6, 0.02, 0.003, 0.015)
 
 #: named delay scenarios (outer totals are sensor + command; see DelayModel.total_stats). The
 #: inner CAN hop: ~0.5 ms, with rare stalls of the driver's receive thread on a loaded host
@@ -85,6 +92,9 @@ DELAY_SCENARIOS = {
     # the demo's graph on the shared 2-core VM with host CPU steal (sensor→valve p99 15-40 ms):
     # 10-40 ms spikes on 3 % of the messages of each path, and 2-10 ms stalls of the CAN hop
     "loaded": _paths(0.0008, 0.0015, 0.03, 0.010, 0.040, PathDelay(0.0003, 0.0003, 0.6, 0.005, 0.002, 0.010)),
+    # the processes graph's websocket CAN bridge, both ways (the driver's inner latency there: p50
+    # 0.4 ms, p99 7 ms): 3-15 ms dwells on 2 % of the frames, the valve writes' too
+    "bridge": {**_paths(0.0005, 0.001, 0.008, 0.004, 0.015, _BRIDGE_HOP), "write": _BRIDGE_HOP},
 }
 
 
@@ -179,7 +189,8 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
     hold_steps = max_open_time / h if max_open_time > 0 else math.inf
     decimation = cp["decimation"]
     queue: list = []  # (step, order, kind, payload); FIFO per path through `last`
-    last = {"inner": -1, "sensor": -1, "command": -1}
+    last = {"inner": -1, "write": -1, "sensor": -1, "command": -1}
+    write_hop = dm is not None and dm.write is not None
     order = [0]
     state = {"inner_at": step0, "n": 0}
 
@@ -200,7 +211,13 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
         if kind == "pressure":  # the driver: regulate on the sample (its age known), write the valves
             state["inner_at"] = step
             taken, m = payload
-            plant.set_valves(loop.update(t, m.p1_abs - atm, m.p2_abs - atm, m.angle, (step - taken) * h))
+            bits = loop.update(t, m.p1_abs - atm, m.p2_abs - atm, m.angle, (step - taken) * h)
+            if write_hop:
+                send("write", step, "valves", bits)
+            else:
+                plant.set_valves(bits)
+        elif kind == "valves":  # the RPDO reaches the I/O module
+            plant.set_valves(payload)
         elif kind == "joint":  # position_controller on arrival; time = the sample's stamp
             taken, m = payload
             state["n"] += 1
