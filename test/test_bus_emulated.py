@@ -1,6 +1,7 @@
 """Emulated devices against the master helpers, across the python-can-remote bridge (no ROS)."""
 import time
 
+import can
 import pytest
 
 from pam_actuator_ros.bus.bridge import free_port, start_bridge, stop_bridge
@@ -175,4 +176,28 @@ def test_connector_reports_once_then_recovers():
         assert bus is not None and infos
         bus.shutdown()
     finally:
+        stop_bridge(proc)
+
+
+
+def test_the_bridge_runs_at_real_time_priority_where_allowed():
+    """The CAN bridge stands in for the kernel's bus: its server and the thread serving each client
+    run at SCHED_FIFO bridge.PRIORITY when this host allows it (as root here), else normally."""
+    import os
+    import subprocess
+    import sys
+
+    from pam_actuator_ros.bus import bridge as br
+    may = subprocess.run([sys.executable, "-c", "import os; os.sched_setscheduler(0, os.SCHED_FIFO, "
+                          "os.sched_param(1))"], capture_output=True).returncode == 0
+    proc, url = start_bridge()
+    bus = open_bus("remote", url)
+    try:
+        bus.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))  # the client is served
+        tids = [int(t) for t in os.listdir(f"/proc/{proc.pid}/task")]
+        assert len(tids) >= 2, tids  # the server and the connected client's handler (at least)
+        policies = {(os.sched_getscheduler(t), os.sched_getparam(t).sched_priority) for t in tids}
+        assert policies == ({(os.SCHED_FIFO, br.PRIORITY)} if may else {(os.SCHED_OTHER, 0)}), policies
+    finally:
+        bus.shutdown()
         stop_bridge(proc)
