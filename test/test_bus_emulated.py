@@ -179,7 +179,6 @@ def test_connector_reports_once_then_recovers():
         stop_bridge(proc)
 
 
-
 def test_the_bridge_runs_at_real_time_priority_where_allowed():
     """The CAN bridge stands in for the kernel's bus: its server and the thread serving each client
     run at SCHED_FIFO bridge.PRIORITY when this host allows it (as root here), else normally."""

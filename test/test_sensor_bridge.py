@@ -183,10 +183,14 @@ def test_a_sample_is_timed_when_its_frame_was_on_the_bus():
     on the bus: 3 runs each)."""
     import types
 
+    from pam_actuator_ros.bus.master import SensorReceiver
     from pam_actuator_ros.nodes.sensor_bridge import SensorBridge
     now = time.time()
-    fake = lambda sent, sim=False: types.SimpleNamespace(rx=types.SimpleNamespace(last_frame_time=sent),  # noqa: E731
-                                                         sim_time=sim)
+
+    def fake(sent, sim=False):  # the node and its receiver, with only what the timing reads
+        rx = types.SimpleNamespace(last_frame_time=sent, sim_time=sim)
+        rx.wire_delay = types.MethodType(SensorReceiver.wire_delay, rx)
+        return types.SimpleNamespace(rx=rx)
     assert SensorBridge._on_bus(fake(now - 0.004), 100.0) == pytest.approx(99.996, abs=5e-4)
     assert SensorBridge._on_bus(fake(now - 5.0), 100.0) == pytest.approx(99.9)  # bounded
     assert SensorBridge._on_bus(fake(now + 1.0), 100.0) == 100.0  # a clock step: never later than receipt

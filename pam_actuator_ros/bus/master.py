@@ -261,6 +261,14 @@ class SensorReceiver:
     def _time(self):
         return self.time_s if self.sim_time else time.monotonic()
 
+    def wire_delay(self) -> float | None:
+        """How long the frame being handled took from the bus to here [s], by its bus timestamp
+        (same host; unbounded: a clock step can make it negative); None under sim_time (the
+        lockstep plant waits) or without a timestamp."""
+        if self.sim_time or self.last_frame_time is None:
+            return None
+        return time.time() - self.last_frame_time
+
     def _count(self, key):
         with self._lock:
             self.counters[key] += 1

@@ -90,8 +90,8 @@ class SensorBridge(ManagedPamNode):
     def _on_bus(self, t):
         """When the frame being handled was on the bus: its receipt ``t`` less its time on the wire
         (the frame's bus timestamp, same host), so a stamp carries the transport's delay as age."""
-        sent = self.rx.last_frame_time if self.rx is not None and not self.sim_time else None
-        return t if sent is None else t - min(max(time.time() - sent, 0.0), 0.1)
+        wire = self.rx.wire_delay() if self.rx is not None else None
+        return t if wire is None else t - min(max(wire, 0.0), 0.1)
 
     def on_pressures(self, p1, p2, t):
         t = self._on_bus(t)

@@ -345,7 +345,7 @@ class ValveDriver(ManagedPamNode):
                 return
             sent = self.rx.last_frame_time if self.rx is not None else None  # bus time (same host)
             # the sample's age on the wire; in lockstep the plant waits, so the regulator's default applies
-            wire = time.time() - sent if sent is not None and not self.sim_time else None
+            wire = self.rx.wire_delay() if self.rx is not None else None
             age = None if wire is None else min(max(wire, 0.0), 0.1)
             # when it was taken, unbounded (a stalled receive thread delivers samples bunched)
             taken = t if wire is None else t - wire
