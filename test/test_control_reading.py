@@ -58,6 +58,22 @@ def test_a_bias_step_at_a_hold_is_caught_at_its_sample_and_held_until_the_readin
     assert offset == pytest.approx(30.0, abs=4.0)  # one sample's difference: noise 1.4 kPa (1 sigma)
 
 
+def test_a_bias_on_a_leaking_muscle_stays_suspected_until_it_steps_back():
+    """Closed air leaking 150 kPa/s (a large leak), +30 kPa bias from sample 300 to 700: the falling
+    pressure brings the biased reading down to the last trusted one 0.2 s after the step, with the
+    bias still on; the suspicion holds until the bias steps back off."""
+    rng, check = random.Random(2), ReadingSteps(MODEL, step=STEP, retry=RETRY)
+    series = [(j * DT, 400e3 - 150e3 * j * DT + (30e3 if 300 <= j < 700 else 0.0) + rng.gauss(0, 1e3),
+               300e3 + rng.gauss(0, 1e3)) for j in range(1000)]
+    hits, suspected = [], []
+    for t, p1, p2 in series:
+        if check.update(t, (p1, p2), (K, K))[0]:
+            hits.append(round(t / DT))
+        suspected.append(check.suspected(0))
+    assert hits == [300, 700] and suspected[300:700] == [True] * 400 and not any(suspected[700:])
+    assert check.detections == 1
+
+
 def test_the_bound_is_the_wide_open_rate_plus_the_step():
     """Filling from 100 kPa at the model's rate (about 3 kPa per 1-ms sample): no step; a 30 kPa
     bias arriving meanwhile is one; 15 kPa is not (inside the wide-open bound plus sensor.step).

@@ -152,7 +152,7 @@ REGULATOR_PARAMS = (
     # pressure reading steps: a sensor bias arriving, a lost signal (control/reading.py)
     Param("sensor.step", float, 15e3, "Pa", (1e3, 1e6),
           "a pressure reading that steps by this much more than the valves (wide open) and the arm's motion "
-          "explain is a sensor fault: diagnostics ERROR, that muscle's valves closed until the reading is back"),
+          "explain is a sensor fault: diagnostics ERROR, that muscle's valves closed until the reading steps back"),
     # closed-valve drift: leaks and stuck-open inlets (control/drift.py)
     Param("drift.window", float, 1.0, "s", (0.1, 60.0),
           "the pressure's rate with a muscle's valves closed is pooled over the closed intervals of this long"),
