@@ -179,6 +179,35 @@ def test_connector_reports_once_then_recovers():
         stop_bridge(proc)
 
 
+def test_a_dead_bus_is_not_read_in_a_tight_loop():
+    """A bus whose every read fails at once (a closed remote connection, a SocketCAN interface
+    down): the receive thread pauses after each failure instead of spinning a core, which at
+    SCHED_FIFO kept the node's executor from closing the bus (both cores spun for minutes once a
+    killed bridge's clients ran at FIFO). An upper bound on reads: a slower host makes fewer."""
+    from pam_actuator_ros.bus.master import _ErrorSink, _network, notifier_fault
+
+    class DeadBus(can.BusABC):
+        def __init__(self):
+            super().__init__(channel="dead")
+            self.reads = 0
+
+        def _recv_internal(self, timeout):
+            self.reads += 1
+            raise can.CanOperationError("connection closed")
+
+        def send(self, msg, timeout=None):
+            raise can.CanOperationError("connection closed")
+
+    bus = DeadBus()
+    net = _network(bus)
+    try:
+        time.sleep(0.5)
+        assert notifier_fault(net) is not None  # reported to the node as before
+        assert bus.reads <= 0.5 / _ErrorSink.BACKOFF_S + 2, bus.reads
+    finally:
+        net.notifier.stop(1.0)
+
+
 def test_the_bridge_runs_at_real_time_priority_where_allowed():
     """The CAN bridge stands in for the kernel's bus: its server and the thread serving each client
     run at SCHED_FIFO bridge.PRIORITY when this host allows it (as root here), else normally."""

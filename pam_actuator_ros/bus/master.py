@@ -72,13 +72,19 @@ class Connector:
 
 class _ErrorSink(can.Listener):
     """Marks a receive-thread error as handled: the notifier keeps it in ``.exception`` (which
-    ``broken()`` reports once) instead of printing a thread traceback."""
+    ``broken()`` reports once) instead of printing a thread traceback. python-can's notifier then
+    reads on, and a dead bus (a closed remote connection, a SocketCAN interface down) fails each
+    read at once: without a pause that thread spins a core until the node closes the bus, and at
+    SCHED_FIFO (the valve driver's loop) it can keep the node's own executor from ever doing so."""
+
+    #: the receive thread's pause after a failed read [s]
+    BACKOFF_S = 0.05
 
     def on_message_received(self, msg):
         pass
 
     def on_error(self, exc):
-        pass
+        time.sleep(self.BACKOFF_S)
 
 
 def _network(bus: can.BusABC) -> canopen.Network:
