@@ -214,11 +214,7 @@ class PamNode(Node):
         self._refuse_unknown_overrides()
         # use_sim_time (rclpy's own parameter): the control path runs on the lockstep plant's /clock
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
-        self.rt = {}  # real-time option -> what took effect (diagnostics rt.*)
-        if "thread_priority" in self.p:
-            # in lockstep the loop waits for the plant, not for the CPU; at FIFO it would only run
-            # ahead of what is not in lockstep (the demo's targets: its sine 0.57° against 0.36°)
-            self._apply_priority(0 if self.sim_time else self.p["thread_priority"])
+        self.rt = {}  # real-time option -> what took effect (diagnostics rt.*); thread_priority: run()
         self.counters: dict[str, int] = {}  # events worth reporting (published as is)
         self.rejections: dict[str, int] = {}  # rejected inputs (published as rejected.<key>)
         self._last_warn: dict[str, float] = {}
@@ -534,6 +530,13 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
         except (ParamError, FileNotFoundError) as e:  # the user's to fix: one line (a bug keeps its traceback)
             print(f"[ERROR] {e}", file=sys.stderr)
             return 2
+        for node in nodes:
+            if "thread_priority" in node.p:
+                # here, not in the node: a node built inside another program (a test, an
+                # application) leaves that process's scheduling, and what it starts, alone. In
+                # lockstep the loop waits for the plant, not for the CPU; at FIFO it would only run
+                # ahead of what is not in lockstep (the demo's targets: its sine 0.57° against 0.36°)
+                node._apply_priority(0 if node.sim_time else node.p["thread_priority"])
         for node in nodes:
             failed = autostart(node)
             if failed:
