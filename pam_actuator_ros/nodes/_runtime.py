@@ -531,7 +531,7 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
             print(f"[ERROR] {e}", file=sys.stderr)
             return 2
         for node in nodes:
-            if "thread_priority" in node.p:
+            if "thread_priority" in getattr(node, "p", {}):  # (a PamNode; run() starts others too)
                 # here, not in the node: a node built inside another program (a test, an
                 # application) leaves that process's scheduling, and what it starts, alone. In
                 # lockstep the loop waits for the plant, not for the CPU; at FIFO it would only run
