@@ -1,6 +1,6 @@
 """Real-time options for the hardware-facing loop, named and behaving as ros2_control's
-controller_manager (Jazzy): ``thread_priority`` (SCHED_FIFO), ``lock_memory`` (mlockall),
-``cpu_affinity`` (a list of CPUs).
+controller_manager (Jazzy): ``thread_priority`` (SCHED_FIFO for the thread that runs the loop),
+``lock_memory`` (mlockall), ``cpu_affinity`` (a list of CPUs).
 
 Each call returns a short report and never raises: a process without the right (EPERM: no
 ``rtprio``/``memlock`` limit, not root) goes on at normal priority, and the caller logs one
@@ -33,25 +33,6 @@ def set_thread_priority(priority: int) -> tuple[bool, str]:
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))  # 0 = the calling thread
         return True, f"SCHED_FIFO {priority}"
-    except (PermissionError, OSError) as e:
-        return False, f"SCHED_FIFO {priority} refused ({e.strerror or e}); {HOWTO}"
-
-
-def set_process_priority(priority: int) -> tuple[bool, str]:
-    """SCHED_FIFO at ``priority`` (1–99) for every thread of the process; threads started later
-    inherit it (Linux threads take their creator's policy). 0 leaves them at normal priority.
-
-    Why every thread and not only the loop's, as ros2_control does in C++: a Python thread runs
-    only while it holds the GIL, so an executor or DDS thread at normal priority, preempted by a
-    CPU hog while it holds the GIL, holds the loop back with it (priority inversion)."""
-    if priority <= 0:
-        return False, "off"
-    try:
-        for tid in (int(t) for t in os.listdir("/proc/self/task")):
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-        return True, f"SCHED_FIFO {priority}, every thread"
-    except ProcessLookupError:  # a thread that ended meanwhile
-        return set_process_priority(priority)
     except (PermissionError, OSError) as e:
         return False, f"SCHED_FIFO {priority} refused ({e.strerror or e}); {HOWTO}"
 

@@ -177,9 +177,6 @@ def test_max_open_time_closes_valves_a_stalled_sample_stream_left_open(leaky_gra
     assert all(ok for ok, _ in probe.set_params("simulated_plant", **{"fault.pressure_tpdo_silent_when_open": False}))
 
 
-LOOP_NODES = ("valve_driver", "sensor_bridge", "position_controller", "simulated_plant")
-
-
 def test_a_pressure_bias_arriving_closes_that_muscle_until_it_is_gone():
     """+30 kPa on muscle 1's transducer at a moving target, in lockstep (the samples' times are the plant's
     own: the valve driver's reading-step check is on): ERROR naming muscle 1, its valves closed in
@@ -190,8 +187,6 @@ def test_a_pressure_bias_arriving_closes_that_muscle_until_it_is_gone():
         hold = probe.paced(lambda now: 0.2 + 0.05 * math.sin(2 * math.pi * 0.5 * now))  # valves switch
         probe.spin_for(1.0, each=hold)
         assert probe.diag_value("valve_driver", "reading_check") == "on"
-        # in lockstep no SCHED_FIFO: it would only run the loop ahead of what is not in lockstep
-        assert {n: probe.diag_value(n, "rt.thread_priority") for n in LOOP_NODES} == dict.fromkeys(LOOP_NODES, "off")
         t_inj = time.monotonic()
         assert all(ok for ok, _ in probe.set_params("simulated_plant", **{"fault.pressure_bias_1": 30e3}))
 

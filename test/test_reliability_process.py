@@ -105,27 +105,6 @@ def kill(g, name):
     proc.wait(timeout=5)
 
 
-def test_the_control_path_runs_every_thread_at_its_real_time_priority(graph):
-    """valve_driver, sensor_bridge, position_controller and the plant: every thread of each at
-    SCHED_FIFO 50 where this host allows it (as root here; else normal, and the node says
-    refused), read from the OS; feedforward and stiffness_manager at normal priority."""
-    import subprocess
-    import sys
-    g, probe = graph
-    may = subprocess.run([sys.executable, "-c", "import os; os.sched_setscheduler(0, os.SCHED_FIFO, "
-                          "os.sched_param(1))"], capture_output=True).returncode == 0
-    path = ("valve_driver", "sensor_bridge", "position_controller", "simulated_plant")
-    assert probe.spin_until(lambda: all(probe.diag_value(n, "rt.thread_priority") for n in path), 20), probe.diag
-    for name in path + ("feedforward", "stiffness_manager"):
-        pid = g.procs[name].pid
-        policies = {(os.sched_getscheduler(t), os.sched_getparam(t).sched_priority)
-                    for t in (int(t) for t in os.listdir(f"/proc/{pid}/task"))}
-        fifo = may and name in path
-        assert policies == ({(os.SCHED_FIFO, 50)} if fifo else {(os.SCHED_OTHER, 0)}), (name, policies)
-        if name in path:
-            assert probe.diag_value(name, "rt.thread_priority") == ("SCHED_FIFO 50, every thread" if may else "refused")
-
-
 # the nodes whose death must close all valves (the loop's data/command path); the other two
 # only feed set-points: the loop holds the last valid set-point (by design), valves keep working
 SAFETY_PATH = ("valve_driver", "sensor_bridge", "position_controller", "can_bridge")

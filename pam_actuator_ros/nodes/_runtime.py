@@ -20,7 +20,6 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNodeMixin, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 
-from .. import realtime
 from ..params import Param, ParamError
 from .signals import catch_signals, signalled
 
@@ -112,14 +111,6 @@ MODEL_PARAMS = (
 COMMON_PARAMS = MODEL_PARAMS + (
     Param("diagnostic_updater.period", float, 1.0, "s", (0.01, 60.0), "period of this node's /diagnostics status"),
 )
-
-#: the nodes on the control path (the loops and, in simulation, the plant standing in for physics)
-#: run every thread at SCHED_FIFO, as ros2_control's controller_manager runs its loop: a CPU hog
-#: beside them must not delay a sample, a command or a valve write. Every thread and not one:
-#: realtime.set_process_priority says why
-PRIORITY_PARAM = Param("thread_priority", int, 50, "", (0, 99),
-                       "SCHED_FIFO priority of every thread of this node's process (executor, DDS, CAN "
-                       "receive) (0: normal scheduling); refused without the right: one warning, normal priority")
 
 ROS_OWN_PARAMS = frozenset({"use_sim_time", "start_type_description_service"})
 END_OF_TIME_NS = (2 ** 31 - 1) * 1_000_000_000  # an acknowledgement past any run (builtin_interfaces sec is int32)
@@ -214,7 +205,6 @@ class PamNode(Node):
         self._refuse_unknown_overrides()
         # use_sim_time (rclpy's own parameter): the control path runs on the lockstep plant's /clock
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
-        self.rt = {}  # real-time option -> what took effect (diagnostics rt.*); thread_priority: run()
         self.counters: dict[str, int] = {}  # events worth reporting (published as is)
         self.rejections: dict[str, int] = {}  # rejected inputs (published as rejected.<key>)
         self._last_warn: dict[str, float] = {}
@@ -234,14 +224,6 @@ class PamNode(Node):
             self._ack = Header(frame_id=self.get_name())
             self._ack_pub = self.create_publisher(Header, LOCKSTEP_ACK_TOPIC, 10)
             self.create_subscription(Clock, "/clock", self._acknowledge, 10)
-
-    def _apply_priority(self, prio: int):
-        ok, text = realtime.set_process_priority(prio)
-        self.rt["thread_priority"] = text if ok or prio == 0 else "refused"
-        if prio and not ok:
-            self.get_logger().warning(f"thread_priority: {text}; going on at normal priority")
-        elif ok:
-            self.get_logger().info(f"thread_priority: {text}")
 
     def _acknowledge(self, clock=None, end: bool = False):
         if end:
@@ -340,8 +322,7 @@ class PamNode(Node):
         level, message, values = self.diagnostics()
         st = DiagnosticStatus(level=level, name=f"{self.get_namespace().rstrip('/')}/{self.get_name()}",
                               message=message, hardware_id="pam_actuator")
-        merged = {**self.counters, **{f"rejected.{k}": v for k, v in self.rejections.items()},
-                  **{f"rt.{k}": v for k, v in self.rt.items()}, **values}
+        merged = {**self.counters, **{f"rejected.{k}": v for k, v in self.rejections.items()}, **values}
         st.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in merged.items()]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()
@@ -530,13 +511,6 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
         except (ParamError, FileNotFoundError) as e:  # the user's to fix: one line (a bug keeps its traceback)
             print(f"[ERROR] {e}", file=sys.stderr)
             return 2
-        for node in nodes:
-            if "thread_priority" in getattr(node, "p", {}):  # (a PamNode; run() starts others too)
-                # here, not in the node: a node built inside another program (a test, an
-                # application) leaves that process's scheduling, and what it starts, alone. In
-                # lockstep the loop waits for the plant, not for the CPU; at FIFO it would only run
-                # ahead of what is not in lockstep (the demo's targets: its sine 0.57° against 0.36°)
-                node._apply_priority(0 if node.sim_time else node.p["thread_priority"])
         for node in nodes:
             failed = autostart(node)
             if failed:

@@ -23,12 +23,12 @@ from std_msgs.msg import Float64MultiArray
 from ..control.controller import Controller
 from ..control.inputs import InputError, finite, joint_position
 from ..control.params import CONTROLLER_PARAMS
-from ._runtime import COMMON_PARAMS, ERROR, OK, PRIORITY_PARAM, WARN, PamNode, RateMeter, load_actuator, run
+from ._runtime import COMMON_PARAMS, ERROR, OK, WARN, PamNode, RateMeter, load_actuator, run
 from .registry import MANAGED_NODES
 
 
 class PositionControllerNode(PamNode):
-    PARAMS = COMMON_PARAMS + (PRIORITY_PARAM,) + CONTROLLER_PARAMS
+    PARAMS = COMMON_PARAMS + CONTROLLER_PARAMS
     RUNTIME_PARAMS = frozenset({"feedforward.enabled", "payload_kg"})
 
     def __init__(self):

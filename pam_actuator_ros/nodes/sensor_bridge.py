@@ -27,24 +27,13 @@ from ..bus.codec import AngleUnwrapper, FilteredDerivative
 from ..bus.master import SensorReceiver
 from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds_files, sensor_scales
 from ..params import Param
-from ._runtime import (
-    AUTOSTART_PARAM,
-    COMMON_PARAMS,
-    ERROR,
-    OK,
-    PRIORITY_PARAM,
-    WARN,
-    ManagedPamNode,
-    RateMeter,
-    load_actuator,
-    run,
-)
+from ._runtime import AUTOSTART_PARAM, COMMON_PARAMS, ERROR, OK, WARN, ManagedPamNode, RateMeter, load_actuator, run
 
 JOINT = "pam_joint"
 
 
 class SensorBridge(ManagedPamNode):
-    PARAMS = (AUTOSTART_PARAM, PRIORITY_PARAM) + CAN_PARAMS + COMMON_PARAMS + SENSOR_SCALE_PARAMS + (
+    PARAMS = (AUTOSTART_PARAM,) + CAN_PARAMS + COMMON_PARAMS + SENSOR_SCALE_PARAMS + (
         Param("velocity_time_constant", float, 0.005, "s", (0.0, 1.0),
               "low-pass time constant of the velocity derivative"),
         Param("decimation", int, 1, "", (1, 50),

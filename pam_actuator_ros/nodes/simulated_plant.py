@@ -50,7 +50,6 @@ from ._runtime import (
     ERROR,
     LOCKSTEP_ACK_TOPIC,
     OK,
-    PRIORITY_PARAM,
     WARN,
     PamNode,
     load_actuator,
@@ -106,7 +105,7 @@ LOCKSTEP_PARAMS = (
 
 
 class SimulatedPlant(PamNode):
-    PARAMS = (PRIORITY_PARAM,) + CAN_PARAMS + COMMON_PARAMS + SENSOR_SCALE_PARAMS + (
+    PARAMS = CAN_PARAMS + COMMON_PARAMS + SENSOR_SCALE_PARAMS + (
         Param("plant_file", str, "plant.yaml", "", None, "plant parameter file (valves, volumes, friction, sensors)"),
         Param("can.master_node_id", int, 0x01, "", (1, 127), "node-ID whose heartbeat the I/O module's 0x1016 watches"),
         Param("seed", int, -1, "", (-1, 2 ** 31 - 1), "sensor noise seed; -1: the plant file's seed"),

@@ -53,7 +53,6 @@ from ._runtime import (
     ERROR,
     LOCKSTEP_ACK_TOPIC,
     OK,
-    PRIORITY_PARAM,
     WARN,
     LatestValues,
     ManagedPamNode,
@@ -66,9 +65,12 @@ from ._runtime import (
 
 INNER_DEADLINE_S = 0.005  # a pressure sample whose valve decision took longer is a deadline miss (counted)
 
-# as ros2_control's controller_manager (Jazzy) names them; each applies to the whole process
+# as ros2_control's controller_manager (Jazzy) names them; they apply to the CAN receive thread that
+# runs the pressure loop (thread_priority) and to the whole process (lock_memory, cpu_affinity)
 REALTIME_PARAMS = (
-    PRIORITY_PARAM,  # (applied by PamNode)
+    Param("thread_priority", int, 50, "", (0, 99),
+          "SCHED_FIFO priority of the thread that runs the pressure loop (0: normal scheduling); "
+          "refused without the right: one warning, normal priority"),
     Param("lock_memory", bool, False, "", None,
           "mlockall the process at start (no page faults in the loop); ros2_control turns it on for "
           "PREEMPT_RT kernels"),
@@ -154,6 +156,8 @@ class ValveDriver(ManagedPamNode):
             self._command_stamps = [-1, -1]
             self._taken = Header(frame_id=COMMANDS_TAKEN)
             self._taken_pub = self.create_publisher(Header, LOCKSTEP_ACK_TOPIC, 10)
+        self.rt = {}  # option -> what took effect
+        self._rt_thread = None
         self._eds = None  # (I/O module, encoder) EDS paths, once configured
         self._faults_seen = (0, 0, 0)  # (drift detections, plausibility trips, reading steps) as last logged
         self._apply_process_realtime()
@@ -200,9 +204,21 @@ class ValveDriver(ManagedPamNode):
             ok, text = apply() if wanted else (False, "off")
             self.rt[key] = text if ok or not wanted else "refused"
             if wanted and not ok:
-                self.get_logger().warning(f"{key}: {text}; going on without it")
+                self.get_logger().warning(f"{key}: {text}")
             elif ok:
                 self.get_logger().info(f"{key}: {text}")
+
+    def _realtime_thread(self):
+        """On the first pressure PDO in a (new) CAN receive thread: its scheduling priority."""
+        self._rt_thread = threading.get_ident()
+        prio = self.p["thread_priority"]
+        ok, text = realtime.set_thread_priority(prio)
+        first = "thread_priority" not in self.rt
+        self.rt["thread_priority"] = text if ok or prio == 0 else "refused"
+        if prio and not ok and first:
+            self.get_logger().warning(f"thread_priority: {text}; the pressure loop runs at normal priority")
+        elif ok and first:
+            self.get_logger().info(f"thread_priority: pressure loop thread at {text}")
 
     # --- bus lifecycle ----------------------------------------------------------------------
     def _connect(self, now):
@@ -317,6 +333,8 @@ class ValveDriver(ManagedPamNode):
         self.phi = self.escale.counts_to_angle(counts)
 
     def on_pressures(self, p1_abs, p2_abs, t):
+        if self._rt_thread != threading.get_ident():
+            self._realtime_thread()
         self.sample_rate.tick()
         with self._lock:
             if self.shutting_down:
@@ -512,6 +530,7 @@ class ValveDriver(ManagedPamNode):
                 "commands": self.counters.get("commands", 0), "command_rate_hz": self.command_rate.rate(),
                 "command_timeouts": self.counters.get("command_timeouts", 0),
                 "pressure_sample_rate_hz": self.sample_rate.rate(),
+                **{f"rt.{k}": v for k, v in self.rt.items()},
                 **loop_vals,
                 "inner_latency_p50_ms": float(np.percentile(lat, 50) * 1e3) if lat is not None else math.nan,
                 "inner_latency_p99_ms": float(np.percentile(lat, 99) * 1e3) if lat is not None else math.nan,
