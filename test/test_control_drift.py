@@ -5,7 +5,9 @@ was not tuned on (headless closed loop)."""
 from __future__ import annotations
 
 import math
+import multiprocessing
 import random
+from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 import yaml
@@ -189,24 +191,34 @@ def test_a_stuck_open_inlet_is_still_caught_through_the_stalls():
     assert first[0] <= 1.5, first  # within 0.5 s of the fault
 
 
+PLANTS = (None, "plants/plant_fast_valves.yaml", "plants/plant_slow_valves.yaml", "plants/plant_id_mixed.yaml")
+
+
+def fault_free_alarms(scenario: str, plant: str | None):
+    """One fault-free headless run (the graph's tuning, the `loaded` delays, a seed per plant):
+    what the drift, plausibility and reading checks reported, or None. At module level, so that a
+    worker process can run it."""
+    cp, rp, max_open = graph_tuning(config_file("sim.yaml"))
+    sc = yaml.safe_load(config_file(f"scenarios/{scenario}.yaml").read_text())
+    pp = load_plant_params(config_file(plant)) if plant else PlantParams()
+    r = simulate(sc["events"], sc["duration"], controller_params=cp, regulator_params=rp, plant_params=pp,
+                 seed=len(str(plant)), delay="loaded", max_open_time=max_open)
+    loop = r["pressure_loop"]
+    if loop.drift.detections or loop.plausibility.trips or loop.reading.detections:
+        return plant, loop.drift.last, loop.plausibility.trips, loop.reading.last
+    return None
+
+
 @pytest.mark.parametrize("scenario", ["default", "small_steps", "large_steps", "sines"])
 def test_no_false_alarm_over_the_scenarios_and_plants(scenario):
     """Fault-free runs of the headless closed loop (the graph's tuning) on every shipped scenario,
     against the default plant and three it was not tuned on, with the `loaded` delays (jitter and
     spikes, a seed per plant): neither the drift, the plausibility nor the reading check ever fires (16
-    runs in all; the same without delays was checked when the thresholds were set)."""
-    cp, rp, max_open = graph_tuning(config_file("sim.yaml"))
-    sc = yaml.safe_load(config_file(f"scenarios/{scenario}.yaml").read_text())
-    alarms = []
-    for plant in (None, "plants/plant_fast_valves.yaml", "plants/plant_slow_valves.yaml", "plants/plant_id_mixed.yaml"):
-        pp = load_plant_params(config_file(plant)) if plant else PlantParams()
-        r = simulate(sc["events"], sc["duration"], controller_params=cp, regulator_params=rp, plant_params=pp,
-                     seed=len(alarms) + len(str(plant)), delay="loaded", max_open_time=max_open)
-        loop = r["pressure_loop"]
-        if loop.drift.detections or loop.plausibility.trips or loop.reading.detections:
-            alarms.append((plant, loop.drift.last, loop.plausibility.trips, loop.reading.last))
+    runs in all; the same without delays was checked when the thresholds were set). The runs are
+    simulated time, so two worker processes (the 2 cores) give the same results as one."""
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        alarms = [a for a in pool.map(fault_free_alarms, [scenario] * len(PLANTS), PLANTS) if a]
     assert not alarms
-
 
 
 def sine_hold(seed, plant=None, leak=None, seconds=3.0, at=1.0):

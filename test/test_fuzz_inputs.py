@@ -192,7 +192,9 @@ def fuzz_and_account(g, probe, name, publish, strategy, keys, sentinel, quiet=No
     """Flood then paced accounting (module docstring); ``sentinel``: an item ``publish`` sends as
     an invalid message. Returns the figures."""
     t0 = time.monotonic()
-    before = snapshot(probe, keys)
+    # nothing the graph sends itself is invalid, and each topic's counters are its own: they stand
+    # still before its flood, so no wait for them to settle
+    before = snapshot(probe, keys, stable_s=0.0)
     invalid = fuzz(probe, publish, strategy)
     after = snapshot(probe, keys)
     flood = {f"{k[0]}:{k[1]}": after[k] - before[k] for k in keys}

@@ -14,10 +14,13 @@ from ..nodes.registry import HARDWARE_NODES, NODES  # noqa: F401  (HARDWARE_NODE
 
 NODE_ORDER = tuple(NODES)  # start order: the plant (devices on the bus) first, the controller last
 
-# stop order: the valve driver first (it writes "all closed" on SIGINT), then the command source;
-# composed_rig hosts the valve driver, so it goes first too
-STOP_ORDER = ("composed_rig", "valve_driver", "position_controller", "feedforward", "stiffness_manager",
-              "sensor_bridge", "simulated_plant")
+# stop order, in stages: the valve driver first (it writes "all closed" on SIGINT; composed_rig
+# hosts it), then the command source together (nothing they do can open a valve once the driver is
+# gone), the plant (the devices on the bus) last. A stage's processes stop in parallel.
+STOP_STAGES = (("composed_rig", "valve_driver"),
+               ("position_controller", "feedforward", "stiffness_manager", "sensor_bridge"),
+               ("simulated_plant",))
+STOP_ORDER = tuple(n for stage in STOP_STAGES for n in stage)
 
 
 class GraphError(RuntimeError):
@@ -27,18 +30,27 @@ class GraphError(RuntimeError):
 def interrupt(proc: subprocess.Popen, timeout: float = 8.0) -> int:
     """Stop a process as a user's Ctrl-C would (our nodes close the valves on SIGINT; a process
     that is not spinning ignores SIGTERM), then SIGTERM, then SIGKILL; returns the exit code."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
+    return interrupt_all([proc], timeout)[0]
+
+
+def interrupt_all(procs: list[subprocess.Popen], timeout: float = 8.0) -> list[int]:
+    """``interrupt`` for several processes at once: SIGINT to all, then each one still running
+    after ``timeout`` gets SIGTERM, then SIGKILL. Returns the exit codes in order."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + timeout
+    for p in procs:
         try:
-            proc.wait(timeout=timeout)
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
-            proc.terminate()
+            p.terminate()
             try:
-                proc.wait(timeout=3)
+                p.wait(timeout=3)
             except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-    return proc.returncode
+                p.kill()
+                p.wait()
+    return [p.returncode for p in procs]
 
 
 def _bin(name: str) -> str:
@@ -212,20 +224,22 @@ class NodeGraph:
             p.wait(timeout=10)
 
     def stop_node(self, name: str, timeout=8.0) -> int | None:
-        p = self.procs.get(name)
-        if p is None:
-            return None
-        interrupt(p, timeout)
-        f = self._logs.pop(name, None)
-        if f:
-            f.close()
-        return p.returncode
+        return self._stop_nodes([name], timeout).get(name)
+
+    def _stop_nodes(self, names, timeout=8.0) -> dict:
+        names = [n for n in names if n in self.procs]
+        codes = dict(zip(names, interrupt_all([self.procs[n] for n in names], timeout)))
+        for n in names:
+            f = self._logs.pop(n, None)
+            if f:
+                f.close()
+        return codes
 
     def stop(self) -> dict:
-        """Stop in the safe order; returns each node's exit code."""
+        """Stop in the safe order (STOP_STAGES); returns each node's exit code."""
         codes = {}
-        for n in [n for n in STOP_ORDER if n in self.procs] + [n for n in self.procs if n not in STOP_ORDER]:
-            codes[n] = self.stop_node(n)
+        for stage in STOP_STAGES + (tuple(n for n in self.procs if n not in STOP_ORDER),):
+            codes.update(self._stop_nodes(stage))
         if self.bridge is not None:
             from ..bus.bridge import stop_bridge
             stop_bridge(self.bridge)
