@@ -113,6 +113,16 @@ def _leaky_graph(config="composed"):
         probe.spin_until(lambda: plant("lockstep.last_command_s") > 1.0, timeout=60, each=probe.paced(0.2))
         ready(plant("lockstep.last_command_s") > 1.0, f"the graph did not come up: {probe.diag}")
         probe.spin_for(1.0, each=probe.paced(0.2))
+        # the arm at the hold, its muscles filled: the checks below rely on the loop pulsing against
+        # the leak. (Twice in about fifteen full runs, fresh-clone run FH and a run by hand on
+        # 2026-12-22, the timeout check found both muscles at atmospheric pressure and the arm at 0,
+        # as if no set-point had reached the controller; not reproduced in 15 runs of the case alone.
+        # Every node's last status goes into the failure's report.)
+        if not probe.spin_until(lambda: abs(plant("angle_rad") - 0.2) < 0.03 and plant("p1_pa") > 2e5, 20,
+                                each=probe.paced(0.2)):
+            raise AssertionError("the arm never reached the 0.2-rad hold:\n" + "\n".join(
+                f"{n}: {v[:3]}" for n, v in sorted(probe.diag.items())) + f"\nexited: {g.exited()}\n"
+                + "\n".join(f"--- {n}{g._tail(n, 15)}" for n in g.procs))
         yield g, probe, plant
     finally:
         probe.close()
