@@ -62,8 +62,11 @@ def started(colcon_install):
     one per node), each in its own namespace, then stopped with SIGINT: node -> (exit code, output)."""
     lib = colcon_install / "pam_actuator_ros" / "lib"
     site = next(lib.glob("python3*/site-packages"))
+    # PYTHONFAULTHANDLER: a node that does not end on SIGINT is sent SIGABRT below, and prints where
+    # each of its threads stood (fresh-clone run IB, 2026-12-22: the plant did not end within 15 s)
     env = dict(os.environ, PYTHONPATH=f"{site}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
-               AMENT_PREFIX_PATH=f"{colcon_install / 'pam_actuator_ros'}{os.pathsep}{sys.prefix}")
+               AMENT_PREFIX_PATH=f"{colcon_install / 'pam_actuator_ros'}{os.pathsep}{sys.prefix}",
+               PYTHONFAULTHANDLER="1")
     cwd = colcon_install.parent  # not the checkout: `ros2 run` works from anywhere
     procs = {n: subprocess.Popen([sys.executable, str(lib / "pam_actuator_ros" / n), "--ros-args",
                                   "-r", f"__ns:=/pam_test_{n}"], env=env, cwd=cwd,
@@ -73,12 +76,23 @@ def started(colcon_install):
     for p in procs.values():
         if p.poll() is None:
             p.send_signal(signal.SIGINT)
-    results = {n: (alive[n], p.returncode if not alive[n] else p.wait(timeout=15), p.communicate(timeout=15)[0])
-               for n, p in procs.items()}
+    results = {n: (alive[n], *_exit_and_output(p)) for n, p in procs.items()}
     # the package those scripts import is the colcon-installed one, not the venv's editable checkout
     where = subprocess.run([sys.executable, "-c", "import pam_actuator_ros; print(pam_actuator_ros.__file__)"],
                            env=env, cwd=cwd, capture_output=True, text=True, timeout=30).stdout.strip()
     return results, where
+
+
+def _exit_and_output(p: subprocess.Popen, timeout=15.0):
+    """(exit code, output) of a process sent SIGINT; one still running after ``timeout`` gets
+    SIGABRT (its threads' tracebacks, by faulthandler) and the code None."""
+    try:
+        p.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.send_signal(signal.SIGABRT)
+        out = p.communicate(timeout=15)[0]
+        return None, f"still running {timeout:g} s after SIGINT; its threads on SIGABRT:\n{out}"
+    return p.returncode, p.communicate(timeout=15)[0]
 
 
 @pytest.mark.parametrize("node", NODES)
