@@ -227,3 +227,28 @@ def test_the_inner_latency_window_keeps_the_last_values_in_memory_taken_at_start
     assert len(w) == 3 and sorted(w.values()) == [3.0, 4.0, 5.0]
     w.values()[0] = 99.0
     assert 99.0 not in w.values() and w._a.nbytes == size
+
+
+def test_a_leak_warning_gone_before_its_line_is_still_logged():
+    """The pressure loop (the CAN thread) can count a leak WARN and clear it again between two of
+    the node's _log_faults calls: it is still logged, from the check's last detection; one still
+    standing is logged as it stands."""
+    from types import SimpleNamespace
+
+    from pam_actuator_ros.nodes.valve_driver import ValveDriver
+    lines = []
+    logger = SimpleNamespace(error=lambda m: lines.append(("ERROR", m)), warning=lambda m: lines.append(("WARN", m)))
+    drift = SimpleNamespace(detections=1, last=(3.25, "muscle 1: leak 6.1 kPa/s"), verdict=[None, None])
+    loop = SimpleNamespace(drift=drift, plausibility=SimpleNamespace(trips=0),
+                           reading=SimpleNamespace(detections=0, faults=[], last=None), faults=[])
+    node = SimpleNamespace(loop=loop, _faults_seen=(0, 0, 0), get_logger=lambda: logger)
+    ValveDriver._log_faults(node)
+    assert lines == [("WARN", "muscle 1: leak 6.1 kPa/s (detected at 3.250 s, gone again since)")]
+    lines.clear()
+    ValveDriver._log_faults(node)  # nothing new: no line
+    assert lines == []
+    standing = ("WARN", "muscle 2: leaking, pressure falls 7.0 kPa/s with its valves closed (the loop holds)")
+    drift.detections, drift.last, drift.verdict = 2, (4.0, "muscle 2: leak 7.0 kPa/s"), [None, standing]
+    loop.faults = [standing]
+    ValveDriver._log_faults(node)
+    assert lines == [standing]

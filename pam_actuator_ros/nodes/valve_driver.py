@@ -467,6 +467,11 @@ class ValveDriver(ManagedPamNode):
                         self.get_logger().error(message)
                     else:
                         self.get_logger().warning(message)
+                # a leak WARN can come and go between two of these calls: counted, then in no line
+                # (seen in a starved demo run, 2026-12-22); an ERROR stays latched until logged
+                last = self.loop.drift.last
+                if new[0] and last is not None and not any(self.loop.drift.verdict):
+                    self.get_logger().warning(f"{last[1]} (detected at {last[0]:.3f} s, gone again since)")
             if new[2] and self.loop.reading.last is not None:
                 steps = seen[2] - self._faults_seen[2]
                 self.get_logger().error(self.loop.reading.last[1] + (f" ({steps} steps since the last line)"
