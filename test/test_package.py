@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from pam_actuator_ros.bringup.graph import child_setup
 from pam_actuator_ros.nodes.registry import NODES as REGISTRY
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,7 +71,8 @@ def started(colcon_install):
     cwd = colcon_install.parent  # not the checkout: `ros2 run` works from anywhere
     procs = {n: subprocess.Popen([sys.executable, str(lib / "pam_actuator_ros" / n), "--ros-args",
                                   "-r", f"__ns:=/pam_test_{n}"], env=env, cwd=cwd,
-                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for n in NODES}
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                 preexec_fn=child_setup()) for n in NODES}
     time.sleep(2.0)
     alive = {n: p.poll() is None for n, p in procs.items()}
     for p in procs.values():
@@ -120,3 +122,18 @@ def test_importing_the_nodes_leaves_the_environment_alone():
             "assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET', 'a user setting was overridden'\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_a_node_started_by_the_graph_hears_sigint_though_its_parent_ignores_it(tmp_path):
+    """A background job's SIGINT is ignored, and inherited: NodeGraph starts each node with SIGINT at
+    its default (child_setup), so a SIGINT during the node's imports ends it instead of being lost."""
+    code = ("import signal, sys\n"
+            "signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+            "from pam_actuator_ros.bringup import NodeGraph\n"
+            "from pam_actuator_ros.paths import config_file\n"
+            "g = NodeGraph(config_file('sim.yaml'), log_dir=sys.argv[1])\n"
+            "g.command = lambda name: [sys.executable, '-c', 'import signal; print(signal.getsignal(signal.SIGINT))']\n"
+            "sys.exit(g.start_node('feedforward').wait(30))\n")
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "default_int_handler" in (tmp_path / "pam_feedforward.log").read_text()

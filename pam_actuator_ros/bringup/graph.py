@@ -53,6 +53,18 @@ def interrupt_all(procs: list[subprocess.Popen], timeout: float = 8.0) -> list[i
     return [p.returncode for p in procs]
 
 
+def child_setup(niceness: int = 0):
+    """preexec_fn for a node process: SIGINT at its default, and ``niceness``. A shell's background
+    job runs with SIGINT ignored and its children inherit that; Python then installs no handler, so
+    a SIGINT that came before the node's own handler (during its imports) was lost and the node ran
+    on for good (fresh-clone run IB, 2026-12-22: three nodes still running an hour later)."""
+    def setup():
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        if niceness:
+            os.nice(niceness)
+    return setup
+
+
 def _bin(name: str) -> str:
     exe = Path(sys.executable).parent / name
     return str(exe) if exe.exists() else name
@@ -178,7 +190,7 @@ class NodeGraph:
         inc = self.niceness.get(name, 0)
         self.procs[name] = subprocess.Popen(self.command(name), env=self.env, stdout=out,
                                             stderr=subprocess.STDOUT, start_new_session=True,
-                                            preexec_fn=(lambda: os.nice(inc)) if inc else None)
+                                            preexec_fn=child_setup(inc))
         return self.procs[name]
 
     def exited(self) -> dict[str, int]:
