@@ -120,14 +120,18 @@ def _leaky_graph(config="composed"):
         # Every node's last status goes into the failure's report.)
         if not probe.spin_until(lambda: abs(plant("angle_rad") - 0.2) < 0.03 and plant("p1_pa") > 2e5, 20,
                                 each=probe.paced(0.2)):
-            raise AssertionError("the arm never reached the 0.2-rad hold:\n" + "\n".join(
-                f"{n}: {v[:3]}" for n, v in sorted(probe.diag.items())) + f"\nexited: {g.exited()}\n"
-                + "\n".join(f"--- {n}{g._tail(n, 15)}" for n in g.procs))
+            raise AssertionError("the arm never reached the 0.2-rad hold:\n" + _report(g, probe, sorted(probe.diag)))
         yield g, probe, plant
     finally:
         probe.close()
         g.stop()
         logs.cleanup()
+
+
+def _report(g, probe, nodes) -> str:
+    """For a failure: what ``nodes`` last reported, who exited, each process's log tail."""
+    return "\n".join([f"{n}: {probe.diag.get(n)}" for n in nodes] + [f"exited: {g.exited()}"]
+                     + [f"--- {n}{g._tail(n, 15)}" for n in g.procs])
 
 
 @pytest.fixture
@@ -155,9 +159,8 @@ def _closed_by_the_command_timeout(g, probe, plant):
     # half a simulated second past the last command: the timeout has long closed the valves
     done = lambda: plant("sim_time") > plant("lockstep.last_command_s") + 0.5 > 0.5  # noqa: E731
 
-    def why():  # what the plant and the driver last reported, who exited, each process's log tail
-        return "\n".join([f"{n}: {probe.diag.get(n)}" for n in ("simulated_plant", "valve_driver")]
-                          + [f"exited: {g.exited()}"] + [f"--- {n}{g._tail(n, 15)}" for n in g.procs])
+    def why():
+        return _report(g, probe, ("simulated_plant", "valve_driver"))
     assert probe.spin_until(done, timeout=120), why()
     last_cmd, opened, closed = (plant(k) for k in ("lockstep.last_command_s", "lockstep.outputs_opened_s",
                                                     "lockstep.outputs_closed_s"))
