@@ -252,3 +252,8 @@ def test_a_leak_warning_gone_before_its_line_is_still_logged():
     loop.faults = [standing]
     ValveDriver._log_faults(node)
     assert lines == [standing]
+    # muscle 1's WARN came and went while muscle 2's stands: both said
+    lines.clear()
+    drift.detections, drift.last = 3, (5.5, "muscle 1: leak 6.4 kPa/s")
+    ValveDriver._log_faults(node)
+    assert lines == [standing, ("WARN", "muscle 1: leak 6.4 kPa/s (detected at 5.500 s, gone again since)")]

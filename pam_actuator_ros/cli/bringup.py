@@ -204,8 +204,10 @@ def _start_live(args, env):
     """The Foxglove bridge (pam_actuator_ros.live) as one more process, its output on ours."""
     import subprocess
     import sys
+
+    from ..bringup.graph import child_setup
     return subprocess.Popen([sys.executable, "-m", "pam_actuator_ros.live", "--port", str(args.foxglove_port)],
-                            env=env, start_new_session=True)
+                            env=env, start_new_session=True, preexec_fn=child_setup())
 
 
 def _stop_live(proc):

@@ -470,7 +470,9 @@ class ValveDriver(ManagedPamNode):
                 # a leak WARN can come and go between two of these calls: counted, then in no line
                 # (seen in a starved demo run, 2026-12-22); an ERROR stays latched until logged
                 last = self.loop.drift.last
-                if new[0] and last is not None and not any(self.loop.drift.verdict):
+                muscle = last[1].split(":", 1)[0] + ":" if last is not None else None  # "muscle N:"
+                if new[0] and last is not None and not any(v is not None and v[1].startswith(muscle)
+                                                           for v in self.loop.drift.verdict):
                     self.get_logger().warning(f"{last[1]} (detected at {last[0]:.3f} s, gone again since)")
             if new[2] and self.loop.reading.last is not None:
                 steps = seen[2] - self._faults_seen[2]
