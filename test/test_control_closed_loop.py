@@ -26,13 +26,29 @@ def test_step_0_to_30_deg_meets_the_targets():
         m = segment_metrics(res)[1]
         print("step", seed, m)
         assert m["settling_s"] is not None and m["settling_s"] <= 0.5
-        assert m["overshoot_pct"] <= 3.0 + 0.1  # 3 % of 30° = 0.9°; measured 2.7-3.0 %
-        # the regulator's 3 kPa band is ≈ 0.2° of arm angle: measured 0.09-0.25° (the 0.2° target
-        # is met in 3 of 4 seeds; a 2 kPa band meets it in all at +25 % valve openings)
-        assert m["ss_error_deg"] <= 0.26 and m["ss_error_max_deg"] <= 0.3
+        assert m["overshoot_pct"] <= 3.0  # 3 % of 30° = 0.9°; measured 0.2-0.5 % (2.7-3.0 % before
+        # the inertial feed-forward and the integral held during the step, 2026-12-23)
+        # the regulator's 3 kPa band is ≈ 0.2° of arm angle: measured 0.05-0.11° (0.09-0.25° before)
+        assert m["ss_error_deg"] <= 0.2 and m["ss_error_max_deg"] <= 0.3
         assert m["limit_cycle_pp_deg"] <= 0.5
         assert np.all((res["command"] & 3) != 3) and np.all((res["command"] & 12) != 12)
         assert res["sp1"].max() <= 600e3 and res["sp2"].max() <= 600e3
+
+
+def test_the_inertial_feedforward_and_the_held_integral_each_cut_the_step_overshoot():
+    """The 30° step's overshoot came from the arm lagging the shaped reference (no torque for its
+    acceleration) and the integral winding up on that lag; each remedy alone cuts it, both together
+    most. Core defaults, no delay, four seeds (measured: neither 2.7-3.0 %, the inertia alone
+    0.7-1.5 %, the held integral alone 1.7-1.9 %, both 0.2-0.5 %)."""
+    def worst(**p):
+        return max(segment_metrics(simulate([START, {"t": 0.3, "angle_deg": 30.0}], 1.8, p, seed=s))[1]
+                   ["overshoot_pct"] for s in range(4))
+    neither = worst(**{"feedforward.inertia": 0.0, "pid.integrate_while_shaping": True})
+    inertia = worst(**{"pid.integrate_while_shaping": True})
+    held = worst(**{"feedforward.inertia": 0.0})
+    both = worst()
+    print(f"worst overshoot: neither {neither:.2f} %, inertia {inertia:.2f} %, held {held:.2f} %, both {both:.2f} %")
+    assert both < 1.0 and both < min(inertia, held) and max(inertia, held) < neither
 
 
 def test_feedforward_cuts_the_sine_error():
@@ -98,9 +114,11 @@ def test_a_write_delay_holds_the_valves_back_by_that_long():
 
 def test_loaded_outer_loop_still_meets_the_loaded_targets():
     """The "loaded" delays (10-40 ms spikes on 3 % of the outer loop's messages, 2-10 ms stalls of
-    the CAN hop) with the graph's stall guards, four seeds: every step settles within 0.8 s and the
-    ±20° 0.5 Hz sine stays within 1° RMS (the goals for the headless model under load)."""
-    runs = [step_and_sine(delay="loaded", seed=s, hold_s=1.5, max_open_time=0.012) for s in range(4)]
+    the CAN hop) with the graph's stall guards, eight seeds: every step settles within 0.8 s and the
+    ±20° 0.5 Hz sine stays within 1° RMS (the goals for the headless model under load). Eight, not
+    four: the sine's median over four swung by ±0.05° with a change that acts only in its first
+    0.32 s (the inertial feed-forward: over 16 other seeds 0.951° with it, 0.952° without)."""
+    runs = [step_and_sine(delay="loaded", seed=s, hold_s=1.5, max_open_time=0.012) for s in range(8)]
     for r in runs:
         print("loaded", r)
         assert r["settling_s"] is not None and r["settling_s"] <= 0.8

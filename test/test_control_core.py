@@ -114,6 +114,29 @@ def test_min_jerk_profile_and_shaper():
     assert sh.sample(3.25)[1] == pytest.approx(425.5e3)
 
 
+def test_shaper_acceleration_is_the_profiles_own_and_a_stream_is_no_step():
+    """acceleration() is the second derivative of the shaped angle (checked against sample() by
+    finite differences; peak 10/√3·Δ/T² at s = (3 − √3)/6), 0 outside the transition; moving() holds
+    for the angle transition only, and a streamed angle change ends it (a sine started from a hold)."""
+    sh = SetPointShaper(0.3, 0.03, 0.5, 5e3, 0.003)
+    sh.reset((0.0, 300e3, 300e3))
+    sh.set_target(1.0, (0.5, 400e3, 200e3))
+    h = 1e-4
+    for t in (1.02, 1.1, 1.15, 1.2, 1.28):
+        num = (sh.sample(t + h)[0] - 2 * sh.sample(t)[0] + sh.sample(t - h)[0]) / h ** 2
+        assert sh.acceleration(t) == pytest.approx(num, rel=1e-3, abs=1e-3)
+    s_peak = (3 - math.sqrt(3)) / 6
+    assert sh.acceleration(1.0 + 0.3 * s_peak) == pytest.approx(10 / math.sqrt(3) * 0.5 / 0.3 ** 2)
+    assert sh.acceleration(1.15) == pytest.approx(0.0, abs=1e-9) and sh.acceleration(1.31) == 0.0
+    assert sh.moving(1.29) and not sh.moving(1.31)
+    sh.set_target(3.0, (0.5, 450e3, 250e3))  # pressure-only blend: no angle transition
+    assert sh.duration > 0 and not sh.moving(3.1) and sh.acceleration(3.1) == 0.0
+    sh.set_target(5.0, (0.52, 450e3, 250e3))  # from a hold: a step
+    assert sh.moving(5.01)
+    sh.set_target(5.01, (0.5225, 450e3, 250e3))  # the target goes on moving: a stream
+    assert not sh.moving(5.02)
+
+
 def test_shaper_judges_jumps_against_the_stream_trend():
     """A streamed ramp with late set-points (3° after a 50 ms gap) passes unshaped, with the
     pressures moving along; a step out of that stream is still shaped."""
@@ -155,6 +178,18 @@ def test_pid_anti_windup_and_bumpless_reset():
     assert u == 100e3 and abs(pid.integral) <= 50e3
     pid.reset(0.4, 10.0)
     assert pid.update(10.002, 0.4, 0.4) == pytest.approx(0.0)
+
+
+def test_pid_integral_held_when_told():
+    pid = PID(2e5, 1e6, 0.0, 0.01, 50e3, 100e3, integral_band=math.inf)
+    pid.reset(0.0, 0.0)
+    pid.update(0.01, 0.01, 0.0)
+    i0 = pid.integral
+    assert i0 > 0
+    pid.update(0.02, 0.01, 0.0, integrate=False)
+    assert pid.integral == i0
+    pid.update(0.03, 0.01, 0.0)
+    assert pid.integral > i0
 
 
 def test_derivative_acts_on_the_measurement_not_the_set_point():

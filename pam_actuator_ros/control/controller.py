@@ -1,5 +1,7 @@
 """The outer loop of position_controller: shaped set-point → PID on the angle with observer damping
-→ antagonistic Δp on the feed-forward pressures → the two muscles' pressure set-points.
+(plus the shaped step's inertial torque, fed forward) → antagonistic Δp on the feed-forward
+pressures → the two muscles' pressure set-points. The integral rests while a step is shaped: it is
+for the static error, and a step's tracking error wound it up into overshoot.
 
 The pressure loop itself runs in the valve driver (control/valves.py), next to the I/O. Runs on
 arrival of each sensor sample: ``update(t, phi, p1, p2)`` (gauge Pa) returns the two gauge
@@ -203,7 +205,10 @@ class Controller:
                 phi_c, velocity = ob.phi, ob.omega
             self.disturbance = ob.d
             extra = -self.p["observer.compensation"] * ob.d / gain
-        dp = self.pid.update(t + ahead, ref, phi_c, extra, velocity)
+        # the torque the shaped step's acceleration needs, fed forward: the PID answers only what the model misses
+        extra += self.p["feedforward.inertia"] * self.observer.J * self.shaper.acceleration(t + ahead) / gain
+        integrate = self.p["pid.integrate_while_shaping"] or not self.shaper.moving(t + ahead)
+        dp = self.pid.update(t + ahead, ref, phi_c, extra, velocity, integrate)
         if self.passive == 1:
             c1, c2 = 0.0, -2.0 * dp
         elif self.passive == 2:

@@ -55,6 +55,10 @@ CONTROLLER_PARAMS = (
     Param("feedforward.lead", float, 0.02, "s", (0.0, 0.2),
           "the feed-forward pressures lead by this much along the set-point's own rate of change, "
           "so the slow pressure loop (valve delay, fill time, transport) does not lag a moving target"),
+    Param("feedforward.inertia", float, 1.0, "", (0.0, 2.0),
+          "share of the arm's inertial torque J·θ̈ along a shaped step (the minimum-jerk profile's own "
+          "acceleration, J the observer's inertia) fed forward as Δp: without it the arm lagged the "
+          "shaped reference by ≈ 2.7° on a 30° step and overshot 3-5 % catching up; 0 = off"),
     Param("watchdog_timeout", float, 0.05, "s", (0.002, 5.0),
           "joint_states or a pressure older than this: all valves closed, diagnostics ERROR"),
     Param("max_sample_age", float, 0.0, "s", (0.0, 1.0),
@@ -88,6 +92,9 @@ CONTROLLER_PARAMS = (
     Param("pid.output_limit", float, 300e3, "Pa", (0.0, 1e6), "|dp| limit"),
     Param("pid.integral_band", float, 0.05, "rad", (0.0, 1.0),
           "integrate only while |error| < this (conditional integration, anti-windup)"),
+    Param("pid.integrate_while_shaping", bool, False, "", None,
+          "integrate during a shaped step too; false: the integral learns only the static error, at "
+          "holds and on streamed targets (the tracking error of a step wound it up into overshoot)"),
     Param("pid.deadband", float, 0.0, "rad", (0.0, 0.1),
           "angle errors within ± this count as zero (stops hunting for the last fraction of a pulse)"),
     # observer of angle, velocity and disturbance torque

@@ -30,10 +30,12 @@ class PID:
         self.t = t
         self.saturated = 0  # +1 / -1 when the last output hit a limit (in that direction)
 
-    def update(self, t: float, ref: float, phi: float, extra: float = 0.0, velocity: float | None = None) -> float:
+    def update(self, t: float, ref: float, phi: float, extra: float = 0.0, velocity: float | None = None,
+               integrate: bool = True) -> float:
         """Output dp [Pa]; ``extra`` (e.g. the observer's compensation) is added before the
         output limit so the anti-windup sees the total; ``velocity`` (an observer's) replaces
-        the filtered derivative of the measured angle in the damping term."""
+        the filtered derivative of the measured angle in the damping term; ``integrate`` false
+        holds the integral where it is."""
         dt = 0.0 if self.t is None else max(t - self.t, 0.0)
         self.t = t
         if self.ref_f is None:
@@ -52,7 +54,7 @@ class PID:
         # within the dead band the error counts as zero: one valve pulse moves the arm by about
         # as much as the accuracy asked for, so chasing the last 0.1° only makes a limit cycle
         e = 0.0 if abs(e) <= self.deadband else e - math.copysign(self.deadband, e)
-        if dt > 0.0 and abs(e) < self.band and not (self.saturated * e > 0):
+        if integrate and dt > 0.0 and abs(e) < self.band and not (self.saturated * e > 0):
             self.integral = min(max(self.integral + self.ki * e * dt, -self.i_lim), self.i_lim)
         u = self.kp * e + self.integral + self.kd * (self.ref_vel - self.vel) + extra
         self.saturated = 1 if u > self.u_lim else (-1 if u < -self.u_lim else 0)

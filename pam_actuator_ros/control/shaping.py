@@ -46,6 +46,7 @@ class SetPointShaper:
         self.t0 = 0.0
         self.duration = 0.0
         self.t_last = None
+        self.moving_until = -1e9  # end of the running angle transition (a step being shaped)
         self.rate = np.zeros(3)  # filtered rate of change of the streamed targets [unit/s]
 
     #: a gap longer than this ends a stream (its trend is forgotten); rate filter time constant
@@ -61,6 +62,7 @@ class SetPointShaper:
         self.t_last = None
         self.rate = np.zeros(3)
         self.t_changed = -1e9
+        self.moving_until = -1e9
 
     def _offset(self, t):
         if self.duration <= 0.0:
@@ -81,6 +83,7 @@ class SetPointShaper:
             self.t_changed = t
         if abs(d[0]) > jump and self.angle_time > 0:
             duration = self.angle_time
+            self.moving_until = max(self.moving_until, t + duration)
         elif (x[0] == self.target[0] and max(abs(d[1]), abs(d[2])) > self.jump_pressure
               and self.pressure_time > 0):  # pressure-only: stiffness or method change
             duration = self.pressure_time
@@ -93,12 +96,26 @@ class SetPointShaper:
             self.duration = max(duration, remaining)
             self.rate = np.zeros(3)
         elif streaming:
+            if x[0] != self.target[0]:
+                self.moving_until = -1e9  # the target itself moves: a stream (a sine's start from a hold), not a step
             a = dt / (dt + self.RATE_SMOOTHING_S)
             self.rate += a * ((x - self.target) / dt - self.rate)
         else:
             self.rate = np.zeros(3)
         self.target = x
         self.t_last = t
+
+    def moving(self, t: float) -> bool:
+        """A step is being shaped at t (the angle transition, not a pressure-only blend)."""
+        return t < self.moving_until
+
+    def acceleration(self, t: float) -> float:
+        """The shaped angle's second derivative at t [rad/s²]: the minimum-jerk offset's, 0 outside a
+        transition (a streamed target brings its own motion)."""
+        if self.duration <= 0.0 or not 0.0 < t - self.t0 < self.duration:
+            return 0.0
+        s = (t - self.t0) / self.duration
+        return float(-self.offset0[0] * (60.0 * s - 180.0 * s * s + 120.0 * s ** 3) / self.duration ** 2)
 
     def sample(self, t: float) -> np.ndarray:
         """The shaped (angle, p1, p2) at time t."""
