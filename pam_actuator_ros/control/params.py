@@ -58,7 +58,7 @@ CONTROLLER_PARAMS = (
     Param("feedforward.inertia", float, 1.0, "", (0.0, 2.0),
           "share of the arm's inertial torque J·θ̈ along a shaped step (the minimum-jerk profile's own "
           "acceleration, J the observer's inertia) fed forward as Δp: without it the arm lagged the "
-          "shaped reference by ≈ 2.7° on a 30° step and overshot 3-5 % catching up; 0 = off"),
+          "shaped reference by ≈ 2.7° on a 30° step and overshot 2.7-3.4 % catching up (headless); 0 = off"),
     Param("watchdog_timeout", float, 0.05, "s", (0.002, 5.0),
           "joint_states or a pressure older than this: all valves closed, diagnostics ERROR"),
     Param("max_sample_age", float, 0.0, "s", (0.0, 1.0),
