@@ -30,6 +30,11 @@ def min_jerk(s):
     return s ** 3 * (10.0 + s * (-15.0 + 6.0 * s))
 
 
+def min_jerk_acceleration(s):
+    """Second derivative of min_jerk with respect to s: 60s − 180s² + 120s³ (0 outside (0, 1))."""
+    return s * (60.0 + s * (-180.0 + 120.0 * s)) if 0.0 < s < 1.0 else 0.0
+
+
 class SetPointShaper:
     """Shapes the vector (angle, p1, p2). ``reset(x)`` starts at x with no pending transition."""
 
@@ -112,10 +117,9 @@ class SetPointShaper:
     def acceleration(self, t: float) -> float:
         """The shaped angle's second derivative at t [rad/s²]: the minimum-jerk offset's, 0 outside a
         transition (a streamed target brings its own motion)."""
-        if self.duration <= 0.0 or not 0.0 < t - self.t0 < self.duration:
+        if self.duration <= 0.0:
             return 0.0
-        s = (t - self.t0) / self.duration
-        return float(-self.offset0[0] * (60.0 * s - 180.0 * s * s + 120.0 * s ** 3) / self.duration ** 2)
+        return float(-self.offset0[0] * min_jerk_acceleration((t - self.t0) / self.duration) / self.duration ** 2)
 
     def sample(self, t: float) -> np.ndarray:
         """The shaped (angle, p1, p2) at time t."""
