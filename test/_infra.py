@@ -3,8 +3,25 @@ test's infrastructure failing, not the code under test. `./scripts/test` reruns 
 (``--only-rerun GraphNotReady``); an assertion, a safety one above all, is never rerun."""
 
 
+import os
+import zlib
+
+
 class GraphNotReady(Exception):
     pass
+
+
+def worker_index() -> int:
+    """0, or pytest-xdist's worker number (gw0, gw1): ./scripts/test runs two lanes at once."""
+    return int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:] or 0)
+
+
+def domain_id(key: str, module: bool = False) -> int:
+    """A ROS_DOMAIN_ID for ``key`` that no other test running at the same time has: each xdist
+    worker draws from its own 50 ids (1…50 / 51…100 per test, 101…150 / 151…200 for a module's
+    graph), the pid shifting them between concurrent runs of the suite."""
+    base = (101 if module else 1) + 50 * (worker_index() % 2)
+    return base + (zlib.crc32(key.encode()) + os.getpid()) % 50
 
 
 #: params overlay for a graph whose checks wait on /diagnostics: statuses at 5 Hz, not 1 Hz

@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import os
 import sys
-import zlib
 from pathlib import Path
 
 import pytest
+from _infra import domain_id
 
 ROOT = Path(__file__).resolve().parents[1]
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -24,9 +24,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 @pytest.fixture(autouse=True)
 def ros_domain(request, monkeypatch):
-    """A per-test domain id in 1…100 (stable per test name, shifted by the pid to avoid clashes
-    between concurrent runs)."""
-    domain = 1 + (zlib.crc32(request.node.nodeid.encode()) + os.getpid()) % 100
+    """A per-test domain id of this worker's range (_infra.domain_id: stable per test name,
+    shifted by the pid to avoid clashes between concurrent runs)."""
+    domain = domain_id(request.node.nodeid)
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     return domain
@@ -68,6 +68,30 @@ def core_stays_pure(request, monkeypatch):
     monkeypatch.setattr(subprocess.Popen, "__init__", no_process)
     if "rclpy" not in sys.modules:
         monkeypatch.setitem(sys.modules, "rclpy", None)  # `import rclpy` raises ImportError
+
+
+def pytest_collection_modifyitems(config, items):
+    """Two lanes under pytest-xdist (``--dist loadgroup``, ./scripts/test): every test that runs
+    in real time goes to one group, run one after another on one worker, as the suite always ran:
+    they assert timing and need the CPU they were written for. A test on simulated time or none
+    (``core``, ``simtime``: its result does not depend on the host's load) runs on the other worker
+    meanwhile; a ``simtime`` module's tests stay together (one module graph)."""
+    for item in items:
+        if item.get_closest_marker("core") is not None:
+            continue
+        group = "simtime" if item.get_closest_marker("simtime") is not None else "realtime"
+        item.add_marker(pytest.mark.xdist_group(group))
+
+
+@pytest.fixture(autouse=True)
+def simtime_lane_yields(request):
+    """A worker that runs a test of the simulated-time lane goes to nice 10 for good (and the
+    graphs it starts with it): it takes the CPU the real-time lane leaves, so the tests that assert
+    timing run as they would alone. The real-time group is one unit of work on one worker, which
+    gets another unit only when two of its tests are left, so it is never slowed by this."""
+    groups = {m.args[0] for m in request.node.iter_markers("xdist_group") if m.args}
+    if "PYTEST_XDIST_WORKER" in os.environ and "realtime" not in groups and os.nice(0) < 10:
+        os.nice(10 - os.nice(0))
 
 
 @pytest.hookimpl(hookwrapper=True)

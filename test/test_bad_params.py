@@ -11,6 +11,7 @@ import yaml
 
 from pam_actuator_ros.paths import config_file
 
+pytestmark = pytest.mark.simtime  # start-up refusals, no timing: beside the real-time tests
 
 def run_node(bin_dir, name, *args, timeout=20):
     cmd = [str(bin_dir / name), "--ros-args", *args]

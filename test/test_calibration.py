@@ -21,6 +21,7 @@ from pam_actuator_ros.model.calibration import (
 )
 from pam_actuator_ros.paths import data_file
 
+pytestmark = pytest.mark.simtime  # fits on data, no timing: beside the real-time tests
 DATA = data_file("dmsp20_300_force_map.csv")
 TRUE = {"a1": 0.13, "a2": 400.0, "a3": -0.5, "a4": -0.09, "a5": 2.7, "a6": -300.0}
 

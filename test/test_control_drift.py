@@ -5,9 +5,7 @@ was not tuned on (headless closed loop)."""
 from __future__ import annotations
 
 import math
-import multiprocessing
 import random
-from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 import yaml
@@ -209,15 +207,15 @@ def fault_free_alarms(scenario: str, plant: str | None):
     return None
 
 
+@pytest.mark.simtime
 @pytest.mark.parametrize("scenario", ["default", "small_steps", "large_steps", "sines"])
 def test_no_false_alarm_over_the_scenarios_and_plants(scenario):
     """Fault-free runs of the headless closed loop (the graph's tuning) on every shipped scenario,
     against the default plant and three it was not tuned on, with the `loaded` delays (jitter and
     spikes, a seed per plant): neither the drift, the plausibility nor the reading check ever fires (16
-    runs in all; the same without delays was checked when the thresholds were set). The runs are
-    simulated time, so two worker processes (the 2 cores) give the same results as one."""
-    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
-        alarms = [a for a in pool.map(fault_free_alarms, [scenario] * len(PLANTS), PLANTS) if a]
+    runs in all; the same without delays was checked when the thresholds were set). Simulated
+    time: it runs beside the real-time tests (./scripts/test's second lane), so on one core."""
+    alarms = [a for a in map(fault_free_alarms, [scenario] * len(PLANTS), PLANTS) if a]
     assert not alarms
 
 

@@ -20,11 +20,10 @@ import os
 import random
 import signal
 import time
-import zlib
 
 import pytest
 import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
-from _infra import ready, rebuild_after_failure  # noqa: E402
+from _infra import domain_id, ready, rebuild_after_failure  # noqa: E402
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
@@ -71,7 +70,7 @@ def joint_invalid(names, positions, max_abs=math.inf) -> bool:
 
 @pytest.fixture(scope="module")
 def graph(tmp_path_factory):
-    os.environ["ROS_DOMAIN_ID"] = str(101 + (zlib.crc32(b"fuzz_inputs") + os.getpid()) % 100)
+    os.environ["ROS_DOMAIN_ID"] = str(domain_id("fuzz_inputs", module=True))
     # statuses at 20 Hz: the paced phase waits for a status after each of its 20 batches
     g = NodeGraph(config_file("sim.yaml"), log_dir=tmp_path_factory.mktemp("graph"),
                   overlay={"diagnostic_updater.period": 0.05})

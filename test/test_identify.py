@@ -77,6 +77,7 @@ def mixed():
     return act, params, trace, identify(trace, act, defaults(), act.load.payload_kg, progress=lambda *a: None)
 
 
+@pytest.mark.simtime
 def test_every_value_recovered_from_synthetic_data(mixed):
     act, params, trace, result = mixed
     assert set(result["identified"]) == KEYS
@@ -91,6 +92,7 @@ def test_every_value_recovered_from_synthetic_data(mixed):
     assert abs(result["identified"]["leak_rate_pa_s"]) < 300  # no leak in this plant (noise: 1 kPa per sample)
 
 
+@pytest.mark.simtime
 def test_excitation_is_safe_and_short(mixed):
     act, params, trace, _ = mixed
     for _, bits in trace.writes:
@@ -100,6 +102,7 @@ def test_excitation_is_safe_and_short(mixed):
     assert trace.t[-1] - trace.t[0] <= 60.0
 
 
+@pytest.mark.simtime
 def test_leak_rate_matches_the_leak_physics():
     """A leak of known conductance on muscle 1: the fitted decay equals ISO 6358 flow through it
     at the hold's pressure (the closed chamber's volume change taken out)."""

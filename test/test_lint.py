@@ -7,6 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.simtime  # no timing: beside the real-time tests
+
 ROOT = Path(__file__).resolve().parents[1]
 RULES = "E,W,F,I,D200,D201,D202,D204,D206,D207,D208,D210,D211,D300,D301,D419"
 

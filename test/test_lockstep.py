@@ -13,6 +13,8 @@ from _infra import FAST_STATUS, GraphNotReady, ready  # noqa: E402
 
 from pam_actuator_ros.bus.codec import decode_time_of_day, encode_time_of_day
 
+pytestmark = pytest.mark.simtime  # lockstep: simulated time, whatever the host's load
+
 # a short scenario the controller was not tuned on: a hold, two steps of different size and sign.
 # Each step is held 2 s, so its steady state (the segment's last 0.5 s) is judged 1.5-2 s after it:
 # early in a hold the integral still moves the arm out of friction's grip in hops (one 2-ms pulse

@@ -15,6 +15,7 @@ import pytest
 from pam_actuator_ros.bringup.graph import child_setup
 from pam_actuator_ros.nodes.registry import NODES as REGISTRY
 
+pytestmark = pytest.mark.simtime  # the build and the nodes' start, no timing: beside the real-time tests
 ROOT = Path(__file__).resolve().parents[1]
 NODES = list(REGISTRY)
 
@@ -59,8 +60,10 @@ def test_colcon_puts_every_executable_where_ros2_run_looks(colcon_install):
 
 @pytest.fixture(scope="module")
 def started(colcon_install):
-    """Every colcon-installed script started as `ros2 run` would, all at once (one 2-s wait, not
-    one per node), each in its own namespace, then stopped with SIGINT: node -> (exit code, output)."""
+    """Every colcon-installed script started as `ros2 run` would, all at once, each in its own
+    namespace; once each has its node in the ROS graph (the imports take seconds beside the other
+    lane of ./scripts/test: a fixed 2-s wait sent SIGINT into them), 2 s more, then stopped with
+    SIGINT: node -> (alive until then, exit code, output)."""
     lib = colcon_install / "pam_actuator_ros" / "lib"
     site = next(lib.glob("python3*/site-packages"))
     # PYTHONFAULTHANDLER: a node that does not end on SIGINT is sent SIGABRT below, and prints where
@@ -73,6 +76,7 @@ def started(colcon_install):
                                   "-r", f"__ns:=/pam_test_{n}"], env=env, cwd=cwd,
                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                  preexec_fn=child_setup()) for n in NODES}
+    _wait_until_up(procs)
     time.sleep(2.0)
     alive = {n: p.poll() is None for n, p in procs.items()}
     for p in procs.values():
@@ -83,6 +87,25 @@ def started(colcon_install):
     where = subprocess.run([sys.executable, "-c", "import pam_actuator_ros; print(pam_actuator_ros.__file__)"],
                            env=env, cwd=cwd, capture_output=True, text=True, timeout=30).stdout.strip()
     return results, where
+
+
+def _wait_until_up(procs: dict, timeout=60.0):
+    """Until every process has a node in its namespace /pam_test_<name>, one has exited, or
+    ``timeout``."""
+    import rclpy
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    probe = rclpy.create_node("package_probe", context=ctx)
+    want = {f"/pam_test_{n}" for n in procs}
+    try:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and all(p.poll() is None for p in procs.values()):
+            if want <= {ns for _, ns in probe.get_node_names_and_namespaces()}:
+                return
+            time.sleep(0.2)
+    finally:
+        probe.destroy_node()
+        rclpy.shutdown(context=ctx)
 
 
 def _exit_and_output(p: subprocess.Popen, timeout=15.0):
@@ -99,7 +122,8 @@ def _exit_and_output(p: subprocess.Popen, timeout=15.0):
 
 @pytest.mark.parametrize("node", NODES)
 def test_colcon_installed_executable_starts(colcon_install, started, node):
-    """Still running 2 s after the start, then a clean exit on SIGINT, from the colcon install."""
+    """Up (its node in the graph) and still running 2 s later, then a clean exit on SIGINT, from
+    the colcon install."""
     results, where = started
     alive, code, out = results[node]
     assert alive, out

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from _infra import domain_id
 
 SCENARIO = {"description": "3 s smoke test", "duration": 3.0,
             "events": [{"t": 0.0, "angle_deg": 0.0, "stiffness": 20.0, "method": "stiffness"},
@@ -35,7 +36,7 @@ def demo_run(tmp_path_factory):
     # a module fixture: the autouse per-test domain is not applied yet, so pick one here
     import os
     env_domain = os.environ.get("ROS_DOMAIN_ID")
-    os.environ["ROS_DOMAIN_ID"] = str(101 + os.getpid() % 100)
+    os.environ["ROS_DOMAIN_ID"] = str(domain_id("recording", module=True))
     try:
         r = demo(tmp, "--scenario", str(tmp / "short.yaml"), "--out", str(tmp / "out"), "--json",
                  "--foxglove", "--foxglove-port", "0")
@@ -128,7 +129,7 @@ def test_ctrl_c_stops_the_demo_and_its_graph(tmp_path):
     p = subprocess.Popen([str(Path(sys.executable).parent / "pam-actuator"), "demo", "--scenario",
                           str(tmp_path / "long.yaml"), "--out", str(tmp_path / "out")],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
-                         env=dict(os.environ, ROS_DOMAIN_ID=str(101 + (os.getpid() + 7) % 100)))
+                         env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id("recording_ctrl_c", module=True))))
     try:
         # a progress line every 0.5 s of the scenario, "t=  1.0/60.0 s ..." (beside two CPU hogs
         # a fresh-clone run printed t=  1.1 and this waited for "t=  1.0" to the demo's end)

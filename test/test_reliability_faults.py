@@ -46,11 +46,10 @@ from __future__ import annotations
 import math
 import os
 import time
-import zlib
 
 import pytest
 import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
-from _infra import FAST_STATUS, ready, rebuild_after_failure  # noqa: E402
+from _infra import FAST_STATUS, domain_id, ready, rebuild_after_failure  # noqa: E402
 
 from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
 from pam_actuator_ros.control.params import REGULATOR_PARAMS  # noqa: E402
@@ -69,7 +68,7 @@ RESULTS: dict = {}
 
 @pytest.fixture(scope="module")
 def graph(tmp_path_factory):
-    os.environ["ROS_DOMAIN_ID"] = str(101 + (zlib.crc32(b"reliability_faults") + os.getpid()) % 100)
+    os.environ["ROS_DOMAIN_ID"] = str(domain_id("reliability_faults", module=True))
     g = NodeGraph(config_file("sim.yaml"), nodes=NODES, bridge=False,
                   # statuses at 5 Hz: the checks wait for a report after each injection and recovery
                   overlay={"can.interface": "virtual", "can.channel": "pam_faults", **FAST_STATUS},

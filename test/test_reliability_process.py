@@ -17,7 +17,7 @@ import time
 
 import pytest
 import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
-from _infra import FAST_STATUS, rebuild_after_failure  # noqa: E402
+from _infra import FAST_STATUS, domain_id, rebuild_after_failure  # noqa: E402
 
 from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
 from pam_actuator_ros.bus.bridge import start_bridge  # noqa: E402
@@ -33,8 +33,7 @@ RESULTS: dict = {}
 
 @pytest.fixture(scope="module")
 def graph(tmp_path_factory):
-    import zlib
-    os.environ["ROS_DOMAIN_ID"] = str(101 + (zlib.crc32(b"reliability_process") + os.getpid()) % 100)
+    os.environ["ROS_DOMAIN_ID"] = str(domain_id("reliability_process", module=True))
     g = NodeGraph(config_file("sim.yaml"), log_dir=tmp_path_factory.mktemp("graph"),
                   overlay=FAST_STATUS)  # "loop running" seen sooner
     g.start()

@@ -5,6 +5,7 @@ import threading
 import time
 
 import pytest
+from _infra import domain_id
 from test_bus_emulated import wait_for
 from test_valve_driver import RosProbe, start_node, stop_node
 
@@ -24,9 +25,8 @@ def setup(tmp_path_factory):
     ROS domain, since the per-test domain of conftest is function-scoped."""
     import os
     import sys
-    import zlib
     from pathlib import Path
-    domain = 101 + (zlib.crc32(__name__.encode()) + os.getpid()) % 100
+    domain = domain_id(__name__, module=True)
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     bproc, url = start_bridge()
     # This module tests the bridge, not the module's heartbeat consumer: the stand-in master's
@@ -107,26 +107,32 @@ def test_pressures_and_joint_state_reach_topics(setup):
 
 
 def test_velocity_is_the_filtered_derivative(setup):
+    """A ramp of a bounded 2 s, judged on the samples stamped within it. (It ran until enough
+    samples had come: on a loaded host past π, and the next test's jump back to 0, more than half
+    a turn, unwrapped to 2π: "position 6.28" in a later test, run of 2026-12-23.)"""
     rig, probe, topics = setup
-    w = 1.5  # rad/s
-    stop = threading.Event()
+    w, seconds = 1.5, 2.0  # rad/s: -0.8 → +2.2 rad, within ±π
+    done = threading.Event()
+    window = {}
 
     def ramp():
         t0 = time.monotonic()
-        while not stop.is_set():
-            rig.set_angle(-0.8 + w * (time.monotonic() - t0))
+        window["start"] = time.time() + 0.3  # the filter's first 0.3 s left out
+        while (el := time.monotonic() - t0) < seconds:
+            rig.set_angle(-0.8 + w * el)
             time.sleep(0.001)
+        window["end"] = time.time() - 0.01
+        done.set()
+    msgs = topics["joint_states"]
+    msgs.clear()
     th = threading.Thread(target=ramp, daemon=True)
     th.start()
-    msgs = topics["joint_states"]
     stamp = lambda m: m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec  # noqa: E731  (receive times)
-    try:
-        time.sleep(0.3)
-        msgs.clear()
-        assert wait_for(lambda: len(msgs) > 100 and stamp(msgs[-1]) - stamp(msgs[0]) > 1.0, 10)
-    finally:
-        stop.set()
-        th.join()
+    assert done.wait(30)
+    th.join()
+    wait_for(lambda: msgs and stamp(msgs[-1]) >= window["end"], 5)  # what was in flight
+    msgs = [m for m in list(msgs) if window["start"] <= stamp(m) <= window["end"]]
+    assert len(msgs) > 100 and stamp(msgs[-1]) - stamp(msgs[0]) > 1.0, (len(msgs), window)
     t, x, v = [stamp(m) for m in msgs], [m.position[0] for m in msgs], [m.velocity[0] for m in msgs]
     span = t[-1] - t[0]
     # the filter (bus/codec.py FilteredDerivative) keeps tau·(v_N − v_0) + Σ v_i·(t_i − t_{i−1}) =
