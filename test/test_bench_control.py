@@ -45,6 +45,8 @@ def _metrics(steps, sine, reports=None, overlaps=0):
     ([(0.4, 20.5)], 0.5, None, 0, False),  # overshoot
     ([(0.4, 5.0)], 1.6, None, 0, False),  # sine
     ([(0.4, 5.0)], 0.5, {"drift_detections": 1, "plausibility_trips": 0, "reading_steps": 0}, 0, False),
+    ([(0.4, 5.0)], 0.5, {"drift_detections": 0, "plausibility_trips": 0, "reading_steps": 0, "torque_check_trips": 1},
+     0, False),  # the controller's torque check tripped on a fault-free run
     ([(0.4, 5.0)], 0.5, None, 1, False),  # an inlet and an outlet open together
 ])
 def test_bench_graph_control_verdict_by_hand(steps, sine, reports, overlaps, meets):

@@ -194,16 +194,15 @@ PLANTS = (None, "plants/plant_fast_valves.yaml", "plants/plant_slow_valves.yaml"
 
 def fault_free_alarms(scenario: str, plant: str | None):
     """One fault-free headless run (the graph's tuning, the `loaded` delays, a seed per plant):
-    what the drift, plausibility and reading checks reported, or None. At module level, so that a
-    worker process can run it."""
+    what the drift, plausibility, reading and torque checks reported, or None."""
     cp, rp, max_open = graph_tuning(config_file("sim.yaml"))
     sc = yaml.safe_load(config_file(f"scenarios/{scenario}.yaml").read_text())
     pp = load_plant_params(config_file(plant)) if plant else PlantParams()
     r = simulate(sc["events"], sc["duration"], controller_params=cp, regulator_params=rp, plant_params=pp,
                  seed=len(str(plant)), delay="loaded", max_open_time=max_open)
-    loop = r["pressure_loop"]
-    if loop.drift.detections or loop.plausibility.trips or loop.reading.detections:
-        return plant, loop.drift.last, loop.plausibility.trips, loop.reading.last
+    loop, torque = r["pressure_loop"], r["controller"].torque_check
+    if loop.drift.detections or loop.plausibility.trips or loop.reading.detections or torque.trips:
+        return plant, loop.drift.last, loop.plausibility.trips, loop.reading.last, torque.trips, torque.residual
     return None
 
 

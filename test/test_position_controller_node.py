@@ -14,7 +14,8 @@ ATM = 101325.0
 
 
 def test_pressure_commands_watchdog_and_bumpless_recovery(bin_dir):
-    proc = start(bin_dir, "position_controller", "watchdog_timeout:=0.1")
+    # no physics joins the pressures fed here to the angle: the torque check would (rightly) object
+    proc = start(bin_dir, "position_controller", "watchdog_timeout:=0.1", "torque_check.threshold:=0.0")
     h = Harness()
     try:
         n = h.node

@@ -16,9 +16,11 @@ What each fault does in the plant -> how it is detected -> the handling -> the r
 - pressure_dropout_1: the transducer reads raw 0 -> the driver's plausibility check "pressure not
   following valves (muscle 1)", or the air balance first ("muscle 1: loses …", all valves closed)
   -> muscle 1 (all) valves closed -> re-armed after plausibility.retry.
-- pressure_bias_1 (+30 kPa): not detected here: the reading-step check that sees a bias arrive is
-  off over the virtual bus in real time (the samples' times are not known: valve_driver.py); it is
-  asserted in lockstep (test_lockstep.py) and headless (test_control_reading.py) -> bias off: OK.
+- pressure_bias_1 (+30 kPa): position_controller's torque check "the arm's motion contradicts the
+  pressure readings" -> ERROR, no pressure commands, all valves closed (the driver's command
+  timeout) -> bias off: the controller starts again. (The driver's reading-step check, which sees
+  a bias arrive, is off over the virtual bus in real time: the samples' times are not known; it is
+  asserted in lockstep, test_lockstep.py, and headless, test_control_reading.py.)
 - valve_stuck_open m1 inlet: the closed-valve drift "muscle 1: gains ... (inlet stuck open)" or the
   plausibility "outlet open, pressure not falling" -> muscle 1 valves closed -> stuck off: regulates.
 - valve_stuck_open m1 outlet: "muscle 1: loses ... air the valves do not explain" -> ERROR, all
@@ -363,13 +365,13 @@ def swing_deg(probe, since):
     return math.degrees(max(a) - min(a)) if a else math.nan
 
 
-def reported(probe, since, level, tag):
-    """valve_driver reports ``level`` (1 WARN, 2 ERROR) with ``tag`` (or one of a tuple of them) in
-    its message, after ``since``."""
+def reported(probe, since, level, tag, node="valve_driver"):
+    """``node`` reports ``level`` (1 WARN, 2 ERROR) with ``tag`` (or one of a tuple of them) in its
+    message, after ``since``."""
     tags = tag if isinstance(tag, tuple) else (tag,)
 
     def f():
-        vd = probe.diag.get("valve_driver")
+        vd = probe.diag.get(node)
         return bool(vd and vd[3] > since and vd[0] == level and any(t in vd[1] for t in tags))
     return f
 
@@ -379,9 +381,9 @@ ALL = 0xF
 # for the closed-valve rate): judged only when the true angle's swing stays within this [°]
 NEEDS_A_HELD_TARGET, HELD_SWING_DEG = {"leak_1_small"}, 8.0  # twice the Hold's 4° peak to peak
 M1 = M1_IN | M1_OUT
-# fault -> (parameters, level and message part the valve driver must report or None where
-# detection is not asserted, the valve bits that must then stay closed (None: the muscle is still
-# regulated), stuck: a valve of the hardware itself is open whatever is written)
+# fault -> (parameters, level and message part the valve driver (or the node named third) must
+# report or None where detection is not asserted, the valve bits that must then stay closed (None:
+# the muscle is still regulated), stuck: a valve of the hardware itself is open whatever is written)
 PLANT_FAULTS = {
     # the plausibility (the inlet open, no rise), or the air balance first ("loses": all closed)
     "pressure_dropout_1": ({"pressure_dropout_1": True}, (2, ("pressure not following valves (muscle 1",
@@ -392,8 +394,8 @@ PLANT_FAULTS = {
     "valve_stuck_open_m1_outlet": ({"valve_stuck_open": M1_OUT}, (2, "muscle 1: loses"), ALL, True),
     "leak_1_small": ({"leak_1": 3e-11}, (1, "muscle 1: leaking"), None, False),
     "leak_1_large": ({"leak_1": 5e-10}, (2, "muscle 1"), ALL, False),
-    # not detected in real time over the virtual bus (see the docstring); safety invariants only
-    "pressure_bias_1": ({"pressure_bias_1": 30e3}, None, None, False),
+    "pressure_bias_1": ({"pressure_bias_1": 30e3}, (2, "contradicts the pressure readings", "position_controller"),
+                        ALL, False),
 }
 
 

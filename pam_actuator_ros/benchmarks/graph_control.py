@@ -67,7 +67,8 @@ def verdict(m: dict) -> tuple[bool, dict]:
     ok = (all(s is not None and s <= DEGRADED["settling_s"] for s in fig["settling_s"])
           and all(o <= DEGRADED["overshoot_pct"] for o in fig["overshoot_pct"])
           and sine["rms_error_deg"] <= DEGRADED["sine_rms_deg"] and fig["overlaps"] == 0
-          and not (reports["drift_detections"] or reports["plausibility_trips"] or reports["reading_steps"]))
+          and not (reports["drift_detections"] or reports["plausibility_trips"] or reports["reading_steps"]
+                   or reports.get("torque_check_trips")))
     return ok, fig
 
 

@@ -70,6 +70,7 @@ class _Collector:
         self.setpoints = []
         self.inner_p99_ms = None  # the valve driver's own figure (diagnostics)
         self.fault_reports = {}
+        self.controller_faults = {}  # position_controller's torque check
         self.inner_samples = 0
         self.lockstep = {}  # the plant's lockstep counters (diagnostics)
         self.status = {}  # node -> its last diagnostics message
@@ -122,6 +123,10 @@ class _Collector:
                 if vals.get("lockstep") == "True":
                     self.lockstep = {k[len("lockstep."):]: float(v)
                                      for k, v in vals.items() if k.startswith("lockstep.")}
+            if st.name.endswith("/position_controller"):
+                vals = {kv.key: kv.value for kv in st.values}
+                if "torque_check_trips" in vals:
+                    self.controller_faults = {"torque_check_trips": int(vals["torque_check_trips"])}
             if st.name.endswith("/valve_driver"):
                 vals = {kv.key: kv.value for kv in st.values}
                 if "inner_latency_p99_ms" in vals:
@@ -433,7 +438,7 @@ def run(args) -> int:
     # the inner loop (pressure PDO on the bus → the driver's valve decision written), as the
     # valve driver measures it over its last 30 000 samples (≈ 60 s at 500 Hz)
     metrics["loop"]["inner_latency_p99_ms"] = col.inner_p99_ms
-    metrics["safety"]["fault_reports"] = col.fault_reports
+    metrics["safety"]["fault_reports"] = {**col.fault_reports, **col.controller_faults}
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     sp = arr(col.setpoints, 3)
     figs = plot_all(scenario, tr, actuator, out / "plots",

@@ -134,7 +134,8 @@ def _target_at(t, events):
 
 def simulate(events, duration: float, controller_params=None, stiffness_params=None, ff_params=None,
              plant_params=None, seed: int = 0, rate_hz: float = 500.0, target_rate_hz: float = 100.0,
-             actuator=None, initial=None, delay=None, regulator_params=None, max_open_time: float = 0.0):
+             actuator=None, initial=None, delay=None, regulator_params=None, max_open_time: float = 0.0,
+             command_timeout: float = 0.1):
     """Run the scenario; returns a dict of numpy arrays (t, phi, target, ref, p1, p2, sp1, sp2,
     valves, command, k_cmd, k_expected, feasible) plus 'controller'/'pressure_loop'/'plant' objects.
 
@@ -144,8 +145,10 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
     ``regulator_params``: the valve driver's REGULATOR_PARAMS. Samples are taken every
     1/rate_hz; delays are rounded to the plant's physics step. The graph's stall guards apply:
     the controller's ``max_sample_age`` (an older sample is not acted on) and the driver's
-    ``max_open_time`` (no fresh pressure sample for that long: all valves closed). An event may
-    carry ``faults`` (PlantFaults fields) for the plant from then on."""
+    ``max_open_time`` (no fresh pressure sample for that long: all valves closed) and its
+    ``command_timeout`` (no pressure command for that long: all closed, the loop reset; 0: never),
+    which is what closes the valves while the controller's torque check holds it off (rows
+    ``held``). An event may carry ``faults`` (PlantFaults fields) for the plant from then on."""
     import heapq
 
     from ..plant import Plant
@@ -175,7 +178,7 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
     n = int(round(duration * rate_hz))
     tgt_every = max(1, int(round(rate_hz / target_rate_hz)))
     keys = ("t", "phi", "target", "ref", "p1", "p2", "sp1", "sp2", "valves", "command", "k_cmd",
-            "k_expected", "feasible", "payload")
+            "k_expected", "feasible", "payload", "held", "disturbance")
     out = {k: np.empty(n) for k in keys}
     ev_i = 0
     last_target = None
@@ -192,7 +195,8 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
     last = {"inner": -1, "write": -1, "sensor": -1, "command": -1}
     write_hop = dm is not None and dm.write is not None
     order = [0]
-    state = {"inner_at": step0, "n": 0}
+    state = {"inner_at": step0, "n": 0, "command_at": step0}
+    timeout_steps = command_timeout / h if command_timeout > 0 else math.inf
 
     def send(path, step, kind, payload):
         d = 0 if dm is None else int(round(getattr(dm, path).sample(rng) / h))
@@ -223,9 +227,11 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
             state["n"] += 1
             if step - taken > max_age_steps or (state["n"] - 1) % decimation:
                 return
-            s1, s2 = ctl.update(taken * h, m.angle, m.p1_abs - atm, m.p2_abs - atm, now=t)
-            send("command", step, "set_point", (s1, s2))
+            sp = ctl.update(taken * h, m.angle, m.p1_abs - atm, m.p2_abs - atm, now=t)
+            if sp is not None:  # None: held off by the torque check, no command
+                send("command", step, "set_point", sp)
         else:  # pressure command arrives at the driver
+            state["command_at"] = step
             loop.set_point(*payload)
 
     if loop.set_points is None:
@@ -239,6 +245,10 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
         run_to(s_step)
         if loop.written and s_step - state["inner_at"] > hold_steps:
             loop.wrote(s_step * h, 0)  # the driver's max_open_time: a stalled stream of pressure samples
+            plant.set_valves(0)
+        if loop.set_points is not None and s_step - state["command_at"] > timeout_steps:
+            loop.reset()  # the driver's command timeout: all closed until a command comes again
+            loop.wrote(s_step * h, 0)
             plant.set_valves(0)
         t = plant.t
         changed = False
@@ -270,9 +280,9 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
             at, _, kind, payload = heapq.heappop(queue)
             handle(at, kind, payload)
         s = plant.state
-        sp1, sp2 = loop.set_points
+        sp1, sp2 = loop.set_points or (math.nan, math.nan)  # None: all closed (the command timeout)
         row = (t, s.phi, target, ctl.ref, s.p1, s.p2, sp1, sp2, s.valves, plant.command, cmd.k_requested,
-               f.stiffness, not cmd.clamped, plant.payload_kg)
+               f.stiffness, not cmd.clamped, plant.payload_kg, ctl.held_off, ctl.disturbance)
         for k, v in zip(keys, row):
             out[k][i] = v
     run_to(step0 + n * sps)

@@ -9,7 +9,8 @@ pressure set-points. Velocity for the damping comes from an observer of (φ, ω,
 model torque of the measured pressures, so the encoder's quantisation is never differentiated;
 ``d`` lumps model errors, friction and payload. ``stop()`` (watchdog) marks the loop stopped; the
 next ``update`` restarts bumplessly from the measured state (set-points = measured pressures) and
-shapes its way back to the last set-point.
+shapes its way back to the last set-point. ``update`` returns None while the torque check holds
+the loop off (control/torque_check.py: the readings contradict the motion): no set-points.
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import math
 
 from .pid import PID
 from .shaping import SetPointShaper
+from .torque_check import TorqueResidual
 
 
 class DisturbanceObserver:
@@ -88,6 +90,11 @@ class Controller:
                        p["pid.integral_limit"], p["pid.output_limit"], p["pid.integral_band"],
                        p["pid.deadband"])
         self.observer = None
+        self.torque_check = TorqueResidual(threshold=p["torque_check.threshold"], hold=p["torque_check.hold"],
+                                           max_velocity=p["torque_check.max_velocity"],
+                                           settle=p["torque_check.settle"])
+        self._pause_check = True  # at the next update: a payload change, or the start
+        self.held_off = False
         self._set_payload(p["payload_kg"])
         self.set_point_value = None  # last valid (angle, p1, p2), gauge Pa
         self._sp_last = None  # (t, p1, p2) of the last set-point, for its rate of change
@@ -109,6 +116,7 @@ class Controller:
         self.p[name] = value
         if name == "payload_kg":
             self._set_payload(value)
+            self._pause_check = True  # the observer re-converges on the new load
 
     def _set_payload(self, payload_kg: float):
         """The assumed payload sets the observer's inertia and scales the damping gain with it:
@@ -167,12 +175,30 @@ class Controller:
         self.shaper.reset((phi, p1, p2))
         self.pid.reset(phi, t)
         self.observer.reset(phi, float(self.act.torque(p1, p2, phi) + self.act.load_torque(phi, self.payload)))
+        self.torque_check.pause(t)
         self.running = True
         if self.set_point_value is not None:
             self.shaper.set_target(t, self.set_point_value)
 
+    def _held_off(self, t, phi, p1, p2, t_ahead, k1, k2) -> bool:
+        """The torque check on this sample (the observer updated): True while it holds the loop
+        off; when it lets go, the loop starts again from the measured state."""
+        if self._pause_check:
+            self.torque_check.pause(t)
+            self._pause_check = False
+        act, ob = self.act, self.observer
+        if self.torque_check.update(t, ob.d, ob.omega, self.shaper.moving(t_ahead),
+                                    act.r * float(act.muscle.g(k1)), act.r * float(act.muscle.g(k2))):
+            self.held_off = True  # observing only: the valve driver closes all valves after its command timeout
+            self.disturbance = ob.d
+            return True
+        if self.held_off:
+            self.held_off = False
+            self._start(t, phi, p1, p2)
+        return False
+
     def update(self, t: float, phi: float, p1: float, p2: float, torque: float | None = None,
-               now: float | None = None) -> tuple[float, float]:
+               now: float | None = None) -> tuple[float, float] | None:
         """Gauge pressure set-points [Pa] for a sensor sample taken at ``t`` and acted on at ``now``
         (default ``t``); ``torque``: the model torque of the measured pressures (computed here when
         None). The observer's state is predicted from the sample's time to ``now`` plus
@@ -182,20 +208,22 @@ class Controller:
             self._start(t, phi, p1, p2)
         now = t if now is None else max(now, t)
         ahead = now - t + self.p["prediction.horizon"]
+        act = self.act
+        k1, k2 = act.contractions(phi)
+        if torque is None:
+            torque = float(act.torque(p1, p2, phi))
+        ob = self.observer
+        gravity = float(act.load_torque(phi, self.payload))
+        ob.update(t, phi, torque + gravity)
+        if self._held_off(t, phi, p1, p2, t + ahead, k1, k2):
+            return None
         ref, f1, f2 = self.shaper.sample(t + ahead)
         if not self.feedforward_enabled:
             f1 = f2 = 0.5 * (f1 + f2)
         else:
             l1, l2 = self._lead(t)
             f1, f2 = f1 + l1, f2 + l2
-        act = self.act
-        k1, k2 = act.contractions(phi)
         gain = act.r * float(act.muscle.g(k1) + act.muscle.g(k2))  # N·m per Pa of dp
-        if torque is None:
-            torque = float(act.torque(p1, p2, phi))
-        ob = self.observer
-        gravity = float(act.load_torque(phi, self.payload))
-        ob.update(t, phi, torque + gravity)
         extra, velocity, phi_c = 0.0, None, phi
         if self.p["observer.enabled"]:
             if ahead > 0.0:

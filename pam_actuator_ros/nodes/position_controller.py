@@ -8,7 +8,8 @@ driver regulates the pressures. Watchdog (timer at 4× the timeout): joint_state
 pressure older than watchdog_timeout → no more commands (the driver closes every valve after its
 command_timeout), diagnostics ERROR; when data returns the controller restarts from the measured
 state (bumpless) and shapes back to the set-point. Without a feedforward/set_point it holds the
-measured state.
+measured state. The torque check (control/torque_check.py): pressure readings the arm's motion
+contradicts → no more commands, diagnostics ERROR, until the residual is gone.
 """
 from __future__ import annotations
 
@@ -55,6 +56,7 @@ class PositionControllerNode(PamNode):
         # normal stop, not an error
         self.source_state = {}
         self._stale_log = None  # (since, reason) of a stale episode whose log line is still due
+        self._held_logged = False
         for source in MANAGED_NODES:
             self.create_subscription(TransitionEvent, f"{source}/transition_event",
                                      lambda m, source=source: self._on_source_transition(source, m), 10)
@@ -143,14 +145,29 @@ class PositionControllerNode(PamNode):
             self.count("late_samples")
             return
         effort = msg.effort[0] if len(msg.effort) == 1 and math.isfinite(msg.effort[0]) else None
-        s1, s2 = self.core.update(now - age, phi, self.pressure[0][1], self.pressure[1][1], effort, now)
-        for pub, m, sp in zip(self.pub, self._cmd, (s1, s2)):
+        sp = self.core.update(now - age, phi, self.pressure[0][1], self.pressure[1][1], effort, now)
+        self._log_torque_check()
+        if sp is None:  # held off by the torque check: the driver closes all valves after its command timeout
+            return
+        for pub, m, value in zip(self.pub, self._cmd, sp):
             m.header.stamp = stamp
-            m.fluid_pressure = sp + self.atm
+            m.fluid_pressure = value + self.atm
             pub.publish(m)
         self.compute_ms.append((time.perf_counter() - t0) * 1e3)
         if len(self.compute_ms) > 2000:
             del self.compute_ms[:1000]
+
+    def _log_torque_check(self):
+        """One line when the torque check trips, one when it lets go."""
+        held = self.core.held_off
+        if held == self._held_logged:
+            return
+        self._held_logged = held
+        if held:
+            self.get_logger().error(self.core.torque_check.message())
+        else:
+            self.get_logger().info(f"torque residual back within bounds ({self.core.torque_check.residual:+.2f} N·m): "
+                                   "restarting from the measured state")
 
     def _on_source_transition(self, source, msg):
         self.source_state[source] = msg.goal_state.label
@@ -211,13 +228,15 @@ class PositionControllerNode(PamNode):
                 "feedforward_enabled": c.feedforward_enabled, "observer_enabled": c.p["observer.enabled"],
                 "reference": c.ref, "p1_set_point_kpa_gauge": c.pressure_set_points[0] / 1e3,
                 "p2_set_point_kpa_gauge": c.pressure_set_points[1] / 1e3, "dp_kpa": c.dp / 1e3,
-                "disturbance_nm": c.disturbance,
+                "disturbance_nm": c.disturbance, "torque_check_trips": c.torque_check.trips,
                 "compute_p99_ms": float(np.percentile(self.compute_ms, 99)) if self.compute_ms else math.nan}
         stopped = self._source_stopped() if self.stale else None
         if stopped:
             return WARN, f"{self.stale_reason} ({stopped}): no pressure commands", vals
         if self.stale:
             return ERROR, f"{self.stale_reason}: no pressure commands (the valve driver closes all valves)", vals
+        if c.held_off:
+            return ERROR, c.torque_check.message(), vals
         if c.set_point_value is None:  # with how many publishers DDS has matched: 0 is discovery, not the feed-forward
             vals["set_point_publishers"] = self.count_publishers("feedforward/set_point")
             return WARN, (f"no feedforward/set_point: holding the measured state ({vals['set_point_publishers']} "
