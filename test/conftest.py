@@ -83,6 +83,20 @@ def pytest_collection_modifyitems(config, items):
         item.add_marker(pytest.mark.xdist_group(group))
 
 
+@pytest.fixture(autouse=True)
+def simtime_lane_yields(request):
+    """A worker that runs a test of the simulated-time lane goes to nice 10 for good (and the
+    graphs it starts with it): it takes the CPU the real-time lane leaves, so the tests that assert
+    timing run as they would alone. The real-time group is one unit of work on one worker, which
+    gets another unit only when two of its tests are left, so it is never slowed by this. (At the
+    same priority, a quiet fresh-clone run failed two real-time tests: identify's supply pressure
+    10 % off, the velocity test's samples short. Beside CPU hogs at nice 0, though, this lane
+    starves: there, run ``./scripts/test -n 0``, one lane.)"""
+    groups = {m.args[0] for m in request.node.iter_markers("xdist_group") if m.args}
+    if "PYTEST_XDIST_WORKER" in os.environ and "realtime" not in groups and os.nice(0) < 10:
+        os.nice(10 - os.nice(0))
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item, call):
     """Each phase's report on the item (``item.rep_call``): a module's graph fixture looks at it
