@@ -93,8 +93,7 @@ class Controller:
         self.torque_check = TorqueResidual(threshold=p["torque_check.threshold"], hold=p["torque_check.hold"],
                                            max_velocity=p["torque_check.max_velocity"],
                                            settle=p["torque_check.settle"])
-        self._pause_check = True  # at the next update: a payload change, or the start
-        self.held_off = False
+        self._pause_check = False  # at the next update: a payload change (a start pauses it itself)
         self._set_payload(p["payload_kg"])
         self.set_point_value = None  # last valid (angle, p1, p2), gauge Pa
         self._sp_last = None  # (t, p1, p2) of the last set-point, for its rate of change
@@ -180,20 +179,23 @@ class Controller:
         if self.set_point_value is not None:
             self.shaper.set_target(t, self.set_point_value)
 
-    def _held_off(self, t, phi, p1, p2, t_ahead, k1, k2) -> bool:
-        """The torque check on this sample (the observer updated): True while it holds the loop
-        off; when it lets go, the loop starts again from the measured state."""
+    @property
+    def held_off(self) -> bool:
+        """The torque check holds the loop off: no set-points."""
+        return self.torque_check.tripped
+
+    def _check_torque(self, t, phi, p1, p2, t_ahead, g1, g2) -> bool:
+        """The torque check on this sample (the observer updated; ``g1``/``g2`` each muscle's
+        N·m per Pa): True while it holds the loop off; when it lets go, the loop starts again from
+        the measured state."""
         if self._pause_check:
             self.torque_check.pause(t)
             self._pause_check = False
-        act, ob = self.act, self.observer
-        if self.torque_check.update(t, ob.d, ob.omega, self.shaper.moving(t_ahead),
-                                    act.r * float(act.muscle.g(k1)), act.r * float(act.muscle.g(k2))):
-            self.held_off = True  # observing only: the valve driver closes all valves after its command timeout
-            self.disturbance = ob.d
+        ob, was = self.observer, self.torque_check.tripped
+        if self.torque_check.update(t, ob.d, ob.omega, self.shaper.moving(t_ahead), g1, g2):
+            self.disturbance = ob.d  # observing only: the valve driver closes all valves after its command timeout
             return True
-        if self.held_off:
-            self.held_off = False
+        if was:
             self._start(t, phi, p1, p2)
         return False
 
@@ -210,12 +212,13 @@ class Controller:
         ahead = now - t + self.p["prediction.horizon"]
         act = self.act
         k1, k2 = act.contractions(phi)
+        m1, m2 = float(act.muscle.g(k1)), float(act.muscle.g(k2))  # N per Pa of each muscle
         if torque is None:
             torque = float(act.torque(p1, p2, phi))
         ob = self.observer
         gravity = float(act.load_torque(phi, self.payload))
         ob.update(t, phi, torque + gravity)
-        if self._held_off(t, phi, p1, p2, t + ahead, k1, k2):
+        if self._check_torque(t, phi, p1, p2, t + ahead, act.r * m1, act.r * m2):
             return None
         ref, f1, f2 = self.shaper.sample(t + ahead)
         if not self.feedforward_enabled:
@@ -223,7 +226,7 @@ class Controller:
         else:
             l1, l2 = self._lead(t)
             f1, f2 = f1 + l1, f2 + l2
-        gain = act.r * float(act.muscle.g(k1) + act.muscle.g(k2))  # N·m per Pa of dp
+        gain = act.r * (m1 + m2)  # N·m per Pa of dp
         extra, velocity, phi_c = 0.0, None, phi
         if self.p["observer.enabled"]:
             if ahead > 0.0:

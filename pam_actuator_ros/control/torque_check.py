@@ -29,13 +29,13 @@ import math
 
 
 class TorqueResidual:
-    #: the time constant of the arm's speed the samples are judged on [s]
-    SPEED_TAU_S = 0.1
-
     """``threshold``: N·m of residual torque that is no longer friction and model error;
     ``hold``: seconds beyond it (one sign) to trip, and back within half of it to clear;
     ``max_velocity``: arm speed [rad/s] above which a sample is not judged; ``settle``: seconds after a
     (re)start or a payload change that are not judged (the observer converging)."""
+
+    #: the time constant of the arm's speed the samples are judged on [s]
+    SPEED_TAU_S = 0.1
 
     def __init__(self, *, threshold: float, hold: float, max_velocity: float, settle: float):
         self.threshold, self.hold, self.max_velocity, self.settle = threshold, hold, max_velocity, settle
