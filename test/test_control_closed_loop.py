@@ -172,3 +172,10 @@ def test_segment_metrics_on_a_hand_made_response():
     assert step["ss_error_max_deg"] == pytest.approx(0.2, abs=1e-9)
     assert step["limit_cycle_pp_deg"] == pytest.approx(0.0, abs=1e-9)
     assert sin["kind"] == "sine" and sin["rms_error_deg"] == pytest.approx(0.3 / math.sqrt(2), rel=2e-3)
+
+
+def test_an_event_key_simulate_does_not_know_is_refused():
+    """A misspelt key used to be ignored: test_control_drift's moving target gave `angle` for
+    `angle_deg`, so its 'moving target' was a constant 0 and its leak cases judged a hold."""
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['angle'\]"):
+        simulate([START, {"t": 0.1, "angle": 0.05}], 0.2)

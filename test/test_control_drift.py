@@ -223,7 +223,7 @@ def sine_hold(seed, plant=None, leak=None, seconds=3.0, at=1.0):
     every 20 ms (test_reliability_faults.Hold), the graph's tuning, the `loaded` delays; muscle 1
     leaking ``leak`` [m³/(s·Pa)] from ``at`` s. Returns the simulate() result."""
     cp, rp, max_open = graph_tuning(config_file("sim.yaml"))
-    events = [{"t": i * 0.02, "angle": 0.05 + math.radians(2.0) * math.sin(math.pi * i * 0.02)}
+    events = [{"t": i * 0.02, "angle_deg": math.degrees(0.05) + 2.0 * math.sin(math.pi * i * 0.02)}
               for i in range(int(seconds / 0.02))]
     if leak:
         events[int(round(at / 0.02))]["faults"] = {"leak_1_m3_s_pa": leak}
@@ -237,16 +237,18 @@ def sine_hold(seed, plant=None, leak=None, seconds=3.0, at=1.0):
 @pytest.mark.parametrize("leak", [1.5e-11, 3e-11])  # about 5 and 10-16 kPa/s
 def test_a_small_leak_on_a_moving_target_is_reported_within_2_s(leak, plant):
     """The valves switch all the time on a moving target, so the closed intervals are short: the
-    leak is still reported (WARN, muscle 1) within 2 s, the muscle still regulated after it, and
-    the same run without the leak reports nothing. (The real-time graph's version of this case,
+    leak is still reported (WARN, muscle 1) within 2 s, the muscle still regulated in the sine
+    period after it (its inlet opens in the half where muscle 1 fills), and the same run without
+    the leak reports nothing. (The real-time graph's version of this case,
     test_plant_fault[leak_1_small], depends on the host: see there.)"""
     seed = 3 + int(leak * 1e12) + len(str(plant))
-    clean = sine_hold(seed, plant)["pressure_loop"].drift
+    clean = sine_hold(seed, plant, seconds=5.0)["pressure_loop"].drift
     assert clean.detections == 0, clean.last
-    r = sine_hold(seed, plant, leak)
+    r = sine_hold(seed, plant, leak, seconds=5.0)
     d = r["pressure_loop"].drift
-    assert d.detections >= 1 and d.last[0] >= 1.0 and "muscle 1: leak" in d.last[1], d.last
-    assert any(v & M1_IN for v in r["valves"][r["t"] > d.last[0]]), "the leaking muscle was no longer regulated"
+    assert d.first and 1.0 <= d.first[0] <= 3.0 and "muscle 1: leak" in d.first[1], d.first
+    after = (r["t"] > d.first[0]) & (r["t"] <= d.first[0] + 2.0)
+    assert any(v & M1_IN for v in r["valves"][after]), "the leaking muscle was no longer regulated"
 
 
 @pytest.mark.core

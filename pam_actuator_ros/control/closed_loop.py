@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..params import validate
+from ..scenario.scenario import EVENT_KEYS
 from .controller import Controller
 from .feedforward import FeedForward
 from .params import CONTROLLER_PARAMS, FEEDFORWARD_PARAMS, REGULATOR_PARAMS, STIFFNESS_PARAMS
@@ -160,6 +161,11 @@ def simulate(events, duration: float, controller_params=None, stiffness_params=N
     sp = validate(STIFFNESS_PARAMS, stiffness_params or {})
     fp = validate(FEEDFORWARD_PARAMS, ff_params or {})
     events = sorted(events, key=lambda e: e["t"])
+    for ev in events:  # a misspelt key would be ignored, and the run judge a scenario nobody wrote
+        unknown = set(ev) - EVENT_KEYS - {"faults"}
+        if unknown:
+            raise ValueError(f"event at t={ev['t']}: unknown key(s) {sorted(unknown)}; known: "
+                             f"{sorted(EVENT_KEYS | {'faults'})}")
     sm = StiffnessManager(act, sp)
     ff = FeedForward(act, fp)
     ctl = Controller(act, cp)

@@ -251,6 +251,7 @@ class DriftCheck:
         self.drift, self.balance = drift, balance
         self.leak_warn, self.leak_error, self.rise_error, self.retry = leak_warn, leak_error, rise_error, retry
         self.detections = 0  # since start (as the plausibility's trips): a reset() does not forget them
+        self.first: tuple[float, str] | None = None  # (t, what) of the first detection
         self.last: tuple[float, str] | None = None  # (t, what) of the latest detection
         self.reset()
 
@@ -312,8 +313,7 @@ class DriftCheck:
                                   "stuck open): its valves closed", closes_all=False)
             elif rate <= -self.leak_warn:
                 if self.verdict[i] is None:
-                    self.detections += 1
-                    self.last = (t, f"{name}: leak {-rate / 1e3:.1f} kPa/s")
+                    self._detected(t, f"{name}: leak {-rate / 1e3:.1f} kPa/s")
                 self.verdict[i] = ("WARN", f"{name}: leaking, pressure falls {-rate / 1e3:.1f} kPa/s with its valves "
                                            "closed (the loop holds)")
             elif rate > -0.5 * self.leak_warn:
@@ -338,8 +338,12 @@ class DriftCheck:
         self.error_at[i] = t
         self.closes_all[i] = closes_all
         self.verdict[i] = ("ERROR", message)
+        self._detected(t, message)
+
+    def _detected(self, t, what):
         self.detections += 1
-        self.last = (t, message)
+        self.last = (t, what)
+        self.first = self.first or self.last
 
     def rates(self) -> tuple[float | None, float | None]:
         return self.drift.rate(0), self.drift.rate(1)
