@@ -238,8 +238,8 @@ def sine_hold(seed, plant=None, leak=None, seconds=3.0, at=1.0):
 def test_a_small_leak_on_a_moving_target_is_reported_within_2_s(leak, plant):
     """The valves switch all the time on a moving target, so the closed intervals are short: the
     leak is still reported (WARN, muscle 1) within 2 s, the muscle still regulated in the sine
-    period after it (its inlet opens in the half where muscle 1 fills), and the same run without
-    the leak reports nothing. (The real-time graph's version of this case,
+    period after it (its inlet opens in the half where muscle 1 fills), reported once, and the same
+    run without the leak reports nothing. (The real-time graph's version of this case,
     test_plant_fault[leak_1_small], depends on the host: see there.)"""
     seed = 3 + int(leak * 1e12) + len(str(plant))
     clean = sine_hold(seed, plant, seconds=5.0)["pressure_loop"].drift
@@ -247,6 +247,7 @@ def test_a_small_leak_on_a_moving_target_is_reported_within_2_s(leak, plant):
     r = sine_hold(seed, plant, leak, seconds=5.0)
     d = r["pressure_loop"].drift
     assert d.first and 1.0 <= d.first[0] <= 3.0 and "muscle 1: leak" in d.first[1], d.first
+    assert d.detections == 1  # one leak, one WARN: it stands while the evidence comes and goes (was 12)
     after = (r["t"] > d.first[0]) & (r["t"] <= d.first[0] + 2.0)
     assert any(v & M1_IN for v in r["valves"][after]), "the leaking muscle was no longer regulated"
 

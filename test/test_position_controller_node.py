@@ -46,7 +46,14 @@ def test_pressure_commands_watchdog_and_bumpless_recovery(bin_dir):
         assert all(ATM <= c[3] <= 600e3 + ATM for c in cmds)  # never beyond 0…p_max (gauge)
         # joint_states stop: no more commands (the driver closes the valves), ERROR
         state["joint"] = False
+        last_sent = max(state["stamps"])
         assert h.spin_until(lambda: diags and diags[-1] and diags[-1][0] == DiagnosticStatus.ERROR)
+        k = len(cmds)
+        h.spin_for(0.3)
+        # a command sent before the watchdog tripped can arrive after its ERROR (another topic: beside
+        # two CPU hogs 2 did, fresh-clone run LA); each answers a sample sent before the stop, once
+        assert all(c[1] <= last_sent for c in cmds[k:]), cmds[k:]
+        assert len({(c[1], c[2]) for c in cmds}) == len(cmds), "a sample answered twice"
         k = len(cmds)
         h.spin_for(0.3)
         assert len(cmds) == k

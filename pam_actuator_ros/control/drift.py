@@ -259,6 +259,7 @@ class DriftCheck:
         self.drift.reset()
         self.balance.reset()
         self.verdict: list[tuple[str, str] | None] = [None, None]  # ("WARN"|"ERROR", message) per muscle
+        self.warned_at = [-math.inf, -math.inf]  # per muscle: when the rate last showed its leak
         self.error_at: list[float | None] = [None, None]
         self.closes_all = [False, False]  # per muscle: its ERROR closes both muscles' valves
         self.all_closed = False
@@ -300,8 +301,11 @@ class DriftCheck:
                                       "stuck open): its valves closed", closes_all=False)
                 continue
             rate = self.drift.rate(i)
-            if rate is None:  # no evidence (left the window, or not clear of the noise): no WARN either
-                self.verdict[i] = None
+            if rate is None:  # no evidence (left the window, or not clear of the noise): no WARN either,
+                # once the last evidence of one is `retry` old (on a moving target the evidence comes and
+                # goes: a small leak was detected 12 times in 4 s, a WARN line each)
+                if self.verdict[i] is None or t - self.warned_at[i] >= self.retry:
+                    self.verdict[i] = None
                 continue
             # an ERROR closes valves: the rate must show in several closed intervals, not in one
             # (a valve that closed later than commanded, seen in a loaded graph, bends one interval)
@@ -316,6 +320,7 @@ class DriftCheck:
                     self._detected(t, f"{name}: leak {-rate / 1e3:.1f} kPa/s")
                 self.verdict[i] = ("WARN", f"{name}: leaking, pressure falls {-rate / 1e3:.1f} kPa/s with its valves "
                                            "closed (the loop holds)")
+                self.warned_at[i] = t
             elif rate > -0.5 * self.leak_warn:
                 self.verdict[i] = None  # (hysteresis between half and the whole threshold)
         self.all_closed = any(e is not None and c for e, c in zip(self.error_at, self.closes_all))
