@@ -192,6 +192,26 @@ def test_pid_integral_held_when_told():
     assert pid.integral > i0
 
 
+def test_pid_integral_holds_once_settled_until_the_error_leaves_twice_the_band():
+    """A held arm sticks in friction and moves in hops of one valve pulse (0.2-0.5°): an integral
+    that goes on winding against 0.09° of error ends in a hop past the target (0.34° in a lockstep
+    demo). Once within the settled band it holds, until the error is beyond twice that."""
+    band = math.radians(0.15)
+    pid = PID(1e5, 4e5, 0.0, 0.01, 50e3, 100e3, settled_band=band)
+    pid.reset(0.0, 0.0)
+    t = 0.0
+    for e in (0.5, 0.25, 0.09, 0.2, 0.29):  # [°]: settles at 0.09, holds through 0.2 and 0.29 (< 2 × 0.15)
+        i0 = pid.integral
+        t += 0.01
+        pid.update(t, math.radians(e), 0.0)
+        assert (pid.integral == i0) == (e < 0.3 and e != 0.5 and e != 0.25), (e, i0, pid.integral)
+    t += 0.01
+    pid.update(t, math.radians(0.31), 0.0)  # left twice the band: integrates again
+    i0 = pid.integral
+    pid.update(t + 0.01, math.radians(0.2), 0.0)
+    assert pid.integral > i0  # and still does at 0.2°, until it is within 0.15° again
+
+
 def test_derivative_acts_on_the_measurement_not_the_set_point():
     pid = PID(0.0, 0.0, 1e4, 0.005, 0.0, 1e6)
     pid.reset(0.0, 0.0)

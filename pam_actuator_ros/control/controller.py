@@ -88,7 +88,7 @@ class Controller:
                                      p["shaping.jump_pressure"], p["shaping.step_angle"])
         self.pid = PID(p["pid.kp"], p["pid.ki"], p["pid.kd"], p["pid.derivative_filter"],
                        p["pid.integral_limit"], p["pid.output_limit"], p["pid.integral_band"],
-                       p["pid.deadband"])
+                       p["pid.deadband"], p["pid.settled_band"])
         self.observer = None
         self.torque_check = TorqueResidual(threshold=p["torque_check.threshold"], hold=p["torque_check.hold"],
                                            max_velocity=p["torque_check.max_velocity"],

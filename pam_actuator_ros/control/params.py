@@ -97,6 +97,9 @@ CONTROLLER_PARAMS = (
           "holds and on streamed targets (the tracking error of a step wound it up into overshoot)"),
     Param("pid.deadband", float, 0.0, "rad", (0.0, 0.1),
           "angle errors within ± this count as zero (stops hunting for the last fraction of a pulse)"),
+    Param("pid.settled_band", float, 0.0026, "rad", (0.0, 0.1),
+          "once the error is within ± this (0.15°) the integral holds, until the error leaves twice this: "
+          "winding on against friction ends in a hop of one valve pulse past the target (0: off)"),
     # observer of angle, velocity and disturbance torque
     Param("observer.enabled", bool, True, "", None,
           "damp with the observer's velocity (model torque of the measured pressures) instead of the "

@@ -14,11 +14,13 @@ import math
 
 class PID:
     def __init__(self, kp: float, ki: float, kd: float, derivative_filter: float, integral_limit: float,
-                 output_limit: float, integral_band: float = math.inf, deadband: float = 0.0):
+                 output_limit: float, integral_band: float = math.inf, deadband: float = 0.0,
+                 settled_band: float = 0.0):
         self.kp, self.ki, self.kd = kp, ki, kd
         self.tau = derivative_filter
         self.i_lim, self.u_lim, self.band = integral_limit, output_limit, integral_band
         self.deadband = deadband
+        self.settled_band = settled_band
         self.reset(0.0, None)
 
     def reset(self, phi: float, t: float | None, integral: float = 0.0):
@@ -29,6 +31,7 @@ class PID:
         self.ref_vel = 0.0
         self.t = t
         self.saturated = 0  # +1 / -1 when the last output hit a limit (in that direction)
+        self.settled = False  # within settled_band since: the integral holds until twice that
 
     def update(self, t: float, ref: float, phi: float, extra: float = 0.0, velocity: float | None = None,
                integrate: bool = True) -> float:
@@ -51,6 +54,12 @@ class PID:
         if velocity is not None:
             self.vel = velocity
         e = ref - phi
+        if self.settled_band > 0.0:
+            if abs(e) <= self.settled_band:
+                self.settled = True
+            elif abs(e) > 2.0 * self.settled_band:
+                self.settled = False
+        integrate = integrate and not self.settled
         # within the dead band the error counts as zero: one valve pulse moves the arm by about
         # as much as the accuracy asked for, so chasing the last 0.1° only makes a limit cycle
         e = 0.0 if abs(e) <= self.deadband else e - math.copysign(self.deadband, e)
