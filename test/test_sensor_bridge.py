@@ -181,7 +181,7 @@ def test_malformed_frames_are_counted_and_dropped(setup):
     assert wait_for(lambda: len(js) > 0 and js[-1].position[0] == pytest.approx(0.1, abs=2e-3), 3)
 
 
-def test_a_sample_is_timed_when_its_frame_was_on_the_bus():
+def test_a_sample_is_timed_when_its_frame_was_on_the_bus(monkeypatch):
     """The receipt less the frame's time on the wire (bus timestamp, same host), bounded to 0 … 0.1 s;
     the receipt itself without a frame time or under sim time. Through the websocket CAN bridge a
     frame spends 0.5-7 ms on the way; timed at receipt, the controller took samples for fresher
@@ -189,9 +189,12 @@ def test_a_sample_is_timed_when_its_frame_was_on_the_bus():
     on the bus: 3 runs each)."""
     import types
 
+    from pam_actuator_ros.bus import master
     from pam_actuator_ros.bus.master import SensorReceiver
     from pam_actuator_ros.nodes.sensor_bridge import SensorBridge
     now = time.time()
+    # the receiver's clock stands still: read twice on a busy host it had moved 2 ms (run LD)
+    monkeypatch.setattr(master, "time", types.SimpleNamespace(time=lambda: now))
 
     def fake(sent, sim=False):  # the node and its receiver, with only what the timing reads
         rx = types.SimpleNamespace(last_frame_time=sent, sim_time=sim)
