@@ -91,7 +91,7 @@ def simtime_lane_yields(request):
     gets another unit only when two of its tests are left, so it is never slowed by this. (At the
     same priority, a quiet fresh-clone run failed two real-time tests: identify's supply pressure
     10 % off, the velocity test's samples short. Beside CPU hogs at nice 0, though, this lane
-    starves: there, run ``./scripts/test -n 0``, one lane.)"""
+    starves: there ``./scripts/test`` runs one lane, having found too little idle CPU.)"""
     groups = {m.args[0] for m in request.node.iter_markers("xdist_group") if m.args}
     if "PYTEST_XDIST_WORKER" in os.environ and "realtime" not in groups and os.nice(0) < 10:
         os.nice(10 - os.nice(0))

@@ -200,11 +200,12 @@ def test_pid_integral_holds_once_settled_until_the_error_leaves_twice_the_band()
     pid = PID(1e5, 4e5, 0.0, 0.01, 50e3, 100e3, settled_band=band)
     pid.reset(0.0, 0.0)
     t = 0.0
-    for e in (0.5, 0.25, 0.09, 0.2, 0.29):  # [°]: settles at 0.09, holds through 0.2 and 0.29 (< 2 × 0.15)
+    # [°], held: integrates until within 0.15°, then holds through 0.2 and 0.29 (< 2 × 0.15)
+    for e, held in ((0.5, False), (0.25, False), (0.09, True), (0.2, True), (0.29, True)):
         i0 = pid.integral
         t += 0.01
         pid.update(t, math.radians(e), 0.0)
-        assert (pid.integral == i0) == (e < 0.3 and e != 0.5 and e != 0.25), (e, i0, pid.integral)
+        assert (pid.integral == i0) == held, (e, i0, pid.integral)
     t += 0.01
     pid.update(t, math.radians(0.31), 0.0)  # left twice the band: integrates again
     i0 = pid.integral

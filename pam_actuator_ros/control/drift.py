@@ -304,7 +304,7 @@ class DriftCheck:
             if rate is None:  # no evidence (left the window, or not clear of the noise): no WARN either,
                 # once the last evidence of one is `retry` old (on a moving target the evidence comes and
                 # goes: a small leak was detected 12 times in 4 s, a WARN line each)
-                if self.verdict[i] is None or t - self.warned_at[i] >= self.retry:
+                if t - self.warned_at[i] >= self.retry:
                     self.verdict[i] = None
                 continue
             # an ERROR closes valves: the rate must show in several closed intervals, not in one
