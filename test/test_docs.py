@@ -42,6 +42,7 @@ def test_topic_table_matches_the_running_graph(tmp_path):
     from rclpy.experimental import EventsExecutor
 
     from pam_actuator_ros.bringup import NodeGraph
+    from pam_actuator_ros.nodes.signals import close_ros
     from pam_actuator_ros.paths import config_file
 
     graph = NodeGraph(config_file("sim.yaml"), namespace="/pam", log_dir=tmp_path)
@@ -77,5 +78,4 @@ def test_topic_table_matches_the_running_graph(tmp_path):
         assert not mismatches(), f"(publishers, subscriptions) differing from docs.TOPICS: {mismatches()}"
     finally:
         graph.stop()
-        node.destroy_node()
-        rclpy.shutdown()
+        close_ros(ex, [node])

@@ -15,6 +15,7 @@ from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import UInt8
 
 from pam_actuator_ros.nodes._runtime import autostart
+from pam_actuator_ros.nodes.signals import close_ros
 from pam_actuator_ros.paths import config_file
 
 ATM = 101325.0
@@ -76,9 +77,7 @@ class Rig:
     def close(self):
         for n in (self.driver, self.bridge, self.plant):
             n.on_exit()
-        for n in (self.driver, self.bridge, self.plant, self.probe):
-            n.destroy_node()
-        rclpy.shutdown()
+        close_ros(self.ex, [self.driver, self.bridge, self.plant, self.probe])
 
 
 @pytest.fixture

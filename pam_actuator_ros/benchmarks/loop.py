@@ -62,6 +62,7 @@ def measure(config="processes", rate=500.0, seconds=10.0, warmup=4.0, log_dir=No
     log_dir = Path(log_dir or tempfile.mkdtemp(prefix="pam-bench-loop-"))
     graph = _graph(config, rate, log_dir, realtime)
     from ..nodes._runtime import network_defaults
+    from ..nodes.signals import close_ros
     network_defaults()
     rclpy.init(args=["pam_bench_loop"])
     node = rclpy.create_node("bench_loop_probe", namespace="/pam")
@@ -122,8 +123,7 @@ def measure(config="processes", rate=500.0, seconds=10.0, warmup=4.0, log_dir=No
         per = {n: round((_cpu_seconds([pid]) - per0[n]) / wall, 3) for n, pid in named.items()}
     finally:
         graph.stop()
-        node.destroy_node()
-        rclpy.shutdown()
+        close_ros(ex, [node])
     ct = np.array(cmd_t)
     periods = np.diff(ct) if ct.size > 2 else np.array([math.nan])
     achieved = (ct.size - 1) / (ct[-1] - ct[0]) if ct.size > 2 else 0.0

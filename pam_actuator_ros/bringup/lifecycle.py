@@ -79,6 +79,5 @@ class LifecycleManager:
         return failed
 
     def close(self):
-        import rclpy
-        self.node.destroy_node()
-        rclpy.shutdown(context=self._ctx)
+        from ..nodes.signals import close_ros
+        close_ros(self.ex, [self.node], self._ctx)

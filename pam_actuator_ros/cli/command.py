@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import time
 
-from ..nodes.signals import catch_signals, spin_once
+from ..nodes.signals import catch_signals, close_ros, spin_once
 from .main import UsageError
 
 PAYLOAD_NODES = ("simulated_plant", "stiffness_manager", "feedforward", "position_controller")
@@ -97,8 +97,7 @@ def run(args) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):  # Ctrl-C or SIGTERM
         pass
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+        close_ros(executor, [node])
     return 1 if failed else 0
 
 

@@ -18,7 +18,7 @@ import numpy as np
 import yaml
 
 from ..benchmarks.hoststeal import StealMeter
-from ..nodes.signals import catch_signals, spin_once
+from ..nodes.signals import catch_signals, close_ros, spin_once
 from ..paths import config_file
 from .bringup import plant_file_arg
 from .main import UsageError
@@ -411,8 +411,7 @@ def run(args) -> int:
             live.close()
         if recorder is not None:
             recorder.close()
-        node.destroy_node()
-        rclpy.shutdown()
+        close_ros(executor, [node])
 
     def arr(rows, n=2):
         return np.array(rows, float).reshape(-1, n)

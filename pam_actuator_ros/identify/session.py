@@ -46,7 +46,6 @@ def record(params_file: Path, excitation: Excitation, *, sim: bool, plant_file: 
            params_files=()) -> tuple[Trace, dict]:
     """Run ``excitation`` on the rig (or the simulated plant) and return (Trace, context), where
     context holds the valve driver's parameters (the regulator values the fits start from)."""
-    import rclpy
     from rclpy.experimental import EventsExecutor
     from std_msgs.msg import UInt8
 
@@ -59,9 +58,9 @@ def record(params_file: Path, excitation: Excitation, *, sim: bool, plant_file: 
         args += ["--params-file", str(f)]
     args += ["--params-file", str(overlay)]
     from ..nodes._runtime import autostart, init_ros
-    from ..nodes.signals import catch_signals, spin_once
+    from ..nodes.signals import catch_signals, close_ros, spin_once
     init_ros(args, **catch_signals())
-    nodes, rx = [], None
+    nodes, rx, ex = [], None, None
     stop = threading.Event()
     failure: list[str] = []
     try:
@@ -159,11 +158,9 @@ def record(params_file: Path, excitation: Excitation, *, sim: bool, plant_file: 
                 rx.close()
             except Exception:
                 pass
-        for n in nodes:  # the valve driver first: "all closed" goes out before the plant stops
-            try:
+        try:
+            for n in nodes:  # the valve driver first: "all closed" goes out before the plant stops
                 n.on_exit()
-            finally:
-                n.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        finally:
+            close_ros(ex, nodes)
         overlay.unlink(missing_ok=True)

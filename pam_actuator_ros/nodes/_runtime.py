@@ -21,7 +21,7 @@ from rclpy.lifecycle import LifecycleNodeMixin, LifecycleState, TransitionCallba
 from rclpy.node import Node
 
 from ..params import Param, ParamError
-from .signals import catch_signals, signalled
+from .signals import catch_signals, close_ros, signalled
 
 
 def network_defaults():
@@ -503,7 +503,7 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
     except _rclpy.RCLError as e:  # e.g. an unparsable --params-file: one line, no traceback
         print(f"[ERROR] {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
-    nodes = []
+    nodes, executor = [], None
     try:
         try:
             made = factory()
@@ -530,15 +530,13 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
     finally:
-        for node in nodes:  # in order: the valve driver, listed first, closes the valves first
-            try:
+        try:
+            for node in nodes:  # in order: the valve driver, listed first, closes the valves first
                 if getattr(node, "_ack_pub", None) is not None:  # a lockstep plant no longer waits for it
                     node._acknowledge(end=True)
                 if isinstance(node, ManagedPamNode):
                     finalize(node)
                 node.on_exit()
-            finally:
-                node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        finally:
+            close_ros(executor, nodes)
     return 0

@@ -37,3 +37,19 @@ def spin_once(executor, timeout_sec: float) -> None:
     executor.spin_once(timeout_sec=timeout_sec)
     if signalled():
         raise KeyboardInterrupt
+
+
+def close_ros(executor, nodes, context=None) -> None:
+    """Tear rclpy down in the order its entities need: the executor first, then the nodes, then
+    the context. An EventsExecutor holds every subscription, timer and QoS event of its nodes in
+    use and gives them back only in its ``shutdown``. Left to the garbage collector, that came
+    after ``rclpy.shutdown``: a feed-forward process hung there once in about 20 suite runs, in
+    rclpy's ``EventHandler.__exit__`` (2026-12-22 and run LF)."""
+    import rclpy
+    try:
+        if executor is not None:
+            executor.shutdown(timeout_sec=5.0)  # nothing spins it now: returns at once
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
