@@ -91,3 +91,29 @@ def test_filtered_derivative_converges_and_tolerates_bunched_samples():
     # two samples arriving together (bus jitter) must not produce a spike
     v_after = d.update(2.0 * 499 * 0.002 + 0.004, 499 * 0.002)  # dt = 0, dx = 4 mrad
     assert math.isclose(v_after, 2.0 + 0.004 / 0.005)  # bounded by dx/tau, not dx/dt = inf
+
+
+def test_a_stamp_is_the_bus_time_plus_one_offset_whatever_the_preemption():
+    """Monotonic → another clock (wall, ROS): the offset from the tightest of three bracketing reads, the same for
+    every sample until it is measured again; a thread preempted between two reads (here 5 ms in
+    the first try) moves no stamp (beside CPU hogs it moved stamps by milliseconds, run MA)."""
+    from pam_actuator_ros.bus.master import MonotonicToClock
+    offset_ns = 1_700_000_000_000_000_000
+    mono = {"t": 10.0}
+    # the delay before each monotonic read: the call's own, then (before, after the ROS read) per try
+    reads = iter([0.0, 0.0, 0.005, 0.0, 0.0001, 0.0, 0.0002])
+
+    def monotonic():
+        mono["t"] += next(reads, 0.0)
+        return mono["t"]
+
+    def ros_ns():  # read just after a monotonic read: 1 µs later
+        return int(round((mono["t"] + 1e-6) * 1e9)) + offset_ns
+    to_ros = MonotonicToClock(ros_ns, monotonic)
+    first = to_ros(9.0)
+    # the second try bracketed the ROS read within 0.1 ms: its midpoint is 1 µs − 50 µs off
+    assert first - (9_000_000_000 + offset_ns) == pytest.approx(1_000 - 50_000, abs=2)
+    stamps = [to_ros(9.0 + 0.002 * i) - first for i in range(100)]  # no new reads within REFRESH_S
+    assert stamps == [2_000_000 * i for i in range(100)]
+    mono["t"] += MonotonicToClock.REFRESH_S
+    assert to_ros(9.0) - (9_000_000_000 + offset_ns) == pytest.approx(1_000, abs=2)  # measured again: no delay now

@@ -127,18 +127,27 @@ def test_velocity_is_the_filtered_derivative(setup):
     msgs.clear()
     th = threading.Thread(target=ramp, daemon=True)
     th.start()
-    stamp = lambda m: m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec  # noqa: E731  (receive times)
+    stamp = lambda m: m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec  # noqa: E731  (bus times)
     assert done.wait(30)
     th.join()
     wait_for(lambda: msgs and stamp(msgs[-1]) >= window["end"], 5)  # what was in flight
     msgs = [m for m in list(msgs) if window["start"] <= stamp(m) <= window["end"]]
     assert len(msgs) > 100 and stamp(msgs[-1]) - stamp(msgs[0]) > 1.0, (len(msgs), window)
-    t, x, v = [stamp(m) for m in msgs], [m.position[0] for m in msgs], [m.velocity[0] for m in msgs]
+    sec0 = msgs[0].header.stamp.sec  # times from there, in ns: a float of ~1.8e9 s resolves only 0.2 µs
+    t = [((m.header.stamp.sec - sec0) * 1_000_000_000 + m.header.stamp.nanosec) * 1e-9 for m in msgs]
+    x, v = [m.position[0] for m in msgs], [m.velocity[0] for m in msgs]
     span = t[-1] - t[0]
-    # the filter (bus/codec.py FilteredDerivative) keeps tau·(v_N − v_0) + Σ v_i·(t_i − t_{i−1}) =
-    # x_N − x_0 over the receive times it differentiates on: each value weighted by the interval
-    # that made it. Under CPU starvation the PDOs arrive in bursts; this holds whatever the bursts.
+    # the filter (bus/codec.py FilteredDerivative) on consecutive samples, with their stamps (the
+    # bus times it differentiates on, plus one offset): v_i = v_(i-1) + (dx - v_(i-1)·dt)/(tau + dt).
+    # A pair that does not follow is one with a sample lost in between, or a gap past the bridge's
+    # stale_timeout, which resets the filter: 1-3 of 520-740 pairs beside two CPU hogs, 6 runs. A
+    # filter of another law, or stamps not its times, misses in nearly every pair (before the
+    # stamps were the bus times plus one offset, 3 of 6 runs beside the hogs failed the identity below).
     tau = 0.005  # velocity_time_constant default
+    follows = [abs(v1 - (v0 + ((x1 - x0) - v0 * (t1 - t0)) / (tau + (t1 - t0)))) <= 1e-5 * (1.0 + abs(v1))
+               for v0, v1, x0, x1, t0, t1 in zip(v, v[1:], x, x[1:], t, t[1:])]
+    assert sum(follows) >= 0.95 * len(follows), f"{sum(follows)} of {len(follows)} pairs follow the filter"
+    # and over the whole window: tau·(v_N − v_0) + Σ v_i·(t_i − t_{i−1}) = x_N − x_0
     mean = sum(vi * (t1 - t0) for vi, t0, t1 in zip(v[1:], t, t[1:])) / span
     assert mean == pytest.approx((x[-1] - x[0] - tau * (v[-1] - v[0])) / span, rel=0.05)
     # and it is the ramp's rate: over 1 s, a receive stall at either end moves this by its length / 1 s
@@ -181,27 +190,27 @@ def test_malformed_frames_are_counted_and_dropped(setup):
     assert wait_for(lambda: len(js) > 0 and js[-1].position[0] == pytest.approx(0.1, abs=2e-3), 3)
 
 
-def test_a_sample_is_timed_when_its_frame_was_on_the_bus(monkeypatch):
+def test_a_sample_is_timed_when_its_frame_was_on_the_bus():
     """The receipt less the frame's time on the wire (bus timestamp, same host), bounded to 0 … 0.1 s;
     the receipt itself without a frame time or under sim time. Through the websocket CAN bridge a
     frame spends 0.5-7 ms on the way; timed at receipt, the controller took samples for fresher
     than they were (a 10-deg hold of the processes graph rang 4-11 times in 120 s, 1-5 times timed
-    on the bus: 3 runs each)."""
+    on the bus: 3 runs each). The wire time is the receipt's own, on the wall clock by one offset:
+    with a clock read of its own, later, it grew by whatever held the thread in between (run LD:
+    2 ms; run MA, beside two hogs: a ramp's velocity 23 % off its stamps)."""
     import types
 
-    from pam_actuator_ros.bus import master
     from pam_actuator_ros.bus.master import SensorReceiver
     from pam_actuator_ros.nodes.sensor_bridge import SensorBridge
-    now = time.time()
-    # the receiver's clock stands still: read twice on a busy host it had moved 2 ms (run LD)
-    monkeypatch.setattr(master, "time", types.SimpleNamespace(time=lambda: now))
+    wall_at_100 = 1.8e9  # the wall clock when the monotonic one read 100 s
 
     def fake(sent, sim=False):  # the node and its receiver, with only what the timing reads
-        rx = types.SimpleNamespace(last_frame_time=sent, sim_time=sim)
+        rx = types.SimpleNamespace(last_frame_time=sent, last_receipt=100.0, sim_time=sim,
+                                   _to_wall_ns=lambda t: int(round((t - 100.0 + wall_at_100) * 1e9)))
         rx.wire_delay = types.MethodType(SensorReceiver.wire_delay, rx)
         return types.SimpleNamespace(rx=rx)
-    assert SensorBridge._on_bus(fake(now - 0.004), 100.0) == pytest.approx(99.996, abs=5e-4)
-    assert SensorBridge._on_bus(fake(now - 5.0), 100.0) == pytest.approx(99.9)  # bounded
-    assert SensorBridge._on_bus(fake(now + 1.0), 100.0) == 100.0  # a clock step: never later than receipt
+    assert SensorBridge._on_bus(fake(wall_at_100 - 0.004), 100.0) == pytest.approx(99.996, abs=1e-6)
+    assert SensorBridge._on_bus(fake(wall_at_100 - 5.0), 100.0) == pytest.approx(99.9)  # bounded
+    assert SensorBridge._on_bus(fake(wall_at_100 + 1.0), 100.0) == 100.0  # a clock step: never later than receipt
     assert SensorBridge._on_bus(fake(None), 100.0) == 100.0
-    assert SensorBridge._on_bus(fake(now - 0.004, sim=True), 100.0) == 100.0
+    assert SensorBridge._on_bus(fake(wall_at_100 - 0.004, sim=True), 100.0) == 100.0

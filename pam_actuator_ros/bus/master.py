@@ -7,6 +7,7 @@ range, counting what it drops). The PDO layouts come from the same EDS files as 
 """
 from __future__ import annotations
 
+import math
 import threading
 import time
 from typing import Callable
@@ -213,6 +214,40 @@ class NmtMaster:
         close_network(self.network, self.bus)
 
 
+class MonotonicToClock:
+    """A monotonic time [s] → the same instant on another clock [ns] (the system clock, the ROS
+    clock), as monotonic + offset. The offset comes from the pair of monotonic reads that brackets
+    the other clock's read most tightly, of three, measured again every ``REFRESH_S``. A time
+    converted with reads of its own (the other clock now, less the age on the monotonic one) carries
+    whatever held the thread between those reads: another thread's turn at the GIL, a preemption.
+    Beside two CPU hogs that put milliseconds, in bursts, into the sample times and stamps (run MA)."""
+
+    REFRESH_S = 1.0
+
+    def __init__(self, other_ns, monotonic=time.monotonic):
+        self._other_ns, self._mono = other_ns, monotonic
+        self._offset_ns = 0
+        self._next = -math.inf
+
+    def __call__(self, t_mono: float) -> int:
+        now = self._mono()
+        if now >= self._next:
+            self._next = now + self.REFRESH_S
+            self._offset_ns = self._measure()
+        return int(round(t_mono * 1e9)) + self._offset_ns
+
+    def _measure(self) -> int:
+        best = None
+        for _ in range(3):
+            m0 = self._mono()
+            other = self._other_ns()
+            m1 = self._mono()
+            if best is None or m1 - m0 < best[0]:
+                best = (m1 - m0, other - int(round(0.5 * (m0 + m1) * 1e9)))
+        return best[1]
+
+
+
 class SensorReceiver:
     """Decodes the pressure TPDO of the I/O module and the position TPDO of the encoder.
 
@@ -220,7 +255,8 @@ class SensorReceiver:
     ``on_counts(counts, t)`` with t = time.monotonic() at receipt, or with ``sim_time`` the
     simulated time [s] of the last CANopen TIME frame (the lockstep plant sends one before each
     sample, so t is the sample's exact time; no sample is passed on before the first TIME);
-    ``last_frame_time`` is the bus timestamp (time.time()) of the frame being handled (either PDO).
+    ``last_frame_time`` is the bus timestamp (time.time()) of the frame being handled (either PDO),
+    ``last_receipt`` the t it was passed on with.
     With ``network`` it decodes the PDOs of an existing canopen network (every node on the bus sees
     every PDO) instead of opening one. Frames of the wrong length or with values out of range are
     dropped and counted in ``counters``.
@@ -239,7 +275,8 @@ class SensorReceiver:
         self.counters = {"pressure_frames": 0, "encoder_frames": 0, "bad_length": 0, "out_of_range": 0,
                          "before_time": 0}
         self._lock = threading.Lock()
-        self.last_frame_time = None
+        self.last_frame_time = self.last_receipt = None
+        self._to_wall_ns = MonotonicToClock(time.time_ns)
         self.sim_time = sim_time
         self.time_s = None  # simulated time of the last TIME frame [s] (sim_time only)
         net = self.network
@@ -268,19 +305,20 @@ class SensorReceiver:
         return self.time_s if self.sim_time else time.monotonic()
 
     def wire_delay(self) -> float | None:
-        """How long the frame being handled took from the bus to here [s], by its bus timestamp
-        (same host; unbounded: a clock step can make it negative); None under sim_time (the
-        lockstep plant waits) or without a timestamp."""
-        if self.sim_time or self.last_frame_time is None:
+        """How long the frame being handled took from the bus to its receipt [s], by its bus
+        timestamp (same host; unbounded: a clock step can make it negative), so the receipt less it
+        is the bus time on the monotonic clock; None under sim_time (the lockstep plant waits) or
+        without a timestamp."""
+        if self.sim_time or self.last_frame_time is None or self.last_receipt is None:
             return None
-        return time.time() - self.last_frame_time
+        return self._to_wall_ns(self.last_receipt) * 1e-9 - self.last_frame_time
 
     def _count(self, key):
         with self._lock:
             self.counters[key] += 1
 
     def _on_pressure_pdo(self, m):
-        t = self._time()
+        t = self.last_receipt = self._time()
         self.last_frame_time = m.timestamp
         if len(m.data) != self._plen:
             return self._count("bad_length")
@@ -293,7 +331,7 @@ class SensorReceiver:
         self.on_pressures(self.pressure_scale.raw_to_abs_pa(raw1), self.pressure_scale.raw_to_abs_pa(raw2), t)
 
     def _on_encoder_pdo(self, m):
-        t = self._time()
+        t = self.last_receipt = self._time()
         self.last_frame_time = m.timestamp
         if len(m.data) != self._elen:
             return self._count("bad_length")

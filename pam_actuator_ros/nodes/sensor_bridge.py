@@ -24,7 +24,7 @@ from rclpy.time import Time
 from sensor_msgs.msg import FluidPressure, JointState
 
 from ..bus.codec import AngleUnwrapper, FilteredDerivative
-from ..bus.master import SensorReceiver
+from ..bus.master import MonotonicToClock, SensorReceiver
 from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds_files, sensor_scales
 from ..params import Param
 from ._runtime import AUTOSTART_PARAM, COMMON_PARAMS, ERROR, OK, WARN, ManagedPamNode, RateMeter, load_actuator, run
@@ -70,6 +70,7 @@ class SensorBridge(ManagedPamNode):
         self._msg_p = [FluidPressure(variance=0.0), FluidPressure(variance=0.0)]
         self._msg_js = JointState(name=[JOINT], position=[0.0], velocity=[0.0], effort=[0.0])
         self._eds = None
+        self._to_ros_ns = MonotonicToClock(lambda: self.get_clock().now().nanoseconds)
         self.create_timer(p["watchdog_period"], self.tick)
 
     # --- lifecycle (ManagedPamNode) -----------------------------------------------------------
@@ -83,9 +84,7 @@ class SensorBridge(ManagedPamNode):
     def _stamp(self, t_mono):
         if self.sim_time:  # t is the sample's simulated time already
             return Time(nanoseconds=int(round(t_mono * 1e9))).to_msg()
-        # receive time on the ROS clock: the node clock now minus the (tiny) age of the sample
-        now = self.get_clock().now()
-        return (now - rclpy_duration(time.monotonic() - t_mono)).to_msg()
+        return Time(nanoseconds=self._to_ros_ns(t_mono)).to_msg()  # the same instant on the ROS clock
 
     def _on_bus(self, t):
         """When the frame being handled was on the bus: its receipt ``t`` less its time on the wire
@@ -197,11 +196,6 @@ class SensorBridge(ManagedPamNode):
         rx, self.rx = self.rx, None
         if rx is not None:
             rx.close()
-
-
-def rclpy_duration(seconds: float):
-    from rclpy.duration import Duration
-    return Duration(nanoseconds=int(max(0.0, seconds) * 1e9))
 
 
 def main(args=None):
