@@ -400,3 +400,22 @@ def test_plant_file_resolves_by_name_and_reaches_the_plant_in_every_layout(tmp_p
         g = demo_cli.make_graph(args, sim, plant)
         assert g.overlay_doc()["/**/simulated_plant"]["ros__parameters"] == {"plant_file": str(plant)}
         assert "/**/simulated_plant" not in demo_cli.make_graph(args, sim, None).overlay_doc()
+
+
+def test_lockstep_gives_each_composed_arm_its_own_clock_and_refuses_a_shared_bus(tmp_path):
+    """Two arms in lockstep: each plant steps its own time, so each arm's processes remap /clock to
+    the arm's own topic; one arm keeps /clock. On one shared bus the plants' TIME frames would mix:
+    refused with a line that says why."""
+    sim = config_file("sim.yaml")
+    args = argparse.Namespace(sim=True, composed=True, actuators=2, log_dir=str(tmp_path), lockstep=True)
+    for k, g in enumerate(bringup_cli.graphs_for(args, sim), start=1):
+        for node in g.nodes:
+            cmd = g.command(node)
+            assert cmd[-2:] == ["-r", f"/clock:=/pam/arm_{k}/clock"], cmd
+        assert g.overlay_doc()["/**"]["ros__parameters"]["use_sim_time"] is True
+    one = bringup_cli.graphs_for(argparse.Namespace(sim=True, composed=True, actuators=1, log_dir=str(tmp_path),
+                                                    lockstep=True), sim)[0]
+    assert not any(a.startswith("/clock:=") for a in one.command("composed_rig"))
+    shared = argparse.Namespace(sim=True, hardware=False, composed=False, actuators=2, lockstep=True, plant_file=None)
+    with pytest.raises(bringup_cli.UsageError, match="--composed for more than one actuator"):
+        bringup_cli.run(shared)

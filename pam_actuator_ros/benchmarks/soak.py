@@ -25,6 +25,9 @@ WARMUP_S = 10.0
 MISS_MS = 5.0
 CYCLE_S = 30.0
 STEPS = (-15.0, 0.0, 15.0, 5.0)  # degrees, 2.5 s each from 10 s into a cycle
+#: (node, diagnostics key) of the fault checks' counters: a fault-free soak must end with none
+FAULT_COUNTERS = (("valve_driver", "drift_detections"), ("valve_driver", "plausibility_trips"),
+                  ("valve_driver", "reading_steps"), ("position_controller", "torque_check_trips"))
 
 
 def _rss(named: dict) -> dict:
@@ -74,45 +77,63 @@ def _worst(steps: list[dict]) -> dict:
 
 
 def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators: int = 1,
-            config: str = "processes") -> dict:
-    from sensor_msgs.msg import FluidPressure
-    from std_msgs.msg import Float64
+            config: str = "processes", lockstep: bool = False) -> dict:
+    """``lockstep``: every arm's plant steps with its controllers on its own simulated clock, and
+    the soak runs ``minutes`` of simulated time; the scenario, the windows' rates and gaps and the
+    step figures then all count that time, so they no longer depend on the host's load (two arms
+    over-commit the 2 cores of this VM: docs/reliability.md). RSS stays a wall-clock figure."""
+    from sensor_msgs.msg import FluidPressure, JointState
+    from std_msgs.msg import Float64, Header
 
     from ..bringup import GraphError
     from ..bus.bridge import stop_bridge
     from ..cli.bringup import connect_bus, graphs_for
+    from ..nodes._runtime import END_OF_TIME_NS, LOCKSTEP_ACK_TOPIC, set_stamp, stamp_ns
     from ..reliability.analysis import overlaps
     from ..reliability.probe import GraphProbe
 
     log_dir = Path(log_dir or tempfile.mkdtemp(prefix="pam-bench-soak-"))
     args = argparse.Namespace(sim=True, composed=config == "composed", actuators=actuators, log_dir=str(log_dir),
-                              overlay=[])
+                              overlay=[], lockstep=lockstep)
     graphs = graphs_for(args, config_file("sim.yaml"))
     bridge = None
     for g in graphs:
         g.node_args.setdefault("valve_driver", {})["pdo_period"] = 1.0 / rate
-    probes, cmd_t, pubs_k = [], [], []
-    t_start = time.monotonic()
-    state = {"next": 0.0, "k": None}
+    probes, cmd_t, angles, pubs_k, acks = [], [], [], [], []
+    t_start = [time.monotonic()] * actuators  # each arm's scenario time 0 (on its clock)
+    state = [{"next": 0.0, "k": None, "acked": None} for _ in range(actuators)]
 
-    def drive(now):
-        if now < state["next"]:
+    def clock(k) -> float:
+        """Arm k's time [s]: its plant's simulated time in lockstep, else the wall clock."""
+        return probes[k].node.get_clock().now().nanoseconds * 1e-9 if lockstep else time.monotonic()
+
+    def drive(k):
+        now = clock(k)
+        st = state[k]
+        if lockstep and now != st["acked"]:  # the targets up to now are out: the plant may go on
+            st["acked"] = now
+            set_stamp(acks[k][0].stamp, int(round(now * 1e9)))
+            acks[k][1].publish(acks[k][0])
+        if now < st["next"]:
             return
-        state["next"] = now + 0.02
-        angle, k = scenario_target(now - t_start)
-        for p in probes:
-            p.target(angle)
-        if k is not None and k != state["k"]:
-            state["k"] = k
-            for pub in pubs_k:
-                pub.publish(Float64(data=k))
+        st["next"] = now + 0.02
+        angle, stiffness = scenario_target(now - t_start[k])
+        probes[k].target(angle)
+        if stiffness is not None and stiffness != st["k"]:
+            st["k"] = stiffness
+            pubs_k[k].publish(Float64(data=stiffness))
 
-    def spin(seconds):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            for p in probes:
+    def spin_until(t_arm: float):
+        """Until every arm's scenario time reached ``t_arm`` (the graphs checked once a second)."""
+        check = time.monotonic() + 1.0
+        while min(clock(k) - t_start[k] for k in range(len(probes))) < t_arm:
+            for k, p in enumerate(probes):
                 p.ex.spin_once(timeout_sec=0.002)
-            drive(time.monotonic())
+                drive(k)
+            if time.monotonic() > check:
+                check = time.monotonic() + 1.0
+                for g in graphs:
+                    g.check_alive()
 
     windows = []
     try:
@@ -120,21 +141,37 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
         for g in graphs:
             g.start()
         for k, g in enumerate(graphs):
-            p = GraphProbe(namespace=g.namespace, name=f"soak_probe_{k + 1}")
+            p = GraphProbe(namespace=g.namespace, name=f"soak_probe_{k + 1}", clock=g.clock if lockstep else None)
             times: list = []
-            p.node.create_subscription(FluidPressure, "muscle_1/pressure_command",
-                                       lambda m, times=times: times.append(time.monotonic()), 1000)
+            angle: list = []
+            if lockstep:  # the stamps: the simulated time of the sample each answers or shows
+                p.node.create_subscription(FluidPressure, "muscle_1/pressure_command",
+                                           lambda m, times=times: times.append(stamp_ns(m.header.stamp) * 1e-9), 1000)
+                p.node.create_subscription(
+                    JointState, "sim/joint_states",
+                    lambda m, angle=angle: angle.append((stamp_ns(m.header.stamp) * 1e-9, m.position[0]))
+                    if m.position else None, 1000)
+                acks.append((Header(frame_id="soak"), p.node.create_publisher(Header, LOCKSTEP_ACK_TOPIC, 10)))
+            else:
+                p.node.create_subscription(FluidPressure, "muscle_1/pressure_command",
+                                           lambda m, times=times: times.append(time.monotonic()), 1000)
             pubs_k.append(p.node.create_publisher(Float64, "target_stiffness", 10))
             probes.append(p)
             cmd_t.append(times)
+            angles.append(angle if lockstep else p.angle)
         ready_by = time.monotonic() + 60.0
         while not all(cmd_t) and time.monotonic() < ready_by:  # every arm's controller commands
-            spin(0.1)
+            for k, p in enumerate(probes):
+                p.ex.spin_once(timeout_sec=0.01)
+                drive(k)
         if not all(cmd_t):
             raise GraphError(f"no pressure commands from arm(s) {[k + 1 for k, c in enumerate(cmd_t) if not c]} "
                              f"within 60 s (logs in {log_dir})")
-        t_start = time.monotonic()  # the scenario's time 0: cycles are counted from here
-        spin(WARMUP_S)
+        t_start = [clock(k) for k in range(actuators)]  # the scenario's time 0: cycles are counted from here
+        for st in state:
+            st["next"] = 0.0
+        wall0 = time.monotonic()
+        spin_until(WARMUP_S)
         for g in graphs:
             g.check_alive()
         named = {}
@@ -146,21 +183,22 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
 
         def inner_misses(p):
             return int(float(p.diag_value("valve_driver", "inner_deadline_misses", 0)))
-        t_end = time.monotonic() + minutes * 60.0
+        t_end = WARMUP_S + minutes * 60.0
         inner0 = [inner_misses(p) for p in probes]
-        while time.monotonic() < t_end:
-            w0 = time.monotonic()
+        w0 = WARMUP_S
+        while w0 < t_end - 1e-9:
+            w1 = min(w0 + WINDOW_S, t_end)
             k0 = [len(c) for c in cmd_t]
-            spin(min(WINDOW_S, t_end - w0))
+            spin_until(w1)
             for g in graphs:
                 g.check_alive()
-            row = {"t_s": round(w0 - t_start - WARMUP_S, 1)}
+            row = {"t_s": round(w0 - WARMUP_S, 1)}
             for k, p in enumerate(probes):
                 ct = np.array(cmd_t[k][k0[k]:])
                 gaps = np.diff(ct) * 1e3 if ct.size > 2 else np.array([math.nan])
                 nominal = float(np.median(gaps))  # the PDO period × the decimations
                 inner1 = inner_misses(p)
-                row[f"arm_{k + 1}"] = {"rate_hz": round(ct.size / (time.monotonic() - w0), 1),
+                row[f"arm_{k + 1}"] = {"rate_hz": round(ct.size / (clock(k) - t_start[k] - w0), 1),
                                        "period_p99_ms": round(float(np.percentile(gaps, 99)), 3),
                                        "max_gap_ms": round(float(np.max(gaps)), 2),
                                        "misses_over_5ms": int(np.sum(gaps > nominal + MISS_MS)),
@@ -169,15 +207,27 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
                 del cmd_t[k][:k0[k]]
             row["rss_mb"] = _rss(named)  # the curve: bounded buffers filling level off, a leak does not
             windows.append(row)
+            w0 = w1
+        wall_s = time.monotonic() - wall0
         rss1 = _rss(named)
-        last_cycle = int((time.monotonic() - t_start) // CYCLE_S) - 1
-        first_cycle = int(math.ceil(WARMUP_S / CYCLE_S))  # the first cycle that began after the warm-up
         arms = {}
         for k, p in enumerate(probes):
-            first, last = cycle_steps(p.angle, t_start, first_cycle), cycle_steps(p.angle, t_start, last_cycle)
+            last_cycle = int((clock(k) - t_start[k]) // CYCLE_S) - 1
+            first_cycle = int(math.ceil(WARMUP_S / CYCLE_S))  # the first cycle that began after the warm-up
+            first = cycle_steps(angles[k], t_start[k], first_cycle)
+            last = cycle_steps(angles[k], t_start[k], last_cycle)
             arms[f"arm_{k + 1}"] = {"valve_overlaps": len(overlaps(p.valves)),
                                     "steps_first_cycle": _worst(first), "steps_last_cycle": _worst(last),
-                                    "first_cycle": first_cycle, "last_cycle": last_cycle}
+                                    "first_cycle": first_cycle, "last_cycle": last_cycle,
+                                    "fault_reports": {key: p.diag_value(n, key) for n, key in FAULT_COUNTERS}}
+            if lockstep:
+                arms[f"arm_{k + 1}"]["real_time_factor"] = round((clock(k) - t_start[k] - WARMUP_S) / wall_s, 3)
+                arms[f"arm_{k + 1}"]["lockstep"] = {key[len("lockstep."):]: v for key, v in
+                                                    p.diag.get("simulated_plant", (0, "", {}))[2].items()
+                                                    if key.startswith("lockstep.")}
+            if lockstep:  # this driver's part is over: the plant no longer waits for it
+                set_stamp(acks[k][0].stamp, END_OF_TIME_NS)
+                acks[k][1].publish(acks[k][0])
     finally:
         for p in probes:
             p.close()
@@ -198,7 +248,8 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
                         "inner_deadline_misses_over_5ms": over_windows(arm, "inner_misses_over_5ms", sum),
                         "max_gap_ms": over_windows(arm, "max_gap_ms", max),
                         "rate_hz_min": over_windows(arm, "rate_hz", min)}
-    return {"minutes": minutes, "actuators": actuators, "config": config, "driver_process": driver,
+    return {"minutes": minutes, "actuators": actuators, "config": config, "lockstep": lockstep,
+            "time": "simulated" if lockstep else "wall", "wall_s": round(wall_s, 1), "driver_process": driver,
             "rss_start_mb": rss0, "rss_end_mb": rss1, "rss_growth_pct": growth,
             "rss_growth_max_pct": max((g for g in growth.values() if g is not None), default=math.nan),
             "arms": summary, "windows": windows, "log_dir": str(log_dir)}
@@ -206,4 +257,5 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
 
 def run(args) -> dict:
     return measure(minutes=args.minutes if args.minutes is not None else 10.0, rate=args.rate,
-                   actuators=getattr(args, "actuators", 1), config=args.config)
+                   actuators=getattr(args, "actuators", 1), config=args.config,
+                   lockstep=getattr(args, "lockstep", False))

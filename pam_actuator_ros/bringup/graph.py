@@ -108,11 +108,12 @@ class NodeGraph:
 
     def __init__(self, params_file, *, namespace="/pam", nodes=NODE_ORDER, log_dir=None, env=None,
                  overlay: dict | None = None, bridge=True, node_args: dict | None = None,
-                 niceness: dict | None = None, overlays=(), lockstep: bool = False):
+                 niceness: dict | None = None, overlays=(), lockstep: bool = False, clock: str = "/clock"):
         """``overlay``: parameters for every node; ``node_args``: {node name: {param: value}};
         ``niceness``: {node name: increment} for nodes that may yield the CPU to the loop;
         ``overlays``: params files loaded after ``params_file`` (e.g. `identify --out`);
-        ``lockstep``: the plant steps with the controllers on /clock, every node on use_sim_time."""
+        ``lockstep``: the plant steps with the controllers on /clock, every node on use_sim_time;
+        ``clock``: that clock's topic (each arm of several in lockstep has its own plant and time)."""
         self.params_file = Path(params_file)
         self.overlays = [Path(f) for f in overlays]
         for f in [self.params_file, *self.overlays]:  # before anything starts
@@ -130,6 +131,7 @@ class NodeGraph:
         self.want_bridge = bridge
         self.node_args = {n: dict(v) for n, v in (node_args or {}).items()}
         self.lockstep = lockstep
+        self.clock = clock
         if lockstep:
             self.overlay["use_sim_time"] = True
             self.node_args.setdefault("simulated_plant", {})["lockstep"] = True
@@ -174,6 +176,8 @@ class NodeGraph:
             cmd += ["--params-file", str(f)]
         if self._overlay_file:
             cmd += ["--params-file", str(self._overlay_file)]
+        if self.clock != "/clock":  # every node of this arm: the plant's publisher and each time source
+            cmd += ["-r", f"/clock:={self.clock}"]
         return cmd
 
     def start_node(self, name: str):

@@ -20,7 +20,11 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--rate", type=float, default=500.0, help="loop: control rate [Hz]")
     p.add_argument("--seconds", type=float, default=None, help="duration of timed benchmarks [s]")
     p.add_argument("--minutes", type=float, default=10.0, help="soak: duration [min]")
-    p.add_argument("--actuators", type=int, default=1, help="soak: arms, one graph each on one bus (as bringup)")
+    p.add_argument("--actuators", type=int, default=1,
+                   help="soak: arms, one graph each (as bringup: on one bus, or composed on one bus each)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="soak: every arm's plant steps with its controllers on its own simulated clock, for "
+                        "--minutes of simulated time (several arms: --config composed)")
     p.add_argument("--trials", type=int, default=20, help="safety: trials per case; graph_control: demo runs")
 
 

@@ -4,6 +4,8 @@
 --hardware: the five rig nodes on SocketCAN (config/hardware.yaml), no simulated plant.
 --composed: the hardware-facing nodes and the plant in one process on an in-process bus.
 --actuators N: N actuators side by side, namespaces /pam/arm_1 … /pam/arm_N, distinct node-IDs.
+--lockstep: the plant steps with the controllers on a simulated clock (/clock; with several arms,
+composed only, /pam/arm_K/clock each).
 --plant-file FILE: the simulated plant's parameter file (--sim only), e.g. plants/plant_slow_valves.yaml.
 --respawn [--respawn-delay S]: a node that exits is started again (launch_ros' respawn); without it
 any exit stops the graph: a rig half running is worse than one stopped, and the valve driver and
@@ -38,8 +40,9 @@ def add_arguments(p):
                    help="plant parameter file for the simulated plant (a path, or a name in config/, e.g. "
                         "plants/plant_slow_valves.yaml; --sim only; default: the params file's plant_file)")
     p.add_argument("--lockstep", action="store_true",
-                   help="--sim only, one actuator: the plant steps in lockstep with the controllers on a "
-                        "simulated /clock (every node with use_sim_time)")
+                   help="--sim only: the plant steps in lockstep with the controllers on a simulated /clock "
+                        "(every node with use_sim_time); several actuators need --composed, each arm on its "
+                        "own bus and clock (/pam/arm_K/clock)")
     p.add_argument("--actuators", type=int, default=1, help="number of actuators side by side (namespaces /pam/arm_K)")
     p.add_argument("--log-dir", default="out/bringup/logs", help="one log file per node")
     p.add_argument("--foxglove", action="store_true",
@@ -97,7 +100,8 @@ def graphs_for(args, params_file: Path, plant_file: Path | None = None, managed:
                 node_args.setdefault(n, {})["autostart"] = False
         out.append(NodeGraph(params_file, namespace=ns, nodes=nodes, log_dir=args.log_dir, bridge=False,
                              node_args=node_args, overlays=[config_file(f) for f in getattr(args, "overlay", [])],
-                             lockstep=getattr(args, "lockstep", False)))
+                             lockstep=getattr(args, "lockstep", False),
+                             clock="/clock" if args.actuators == 1 else f"{ns}/clock"))
     return out
 
 
@@ -126,8 +130,10 @@ def run(args) -> int:
         raise UsageError("--composed needs --sim (the composed process hosts the simulated plant)")
     if args.plant_file and not args.sim:
         raise UsageError("--plant-file needs --sim (the hardware has no simulated plant)")
-    if getattr(args, "lockstep", False) and (not args.sim or args.actuators != 1):
-        raise UsageError("--lockstep needs --sim and one actuator (one plant owns /clock)")
+    if getattr(args, "lockstep", False) and (not args.sim or (args.actuators > 1 and not args.composed)):
+        # each arm's plant sends its simulated time in CANopen TIME frames: on one shared bus the
+        # arms' frames would mix; composed, every arm has its own bus (and its own clock topic)
+        raise UsageError("--lockstep needs --sim, and --composed for more than one actuator (one bus per arm)")
     params_file = config_file(args.params or ("sim.yaml" if args.sim else "hardware.yaml"))
     if not params_file.is_file():
         raise UsageError(f"parameter file not found: {params_file}")

@@ -13,7 +13,10 @@ from rclpy.qos import QoSProfile
 
 
 class GraphProbe:
-    def __init__(self, namespace: str = "/pam", name: str = "reliability_probe"):
+    """``clock``: a lockstep plant's clock topic; the probe's node then runs on that simulated
+    time (``node.get_clock()``), the lists keep their arrival times on the wall clock."""
+
+    def __init__(self, namespace: str = "/pam", name: str = "reliability_probe", clock: str | None = None):
         from diagnostic_msgs.msg import DiagnosticArray
         from sensor_msgs.msg import FluidPressure, JointState
         from std_msgs.msg import Float64, UInt8
@@ -22,7 +25,12 @@ class GraphProbe:
         from ..nodes._runtime import network_defaults
         network_defaults()
         rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node(name, namespace=namespace, context=self.ctx)
+        sim = {}
+        if clock is not None:
+            from rclpy.parameter import Parameter
+            sim = {"parameter_overrides": [Parameter("use_sim_time", value=True)],
+                   "cli_args": ["--ros-args", "-r", f"/clock:={clock}"]}
+        self.node = rclpy.create_node(name, namespace=namespace, context=self.ctx, **sim)
         self.ex = EventsExecutor(context=self.ctx)
         self.ex.add_node(self.node)
         self.valves: list[tuple[float, int]] = []  # sim/valve_outputs (ground truth)
@@ -133,6 +141,5 @@ class GraphProbe:
         return self.diag[node] if self.diag_stamp.get(node, 0.0) > since_wall else None
 
     def close(self):
-        self.ex.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.ctx)
+        from ..nodes.signals import close_ros
+        close_ros(self.ex, [self.node], self.ctx)
