@@ -189,6 +189,9 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
         while w0 < t_end - 1e-9:
             w1 = min(w0 + WINDOW_S, t_end)
             k0 = [len(c) for c in cmd_t]
+            # each arm's own time at the window's start: in lockstep one arm runs ahead of the other
+            # (the window ends when the last reaches w1), and counted from w0 its rate read 8 % low
+            e0 = [clock(k) for k in range(actuators)]
             spin_until(w1)
             for g in graphs:
                 g.check_alive()
@@ -198,7 +201,7 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
                 gaps = np.diff(ct) * 1e3 if ct.size > 2 else np.array([math.nan])
                 nominal = float(np.median(gaps))  # the PDO period × the decimations
                 inner1 = inner_misses(p)
-                row[f"arm_{k + 1}"] = {"rate_hz": round(ct.size / (clock(k) - t_start[k] - w0), 1),
+                row[f"arm_{k + 1}"] = {"rate_hz": round(ct.size / (clock(k) - e0[k]), 1),
                                        "period_p99_ms": round(float(np.percentile(gaps, 99)), 3),
                                        "max_gap_ms": round(float(np.max(gaps)), 2),
                                        "misses_over_5ms": int(np.sum(gaps > nominal + MISS_MS)),
