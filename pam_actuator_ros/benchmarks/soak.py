@@ -224,7 +224,7 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
                                     "first_cycle": first_cycle, "last_cycle": last_cycle,
                                     "fault_reports": {key: p.diag_value(n, key) for n, key in FAULT_COUNTERS}}
             if lockstep:
-                arms[f"arm_{k + 1}"]["real_time_factor"] = round((clock(k) - t_start[k] - WARMUP_S) / wall_s, 3)
+                arms[f"arm_{k + 1}"]["real_time_factor"] = round((clock(k) - t_start[k]) / wall_s, 3)
                 arms[f"arm_{k + 1}"]["lockstep"] = {key[len("lockstep."):]: v for key, v in
                                                     p.diag.get("simulated_plant", (0, "", {}))[2].items()
                                                     if key.startswith("lockstep.")}
