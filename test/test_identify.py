@@ -12,6 +12,7 @@ import pytest
 import yaml
 
 from pam_actuator_ros.bus.codec import make_safe
+from pam_actuator_ros.cli import identify as identify_cli
 from pam_actuator_ros.control.params import CONTROLLER_PARAMS, REGULATOR_PARAMS
 from pam_actuator_ros.identify.excitation import Excitation
 from pam_actuator_ros.identify.fits import fit_leak, tabulated
@@ -166,12 +167,22 @@ def _check_command_result(r, out, tmp_path):
     assert set(res["identified"]) == KEYS and res["duration_s"] > 0 and res["rig_time_s"] <= 60
     assert set(res["fit"]) == {"pneumatics_m1", "pneumatics_m2", "leak", "arm"}
     assert all(v["unit"] in ("Pa", "rad") and math.isfinite(v["rmse"]) for v in res["fit"].values())
-    # the goals are asserted on the deterministic headless run above; here, in real time, the
-    # recorded write times carry the host's scheduling (a preempted thread shifts the delay
-    # estimate by its stall), so the check is that the command works end to end: within 2× the goals
-    act = actuator()
-    # (not the 5 cm³ plant: the dead volume's run-to-run spread is ±0.5 cm³, 10 % there)
-    check(res["identified"], truth(load_plant_params(config_file("plants/plant_id_high.yaml")), act), act, factor=2.0)
+    # the goals are asserted on the deterministic headless run above; here, in real time, the check
+    # is that the command works end to end: within 2× the goals, where the simulated valves switched
+    # when they were told. A busy host makes the simulated I/O module handle writes late (beside two
+    # or three CPU hogs 4-6 % of them more than 2 ms): the plant has run on, the valves switch late,
+    # and the fit carries that (fresh-clone runs MA, MB: a critical ratio 0.55, a supply 723 kPa).
+    # The command must then say so, and the values are not the simulated plant's to judge.
+    late = res["sim_writes_late_share"]
+    assert 0.0 <= late <= 1.0
+    if late > identify_cli.LATE_WARN:
+        assert "more than 2 ms late (a busy host)" in r.stderr, r.stderr[-2000:]
+        print(f"[test_identify] {100 * late:.1f} % of the simulated valve writes late: accuracy not judged")
+    else:
+        act = actuator()
+        # (not the 5 cm³ plant: the dead volume's run-to-run spread is ±0.5 cm³, 10 % there)
+        check(res["identified"], truth(load_plant_params(config_file("plants/plant_id_high.yaml")), act), act,
+              factor=2.0)
     # the overlay: only parameters the named nodes declare, the identified values
     from pam_actuator_ros.nodes.position_controller import PositionControllerNode
     from pam_actuator_ros.nodes.valve_driver import ValveDriver

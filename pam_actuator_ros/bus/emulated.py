@@ -39,7 +39,10 @@ API for the simulated plant (thread-safe; the rig runs its own threads):
     rig.master_heartbeat_max_gap        longest gap between master heartbeats: "on_bus" (frame
                                         timestamps) and "received" (by this emulation)
     rig.consumer_timeout_s -> float     heartbeat consumer time now in force (0x1016:01)
-    rig.counters -> {"rpdo_bad_length", "rpdo_ignored_not_operational", "master_heartbeats"}
+    rig.counters -> {"rpdo_bad_length", "rpdo_ignored_not_operational", "master_heartbeats",
+                     "rpdo_late"}: rpdo_late counts the output writes this emulation's thread got to
+                     more than LATE_RPDO_S after they were on the bus (a busy host): the outputs
+                     switch at the frame's time, but a plant that has run on past it switches late
     fault hooks: rig.silence_heartbeat(silent=True, node="both"|"io"|"encoder"),
                  rig.encoder_loss(lost=True), rig.sensor_dropout(dropped=True),
                  rig.send_malformed(kind="pressure"|"encoder", length=3),
@@ -67,6 +70,9 @@ from .interfaces import open_bus
 from .master import _ErrorSink, notifier_fault
 
 OPERATIONAL = "OPERATIONAL"
+#: an output write handled this long after its bus time [s] (a sensor period at 500 Hz): the plant,
+#: advanced before each sample, may have run past the instant, so the switch lands late
+LATE_RPDO_S = 0.002
 
 
 def _u(node: canopen.LocalNode, index: int, sub: int) -> int:
@@ -110,7 +116,8 @@ class EmulatedRig:
         # the longest gap between two master heartbeats, as sent (frame timestamps) and as received
         # here: tells a starved master from a starved emulation when the consumer fires
         self.master_heartbeat_max_gap = {"on_bus": 0.0, "received": 0.0}
-        self.counters = {"rpdo_bad_length": 0, "rpdo_ignored_not_operational": 0, "master_heartbeats": 0}
+        self.counters = {"rpdo_bad_length": 0, "rpdo_ignored_not_operational": 0, "master_heartbeats": 0,
+                         "rpdo_late": 0}
         self._silent = {"io": False, "encoder": False}
         self._encoder_lost = False
         self._sensor_dropout = False
@@ -315,7 +322,10 @@ class EmulatedRig:
         # this emulation's thread gets to it: a real module reacts within microseconds
         ts = pdo_map.timestamp
         now = time.monotonic()
-        self._drive(pdo_map.data[0], now - min(max(time.time() - ts, 0.0), 0.01) if ts else now)
+        late = time.time() - ts if ts else 0.0
+        if late > LATE_RPDO_S:
+            self.counters["rpdo_late"] += 1
+        self._drive(pdo_map.data[0], now - min(max(late, 0.0), 0.01))
         with self.rpdo_received:
             self.rpdo_count += 1
             self.rpdo_received.notify_all()

@@ -20,6 +20,10 @@ import yaml
 from .bringup import plant_file_arg
 from .main import UsageError
 
+#: the share of late valve writes (bus.emulated.LATE_RPDO_S) above which a --sim run warns: none on a
+#: quiet host, 4-6 % beside three CPU hogs (2026-12-24), where the switching delays came out 0.2-1 ms long
+LATE_WARN = 0.01
+
 
 def add_arguments(p):
     mode = p.add_mutually_exclusive_group(required=True)
@@ -45,6 +49,12 @@ OVERLAY = {
     "pneumatics.dead_volume_m3": ("valve_driver", "pneumatics.dead_volume"),
     "mechanics.viscous_friction_nms_rad": ("position_controller", "observer.damping"),
 }
+
+
+def _late_share(ctx: dict) -> float | None:
+    """The share of valve writes the simulated I/O module handled late; None on the rig."""
+    n = ctx.get("sim_writes")
+    return ctx["sim_writes_late"] / n if n else None
 
 
 def write_overlay(path: Path, identified: dict, how: str):
@@ -92,6 +102,12 @@ def run(args) -> int:
         raise UsageError(str(e))
     say(f"excitation done: {ctx['rig_time_s']:.1f} s of rig time, {len(trace.t)} samples, "
         f"{len(trace.writes)} valve writes; fitting")
+    from ..bus.emulated import LATE_RPDO_S
+    late = _late_share(ctx)
+    if late is not None and late > LATE_WARN:
+        say(f"[WARN] the simulated I/O module got to {100 * late:.1f} % of the valve writes more than "
+            f"{1e3 * LATE_RPDO_S:.0f} ms late (a busy host): their valves switched late, and the fit "
+            "carries it (longer switching delays, off critical ratios); run it again on a quieter host")
     act = ctx["actuator"]
     reg = ctx["regulator"]
     payload = act.load.payload_kg if reg.get("payload_kg", -1.0) < 0 else reg["payload_kg"]
@@ -106,6 +122,8 @@ def run(args) -> int:
             say(f"plot: {f}")
     summary = {"identified": result["identified"], "fit": result["fit"], "per_valve": result["per_valve"],
                "rig_time_s": ctx["rig_time_s"], "duration_s": time.monotonic() - t0}
+    if late is not None:
+        summary["sim_writes_late_share"] = late
     for key, v in result["identified"].items():
         say(f"  {key:38s} {v:.4g}")
     if args.json:

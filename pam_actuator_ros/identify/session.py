@@ -150,7 +150,12 @@ def record(params_file: Path, excitation: Excitation, *, sim: bool, plant_file: 
         rig_time = time.monotonic() - t0
         t, p1, p2, phi = (np.array(c) for c in zip(*samples))
         trace = Trace(t, np.column_stack([p1, p2]), phi, sorted(writes), dict(excitation.marks))
-        return trace, {"regulator": dict(driver.p), "rig_time_s": rig_time, "actuator": driver.act}
+        ctx = {"regulator": dict(driver.p), "rig_time_s": rig_time, "actuator": driver.act}
+        rig = nodes[-1].rig if sim else None
+        if rig is not None:  # how faithfully the simulated valves switched (a busy host: late)
+            ctx["sim_writes_late"] = rig.counters["rpdo_late"]
+            ctx["sim_writes"] = rig.rpdo_count
+        return trace, ctx
     finally:
         stop.set()
         if rx is not None:
