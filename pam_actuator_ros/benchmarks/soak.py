@@ -214,9 +214,9 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
         wall_s = time.monotonic() - wall0
         rss1 = _rss(named)
         arms = {}
+        first_cycle = int(math.ceil(WARMUP_S / CYCLE_S))  # the first cycle that began after the warm-up
         for k, p in enumerate(probes):
             last_cycle = int((clock(k) - t_start[k]) // CYCLE_S) - 1
-            first_cycle = int(math.ceil(WARMUP_S / CYCLE_S))  # the first cycle that began after the warm-up
             first = cycle_steps(angles[k], t_start[k], first_cycle)
             last = cycle_steps(angles[k], t_start[k], last_cycle)
             arms[f"arm_{k + 1}"] = {"valve_overlaps": len(overlaps(p.valves)),
@@ -228,7 +228,7 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
                 arms[f"arm_{k + 1}"]["lockstep"] = {key[len("lockstep."):]: v for key, v in
                                                     p.diag.get("simulated_plant", (0, "", {}))[2].items()
                                                     if key.startswith("lockstep.")}
-            if lockstep:  # this driver's part is over: the plant no longer waits for it
+                # this driver's part is over: the plant no longer waits for it
                 set_stamp(acks[k][0].stamp, END_OF_TIME_NS)
                 acks[k][1].publish(acks[k][0])
     finally:

@@ -67,7 +67,7 @@ import canopen
 from ..paths import config_file
 from .codec import TIME_COB_ID, EncoderScale, PressureScale, encode_time_of_day
 from .interfaces import open_bus
-from .master import _ErrorSink, notifier_fault
+from .master import MonotonicToClock, _ErrorSink, notifier_fault
 
 OPERATIONAL = "OPERATIONAL"
 #: an output write handled this long after its bus time [s] (a sensor period at 500 Hz): the plant,
@@ -118,6 +118,7 @@ class EmulatedRig:
         self.master_heartbeat_max_gap = {"on_bus": 0.0, "received": 0.0}
         self.counters = {"rpdo_bad_length": 0, "rpdo_ignored_not_operational": 0, "master_heartbeats": 0,
                          "rpdo_late": 0}
+        self._to_wall_ns = MonotonicToClock(time.time_ns)  # one reading of the clock per write
         self._silent = {"io": False, "encoder": False}
         self._encoder_lost = False
         self._sensor_dropout = False
@@ -322,7 +323,7 @@ class EmulatedRig:
         # this emulation's thread gets to it: a real module reacts within microseconds
         ts = pdo_map.timestamp
         now = time.monotonic()
-        late = time.time() - ts if ts else 0.0
+        late = self._to_wall_ns(now) * 1e-9 - ts if ts else 0.0
         if late > LATE_RPDO_S:
             self.counters["rpdo_late"] += 1
         self._drive(pdo_map.data[0], now - min(max(late, 0.0), 0.01))

@@ -247,7 +247,6 @@ class MonotonicToClock:
         return best[1]
 
 
-
 class SensorReceiver:
     """Decodes the pressure TPDO of the I/O module and the position TPDO of the encoder.
 

@@ -60,13 +60,14 @@ def record(params_file: Path, excitation: Excitation, *, sim: bool, plant_file: 
     from ..nodes._runtime import autostart, init_ros
     from ..nodes.signals import catch_signals, close_ros, spin_once
     init_ros(args, **catch_signals())
-    nodes, rx, ex = [], None, None
+    nodes, rx, ex, plant = [], None, None, None
     stop = threading.Event()
     failure: list[str] = []
     try:
         if sim:
             from ..nodes.simulated_plant import SimulatedPlant
-            nodes.append(SimulatedPlant())  # its devices must be on the bus before the master looks
+            plant = SimulatedPlant()  # its devices must be on the bus before the master looks
+            nodes.append(plant)
         driver = ValveDriver()
         nodes.insert(0, driver)
         failed = autostart(driver)  # configure and activate, as `ros2 run valve_driver` does
@@ -151,7 +152,7 @@ def record(params_file: Path, excitation: Excitation, *, sim: bool, plant_file: 
         t, p1, p2, phi = (np.array(c) for c in zip(*samples))
         trace = Trace(t, np.column_stack([p1, p2]), phi, sorted(writes), dict(excitation.marks))
         ctx = {"regulator": dict(driver.p), "rig_time_s": rig_time, "actuator": driver.act}
-        rig = nodes[-1].rig if sim else None
+        rig = plant.rig if plant is not None else None
         if rig is not None:  # how faithfully the simulated valves switched (a busy host: late)
             ctx["sim_writes_late"] = rig.counters["rpdo_late"]
             ctx["sim_writes"] = rig.rpdo_count
