@@ -136,22 +136,24 @@ def test_velocity_is_the_filtered_derivative(setup):
     sec0 = msgs[0].header.stamp.sec  # times from there, in ns: a float of ~1.8e9 s resolves only 0.2 µs
     t = [((m.header.stamp.sec - sec0) * 1_000_000_000 + m.header.stamp.nanosec) * 1e-9 for m in msgs]
     x, v = [m.position[0] for m in msgs], [m.velocity[0] for m in msgs]
-    span = t[-1] - t[0]
     # the filter (bus/codec.py FilteredDerivative) on consecutive samples, with their stamps (the
     # bus times it differentiates on, plus one offset): v_i = v_(i-1) + (dx - v_(i-1)·dt)/(tau + dt).
     # A pair that does not follow is one with a sample lost in between, or a gap past the bridge's
     # stale_timeout, which resets the filter: 1-3 of 520-740 pairs beside two CPU hogs, 6 runs. A
     # filter of another law, or stamps not its times, misses in nearly every pair (before the
-    # stamps were the bus times plus one offset, 3 of 6 runs beside the hogs failed the identity below).
+    # stamps were the bus times plus one offset, 3 of 6 runs beside the hogs failed a
+    # window-wide identity on them).
     tau = 0.005  # velocity_time_constant default
     follows = [abs(v1 - (v0 + ((x1 - x0) - v0 * (t1 - t0)) / (tau + (t1 - t0)))) <= 1e-5 * (1.0 + abs(v1))
                for v0, v1, x0, x1, t0, t1 in zip(v, v[1:], x, x[1:], t, t[1:])]
-    assert sum(follows) >= 0.95 * len(follows), f"{sum(follows)} of {len(follows)} pairs follow the filter"
-    # and over the whole window: tau·(v_N − v_0) + Σ v_i·(t_i − t_{i−1}) = x_N − x_0
-    mean = sum(vi * (t1 - t0) for vi, t0, t1 in zip(v[1:], t, t[1:])) / span
-    assert mean == pytest.approx((x[-1] - x[0] - tau * (v[-1] - v[0])) / span, rel=0.05)
-    # and it is the ramp's rate: over 1 s, a receive stall at either end moves this by its length / 1 s
-    assert mean == pytest.approx(w, rel=0.25)
+    gaps = sorted((t1 - t0 for t0, t1 in zip(t, t[1:])), reverse=True)[:3]
+    assert sum(follows) >= 0.95 * len(follows), f"{sum(follows)} of {len(follows)} pairs follow; longest gaps {gaps}"
+    # and it is the ramp's rate, over the pairs that follow. Each such pair is tau·(v_i − v_(i−1)) + v_i·dt = dx,
+    # so over a run of them Σ v·dt is the distance; over the whole window only if no pair broke. It broke by 5.6 %
+    # in the CI run of stop 28 while the pairs held, as one gap past stale_timeout (a filter reset) would.
+    pairs = [(v1, t1 - t0) for f, v1, t0, t1 in zip(follows, v[1:], t, t[1:]) if f]
+    mean = sum(v1 * dt for v1, dt in pairs) / sum(dt for _, dt in pairs)
+    assert mean == pytest.approx(w, rel=0.25), (mean, gaps)
 
 
 def test_stale_data_stops_publishing_and_reports_error(setup):
