@@ -4,13 +4,17 @@
      Only discovery timing: a participant announces itself every 0.5 s (Fast DDS: 3 s) and 10 times
      at 50 ms when it starts (5 at 100 ms). A restarted node whose first announcements another
      process missed was otherwise found at that process's next announcement: back 1.5-4.2 s after
-     a kill -9 and respawn instead of 1.0-2.5 s (docs/reliability.md). The discovery range (ROS_AUTOMATIC_DISCOVERY_RANGE)
-     and the transports stay as rmw_fastrtps sets them. -->
+     a kill -9 and respawn instead of 1.0-2.5 s (docs/reliability.md). A participant that stops
+     announcing is dropped after 3 s (Fast DDS: 20 s): until then every writer of the graph goes on
+     sending to a killed node's readers, and in the processes graph on 2 cores that extra CPU delayed
+     the CAN path past the controller's max_sample_age (docs/reliability.md, 2026-12-24). The
+     discovery range (ROS_AUTOMATIC_DISCOVERY_RANGE) and the transports stay as rmw_fastrtps sets them. -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="pam_fast_discovery" is_default_profile="true">
     <rtps>
       <builtin>
         <discovery_config>
+          <leaseDuration><sec>3</sec><nanosec>0</nanosec></leaseDuration>
           <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
           <initialAnnouncements><count>10</count><period><sec>0</sec><nanosec>50000000</nanosec></period></initialAnnouncements>
         </discovery_config>

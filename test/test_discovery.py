@@ -59,3 +59,25 @@ def test_first_status_once_someone_listens_not_one_period_later(bin_dir):
     finally:
         print(stop(proc)[-2000:])
         h.close()
+
+
+def test_a_killed_node_is_forgotten_within_its_lease_not_fast_dds_20_s(bin_dir):
+    """kill -9 leaves a participant's readers matched until its lease runs out: until then every
+    writer of the graph goes on sending to them. With Fast DDS's 20 s that cost the processes graph
+    the CPU its CAN path needed (docs/reliability.md, 2026-12-24); the profile's lease is 3 s."""
+    h = Harness()
+    topic = "/pam/target_stiffness"
+    proc = start(bin_dir, "stiffness_manager")
+    try:
+        assert h.spin_until(lambda: h.node.count_subscribers(topic) >= 1, 20.0), "stiffness_manager never seen"
+        proc.kill()
+        proc.wait(5)
+        t_kill = time.monotonic()
+        assert h.spin_until(lambda: h.node.count_subscribers(topic) == 0, 12.0), \
+            "the killed node's subscription still matched 12 s later: the profile's lease (3 s) not in force"
+        print(f"killed node forgotten {time.monotonic() - t_kill:.2f} s after kill -9")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        print(proc.stdout.read()[-2000:] if proc.stdout else "")
+        h.close()
