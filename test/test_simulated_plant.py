@@ -137,8 +137,12 @@ def test_device_heartbeat_silence_and_encoder_loss(setup):
     """The CAN-side faults act on the emulated devices: the master stops hearing them."""
     master, readings, probe, topics = setup
     assert set_params(probe, **{"fault.heartbeat_silence": "io"}) == [(True, "")]
-    assert wait_for(lambda: master.heartbeat_age("io", time.monotonic()) > 0.3, 5)
-    assert master.heartbeat_age("encoder", time.monotonic()) < 0.3
+    # io silent for 0.3 s while the encoder was heard within it: one condition, not two reads. (Two
+    # reads failed in a fresh clone, encoder 0.36 s: a 0.3-s stall of this process's receive path
+    # ages both, and the first read then returned on the stall, not on the fault.)
+    assert wait_for(lambda: master.heartbeat_age("io", time.monotonic()) > 0.3
+                    and master.heartbeat_age("encoder", time.monotonic()) < 0.3, 5), \
+        (master.heartbeat_age("io", time.monotonic()), master.heartbeat_age("encoder", time.monotonic()))
     assert set_params(probe, **{"fault.heartbeat_silence": "none", "fault.encoder_loss": True}) == [(True, "")] * 2
     assert wait_for(lambda: master.heartbeat_age("io", time.monotonic()) < 0.1, 5)
     assert wait_for(lambda: master.heartbeat_age("encoder", time.monotonic()) > 0.3, 5)
