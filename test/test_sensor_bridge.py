@@ -150,7 +150,7 @@ def test_velocity_is_the_filtered_derivative(setup):
     assert sum(follows) >= 0.95 * len(follows), f"{sum(follows)} of {len(follows)} pairs follow; longest gaps {gaps}"
     # and it is the ramp's rate, over the pairs that follow. Each such pair is tau·(v_i − v_(i−1)) + v_i·dt = dx,
     # so over a run of them Σ v·dt is the distance; over the whole window only if no pair broke. It broke by 5.6 %
-    # in the CI run of stop 28 while the pairs held, as one gap past stale_timeout (a filter reset) would.
+    # in a CI run (2026-12-24) while the pairs held, as one gap past stale_timeout (a filter reset) would.
     pairs = [(v1, t1 - t0) for f, v1, t0, t1 in zip(follows, v[1:], t, t[1:]) if f]
     mean = sum(v1 * dt for v1, dt in pairs) / sum(dt for _, dt in pairs)
     assert mean == pytest.approx(w, rel=0.25), (mean, gaps)
