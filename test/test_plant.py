@@ -191,6 +191,33 @@ def test_valve_switching_delay(actuator, params):
     assert plant.state.valves == M1_IN and plant.state.p1 > 0.0
 
 
+def test_a_command_learnt_late_acts_the_delay_after_it_was_given(actuator, params):
+    """A command handed over ``x`` after it reached the valves (``at``) switches them at
+    ``at`` + delay, as if handed over on time, while x is shorter than the delay; a later one
+    acts at once, and never before a command given earlier."""
+    d = params.valves.switching_delay_s
+    on_time, late = Plant(actuator, params), Plant(actuator, params)
+    on_time.set_valves(M1_IN)
+    late.advance(d - 2 * late.h)
+    late.set_valves(M1_IN, at=0.0)
+    for p in (on_time, late):
+        p.advance(0.02 - p.t)
+        p.set_valves(0)
+        p.advance(0.01)
+    assert late.state.p1 > 0.0 and late.state.p1 == on_time.state.p1
+    # past its delay: at once (here, not a step sooner than the command before it)
+    p = Plant(actuator, params)
+    p.advance(3 * d)
+    p.set_valves(M1_IN, at=0.0)
+    assert p.state.valves == M1_IN
+    p.set_valves(0)  # queued: due at t + d
+    p.set_valves(M1_IN | M2_IN, at=0.0)  # given before that one, it cannot overtake it
+    p.advance(d - 2 * p.h)
+    assert p.state.valves == M1_IN
+    p.advance(4 * p.h)
+    assert p.state.valves == M1_IN | M2_IN
+
+
 def test_end_stop_and_slack_muscles(actuator, params):
     """Muscle 1 at supply, muscle 2 vented: the arm is driven to the contraction limit and
     stops there (inelastic stop). With both muscles vented both are slack (0 kPa is below the

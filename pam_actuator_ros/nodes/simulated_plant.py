@@ -261,7 +261,9 @@ class SimulatedPlant(PamNode):
                 if t_ev > self._last:
                     plant.advance(t_ev - self._last)
                     self._last = t_ev
-                plant.set_valves(bits)
+                # an RPDO the device thread handled after the plant had passed its bus time acts
+                # from that time: a real I/O module switches on receipt, not when a thread runs
+                plant.set_valves(bits, at=plant.t - (self._last - t_ev))
             if now > self._last:
                 plant.advance(now - self._last)
                 self._last = now

@@ -32,7 +32,7 @@ API::
 
     plant = Plant(actuator, params, seed=None)   # seed None → params.seed
     plant.reset(phi=0.0, omega=0.0, p1=0.0, p2=0.0)  # gauge Pa; valves closed; t unchanged
-    plant.set_valves(bits)          # commanded bits, effective after the switching delay
+    plant.set_valves(bits, at=None) # commanded bits, effective the switching delay after at (default now)
     plant.advance(dt)               # integrate dt seconds (whole physics steps, remainder carried)
     plant.state                     # PlantState(t, phi, omega, p1, p2, torque, valves, m1, m2)
     plant.measure()                 # Measurement (noisy absolute pressures, encoder counts/angle)
@@ -205,16 +205,22 @@ class Plant:
                           self.muscle_torque(self.phi, p1, p2), self.effective_valves(), self.m1, self.m2)
 
     # --- inputs ----------------------------------------------------------------------------
-    def set_valves(self, bits: int):
-        """Command the four valves (bits as valves/command); effective after the switching delay."""
+    def set_valves(self, bits: int, at: float | None = None):
+        """Command the four valves (bits as valves/command); effective the switching delay after
+        ``at``, the plant time the command reached the valves (default now; a command learnt of
+        late — an emulated I/O module whose thread ran late — acts when the delay after it ends,
+        or now if that has passed, never earlier than commands before it)."""
         bits = int(bits) & 0xF
         if bits == self._cmd:
             return
         self._cmd = bits
-        if self._delay <= 0.0:
+        due = self.t + self._delay if at is None else max(self.t, at + self._delay)
+        if self._queue:
+            due = max(due, self._queue[-1][0])
+        if due <= self.t:
             self._eff_cmd = bits
         else:
-            self._queue.append((self.t + self._delay, bits))
+            self._queue.append((due, bits))
 
     # --- integration -----------------------------------------------------------------------
     def advance(self, dt: float):
