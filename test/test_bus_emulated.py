@@ -229,3 +229,37 @@ def test_the_bridge_runs_at_real_time_priority_where_allowed():
     finally:
         bus.shutdown()
         stop_bridge(proc)
+
+
+def test_the_emulated_devices_run_at_their_thread_priority_where_allowed(bridge, master):
+    """The emulated devices stand in for the modules' own firmware: the device thread (sensor
+    cadence) and the receive thread (output switching) run at SCHED_FIFO ``thread_priority``
+    when this host allows it, else normally, and ``thread_priority`` says which."""
+    import os
+    import subprocess
+    import sys
+    import threading
+
+    from pam_actuator_ros.bus.emulated import EmulatedRig
+    may = subprocess.run([sys.executable, "-c", "import os; os.sched_setscheduler(0, os.SCHED_FIFO, "
+                          "os.sched_param(1))"], capture_output=True).returncode == 0
+    rig = EmulatedRig(bridge, thread_priority=45)
+    try:
+        drive_outputs(rig, master, 0x01)  # the receive thread has handled a frame
+        threads = [t for t in threading.enumerate() if t is rig._thread or t is rig.network.notifier._readers[0]]
+        assert len(threads) == 2, threading.enumerate()
+        policies = {(os.sched_getscheduler(t.native_id), os.sched_getparam(t.native_id).sched_priority)
+                    for t in threads}
+        assert policies == ({(os.SCHED_FIFO, 45)} if may else {(os.SCHED_OTHER, 0)}), policies
+        assert rig.thread_priority == ("SCHED_FIFO 45" if may else "refused")
+        mine = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        assert mine == (os.SCHED_OTHER, 0)  # the caller's own thread is not touched
+    finally:
+        rig.close()
+    normal = EmulatedRig(bridge)  # the default: normal scheduling, nothing asked of the OS
+    try:
+        assert normal.thread_priority == "normal"
+        sched = os.sched_getscheduler(normal._thread.native_id)
+        assert sched == os.SCHED_OTHER
+    finally:
+        normal.close()

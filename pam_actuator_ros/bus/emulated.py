@@ -19,7 +19,8 @@ API for the simulated plant (thread-safe; the rig runs its own threads):
     rig = EmulatedRig(bus_or_channel, io_node_id=0x10, encoder_node_id=0x20, master_node_id=0x01,
                       pressure_scale=PressureScale(), encoder_scale=EncoderScale(),
                       pdo_period_s=None, consumer_timeout_s=None, heartbeat_period_s=None,
-                      auto_transmit=True, interface="remote", clock=time.monotonic)
+                      auto_transmit=True, interface="remote", clock=time.monotonic,
+                      thread_priority=0)
     rig.outputs -> int                  valve bits actually driven (0 after heartbeat loss)
     rig.add_output_callback(fn)         fn(bits: int) on every change of the driven outputs
     rig.output_time -> float            time.monotonic() of that change (the RPDO's bus time)
@@ -43,6 +44,9 @@ API for the simulated plant (thread-safe; the rig runs its own threads):
                      "rpdo_late"}: rpdo_late counts the output writes this emulation's thread got to
                      more than LATE_RPDO_S after they were on the bus (a busy host): the outputs
                      switch at the frame's time, but a plant that has run on past it switches late
+    rig.thread_priority -> str          what took effect of ``thread_priority`` (SCHED_FIFO for the
+                                        devices' two threads, the stand-in for their own firmware,
+                                        whose timing does not queue behind the host's processes)
     fault hooks: rig.silence_heartbeat(silent=True, node="both"|"io"|"encoder"),
                  rig.encoder_loss(lost=True), rig.sensor_dropout(dropped=True),
                  rig.send_malformed(kind="pressure"|"encoder", length=3),
@@ -65,6 +69,7 @@ import can
 import canopen
 
 from ..paths import config_file
+from ..realtime import set_thread_priority
 from .codec import TIME_COB_ID, EncoderScale, PressureScale, encode_time_of_day
 from .interfaces import open_bus
 from .master import MonotonicToClock, _ErrorSink, notifier_fault
@@ -89,7 +94,7 @@ class EmulatedRig:
                  consumer_timeout_s: float | None = None, heartbeat_period_s: float | None = None,
                  auto_transmit: bool = True, interface: str = "remote",
                  io_eds: str | None = None, encoder_eds: str | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, thread_priority: int = 0):
         if isinstance(bus_or_channel, can.BusABC):
             self._bus, self._own_bus = bus_or_channel, False
         else:
@@ -99,6 +104,9 @@ class EmulatedRig:
         self.master_node_id = master_node_id
         self.auto_transmit = auto_transmit
         self.clock = clock  # the heartbeat consumer's time base [s]
+        self._priority = thread_priority
+        self._rt_threads: set[int] = set()
+        self.thread_priority = "normal" if thread_priority <= 0 else "not yet set"
         self._lock = threading.RLock()
         self._callbacks: list[Callable[[int], None]] = []
         self.errors: dict[str, int] = {}  # exceptions the device thread lived through, per place
@@ -312,7 +320,18 @@ class EmulatedRig:
         mode, value = _u(self.io, 0x6206, 1), _u(self.io, 0x6207, 1)
         self._drive((self._outputs & ~mode | value & mode) & 0xFF, at)
 
+    def _realtime(self):
+        """SCHED_FIFO ``thread_priority`` for the calling device thread, once per thread (the
+        receive thread is python-can's Notifier's, so it is set on its first frame)."""
+        tid = threading.get_ident()
+        if self._priority <= 0 or tid in self._rt_threads:
+            return
+        self._rt_threads.add(tid)
+        ok, text = set_thread_priority(self._priority)
+        self.thread_priority = text if ok else "refused"
+
     def _on_rpdo(self, pdo_map):
+        self._realtime()
         if len(pdo_map.data) != 1:
             self.counters["rpdo_bad_length"] += 1
             return
@@ -332,6 +351,7 @@ class EmulatedRig:
             self.rpdo_received.notify_all()
 
     def _on_master_heartbeat(self, can_id, data, timestamp):
+        self._realtime()
         self.counters["master_heartbeats"] += 1
         now = time.monotonic()
         if self._last_hb is not None:
@@ -362,6 +382,7 @@ class EmulatedRig:
                 self.io.nmt.state = "PRE-OPERATIONAL"  # 0x1029 default: communication error -> pre-op
 
     def _run(self):
+        self._realtime()
         next_tx = {id(m): time.monotonic() for m in (self._pressure_pdo, self._encoder_pdo)}
         while not self._stop.is_set():
             now = time.monotonic()

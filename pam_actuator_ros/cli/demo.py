@@ -69,6 +69,7 @@ class _Collector:
         self.last_js_stamp_ns = None
         self.setpoints = []
         self.inner_p99_ms = None  # the valve driver's own figure (diagnostics)
+        self.command_age_ms = None  # (p50, p99) of the pressure commands' age as the valve driver takes them
         self.fault_reports = {}
         self.controller_faults = {}  # position_controller's torque check
         self.inner_samples = 0
@@ -132,6 +133,8 @@ class _Collector:
                 if "inner_latency_p99_ms" in vals:
                     self.inner_p99_ms = float(vals["inner_latency_p99_ms"])
                     self.inner_samples = int(vals.get("inner_latency_samples", 0))
+                if "command_age_p99_ms" in vals:
+                    self.command_age_ms = (float(vals["command_age_p50_ms"]), float(vals["command_age_p99_ms"]))
                 # the pressure loop's fault checks (leak, stuck valve, pressure not following, reading
                 # step): a fault-free run must end with none
                 self.fault_reports = {k: int(vals[k]) for k in ("drift_detections", "plausibility_trips",
@@ -437,6 +440,11 @@ def run(args) -> int:
     # the inner loop (pressure PDO on the bus → the driver's valve decision written), as the
     # valve driver measures it over its last 30 000 samples (≈ 60 s at 500 Hz)
     metrics["loop"]["inner_latency_p99_ms"] = col.inner_p99_ms
+    # the outer loop (sensor sample on the bus → its pressure command taken by the valve driver),
+    # as the driver measures it; latency_* stay the recorder's view, which counts this process's
+    # own starvation too (the demo and its recorder run at nice 10)
+    if col.command_age_ms is not None and all(math.isfinite(v) for v in col.command_age_ms):
+        (metrics["loop"]["outer_latency_median_ms"], metrics["loop"]["outer_latency_p99_ms"]) = col.command_age_ms
     metrics["safety"]["fault_reports"] = {**col.fault_reports, **col.controller_faults}
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     sp = arr(col.setpoints, 3)
@@ -471,7 +479,7 @@ def _print_summary(m, say):
     lp, sf = m["loop"], m["safety"]
     say(f"loop: {_fmt(lp.get('rate_hz'), '.0f')} Hz, period p99 error {_fmt(lp.get('period_p99_error_ms'))} ms, "
         f"latency p99: inner (pressure PDO → valves) {_fmt(lp.get('inner_latency_p99_ms'))} ms, "
-        f"outer (joint_states → pressure command) {_fmt(lp.get('outer_latency_p99_ms'))} ms, "
+        f"outer (sample on the bus → its pressure command at the driver) {_fmt(lp.get('outer_latency_p99_ms'))} ms, "
         f"CPU stolen by the host {_fmt(lp.get('host_cpu_steal_pct'), '.0f')} %")
     opens = ", ".join(f"{k} {v:.1f}" for k, v in sf["valve_openings_per_s"].items())
     say(f"safety: inlet+outlet overlaps {sf['inlet_outlet_overlaps']}, max pressure {sf['max_pressure_kpa']:.0f} kPa, "

@@ -41,6 +41,7 @@ import numpy as np
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import UInt8
 
+from .. import realtime
 from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds, sensor_scales
 from ..control.params import PAYLOAD_PARAM
 from ..params import Param
@@ -113,6 +114,10 @@ class SimulatedPlant(PamNode):
         Param("publish_rate", float, 500.0, "Hz", (1.0, 5000.0), "rate of the sim/ ground-truth topics"),
         Param("max_catch_up", float, 0.05, "s", (0.001, 1.0),
               "longest stall that is replayed; longer ones are skipped"),
+        Param("device_thread_priority", int, 45, "", (0, 99),
+              "SCHED_FIFO priority of the emulated devices' threads (their sensor cadence and output "
+              "switching stand in for the devices' own firmware): below the valve driver's loop (50), "
+              "above the CAN bridge (40); 0: normal scheduling; refused without the right: normal, one warning"),
         Param("initial_angle", float, 0.0, "rad", (-1.5, 1.5), "arm angle at start"),
         Param("initial_pressure_1", float, 0.0, "Pa", (0.0, 1.0e6), "muscle 1 gauge pressure at start"),
         Param("initial_pressure_2", float, 0.0, "Pa", (0.0, 1.0e6), "muscle 2 gauge pressure at start"),
@@ -149,6 +154,7 @@ class SimulatedPlant(PamNode):
 
         self.rig = None
         self.bus_error = ""
+        self._rt_warned = False
         self._bus_retry_at = 0.0
         self._rig_lost_at = None
         self._events: collections.deque = collections.deque()  # (monotonic time, bits) from the CAN thread
@@ -182,7 +188,8 @@ class SimulatedPlant(PamNode):
                                    encoder_eds=eds(self.p, "can.encoder_eds"),
                                    # lockstep: the module's heartbeat consumer on simulated time (a host
                                    # stall that also holds the simulation is no silence of the master)
-                                   clock=(lambda: self._sample_ns * 1e-9) if self.lockstep else time.monotonic)
+                                   clock=(lambda: self._sample_ns * 1e-9) if self.lockstep else time.monotonic,
+                                   thread_priority=p["device_thread_priority"])
         except Exception as e:  # bus not there (yet): retry, never crash
             self.rig = None
             msg = f"cannot open {p['can.interface']} bus '{p['can.channel']}': {e}"
@@ -211,6 +218,10 @@ class SimulatedPlant(PamNode):
     # --- real-time loop ----------------------------------------------------------------------
     def _tick(self):
         now = time.monotonic()
+        if self.rig is not None and self.rig.thread_priority == "refused" and not self._rt_warned:
+            self._rt_warned = True
+            self.get_logger().warning(f"device_thread_priority: SCHED_FIFO {self.p['device_thread_priority']} "
+                                      f"refused; the emulated devices run at normal priority ({realtime.HOWTO})")
         if self.rig is not None and now >= self._bus_retry_at and self.rig.broken():
             # the bus connection died (bridge restarted). A real device stays on its bus, so the
             # old rig keeps running until its heartbeat consumer has applied the error behaviour
@@ -532,6 +543,7 @@ class SimulatedPlant(PamNode):
             st = self.rig.states
             values.update({"io_state": st["io"], "encoder_state": st["encoder"],
                            "master_heartbeat_lost": self.rig.heartbeat_lost_count,
+                           "rt.device_thread_priority": self.rig.thread_priority,
                            **{f"device_errors.{k}": n for k, n in self.rig.errors.items()}})
         if self.rig is None:
             return ERROR, self.bus_error or "bus not open", values

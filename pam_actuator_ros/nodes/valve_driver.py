@@ -129,6 +129,9 @@ class ValveDriver(ManagedPamNode):
         self.sample_at = None  # monotonic time of the last pressure sample
         self.pressures = (math.nan, math.nan)
         self.inner_latency = LatestValues(30000)  # PDO on the bus -> its valve decision made (and written) [s]
+        # the outer loop as it acts: sensor sample on the bus -> its pressure command taken here [s]
+        # (a recorder elsewhere measures its own starvation too)
+        self.command_age = LatestValues(30000)
         self.sample_rate = RateMeter()
         self.write_error = None
         self.shutting_down = False
@@ -299,6 +302,8 @@ class ValveDriver(ManagedPamNode):
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping the last set-point")
         age = self._command_age(msg.header.stamp)
+        if not self.sim_time and age > 0.0:
+            self.command_age.append(age)
         if age > self.p["command_timeout"]:
             # a command that waited in the queue while this process was starved is stale, however
             # late it is handled: it must not count as fresh (seen: valves regulated on commands
@@ -542,6 +547,9 @@ class ValveDriver(ManagedPamNode):
                 "inner_latency_p50_ms": float(np.percentile(lat, 50) * 1e3) if lat is not None else math.nan,
                 "inner_latency_p99_ms": float(np.percentile(lat, 99) * 1e3) if lat is not None else math.nan,
                 "inner_latency_samples": len(self.inner_latency)}
+        ages = self.command_age.values() if len(self.command_age) else None
+        for q in (50, 99):
+            vals[f"command_age_p{q}_ms"] = float(np.percentile(ages, q) * 1e3) if ages is not None else math.nan
         vals["lifecycle"] = self.lifecycle_label()
         if not self.configured:
             return WARN, "unconfigured: bus closed, valves not driven (waiting for configure)", vals
