@@ -16,7 +16,7 @@
     plant_file: plant.yaml            # valves, volumes, supply, friction, sensor noise
     seed: 1                           # deterministic sensor noise
     publish_rate: 100.0               # sim/ ground-truth topics [Hz] (valve outputs also on every change)
-    update_rate: 1000.0               # sensor PDO / ground-truth rate [Hz]; physics sub-steps inside
+    update_rate: 250.0                # the plant's timer [Hz]: each of its runs delays the valve driver's commands in the composed process
 
 /**/sensor_bridge:
   ros__parameters:

@@ -191,6 +191,23 @@ def test_valve_switching_delay(actuator, params):
     assert plant.state.valves == M1_IN and plant.state.p1 > 0.0
 
 
+def test_the_valve_log_has_every_switch_at_its_time(actuator, params):
+    """A pulse shorter than the reader's polling period is in the log, both edges at their
+    instants (the switching delay after each command), with the stuck faults applied."""
+    from collections import deque
+    d = params.valves.switching_delay_s
+    plant = Plant(actuator, params)
+    plant.valve_log = deque()
+    plant.faults = PlantFaults(valve_stuck_open=M2_OUT)
+    plant.set_valves(M1_IN)
+    plant.advance(0.004)
+    plant.set_valves(0)
+    plant.advance(0.02)  # one read of the state here sees neither edge
+    assert plant.state.valves == M2_OUT
+    assert [(round(t, 6), b) for t, b in plant.valve_log] == [(round(d, 6), M1_IN | M2_OUT),
+                                                            (round(0.004 + d, 6), M2_OUT)]
+
+
 def test_a_command_learnt_late_acts_the_delay_after_it_was_given(actuator, params):
     """A command handed over ``x`` after it reached the valves (``at``) switches them at
     ``at`` + delay, as if handed over on time, while x is shorter than the delay; a later one

@@ -29,7 +29,7 @@ def _graph(config: str, rate: float, log_dir: Path, realtime: bool):
     from ..bringup import NODE_ORDER, NodeGraph
     period = 1.0 / rate
     rates = {"valve_driver": {"pdo_period": period, **({} if realtime else {"thread_priority": 0})},
-             "simulated_plant": {"update_rate": max(rate, 500.0), "publish_rate": 50.0}}
+             "simulated_plant": {"publish_rate": 50.0}}
     if config == "composed":
         nodes = ("composed_rig", "stiffness_manager", "feedforward", "position_controller")
         node_args = {"composed_rig": {}, "valve_driver": rates["valve_driver"],

@@ -110,7 +110,9 @@ class SimulatedPlant(PamNode):
         Param("plant_file", str, "plant.yaml", "", None, "plant parameter file (valves, volumes, friction, sensors)"),
         Param("can.master_node_id", int, 0x01, "", (1, 127), "node-ID whose heartbeat the I/O module's 0x1016 watches"),
         Param("seed", int, -1, "", (-1, 2 ** 31 - 1), "sensor noise seed; -1: the plant file's seed"),
-        Param("update_rate", float, 1000.0, "Hz", (50.0, 5000.0), "plant advance and sensor update rate"),
+        Param("update_rate", float, 250.0, "Hz", (50.0, 5000.0),
+              "rate of the plant's timer in the executor: physics to now, sim/valve_outputs (every switch "
+              "since the last run), bus check; the sensors are sampled on the devices' own TPDO cadence"),
         Param("publish_rate", float, 500.0, "Hz", (1.0, 5000.0), "rate of the sim/ ground-truth topics"),
         Param("max_catch_up", float, 0.05, "s", (0.001, 1.0),
               "longest stall that is replayed; longer ones are skipped"),
@@ -142,6 +144,8 @@ class SimulatedPlant(PamNode):
                                                  encoder_zero_offset_counts=p["encoder.zero_offset"]))
         self.plant = Plant(self.actuator, params, seed=None if p["seed"] < 0 else p["seed"])
         self.plant.reset(phi=p["initial_angle"], p1=p["initial_pressure_1"], p2=p["initial_pressure_2"])
+        if not p["lockstep"]:  # sim/valve_outputs gets every switch, however seldom the timer runs
+            self.plant.valve_log = collections.deque(maxlen=10000)
         self.pscale, self.escale = sensor_scales(p, self.atm)  # checks encoder.direction
         for name in ("payload_kg", "external_torque"):
             self.on_param_change(name, p[name])
@@ -246,6 +250,12 @@ class SimulatedPlant(PamNode):
             return  # the step thread advances and publishes
         self._advance(sample=False)  # the devices sample the plant themselves before each TPDO
         with self._plant_lock:
+            log = self.plant.valve_log
+            while log:
+                bits = log.popleft()[1]
+                if bits != self._last_outputs:
+                    self._last_outputs = bits
+                    self.pub_valves.publish(UInt8(data=int(bits)))
             if self.plant.effective_valves() != self._last_outputs or now >= self._next_pub:
                 self._publish(now >= self._next_pub)
                 if now >= self._next_pub:

@@ -37,6 +37,7 @@ API::
     plant.state                     # PlantState(t, phi, omega, p1, p2, torque, valves, m1, m2)
     plant.measure()                 # Measurement (noisy absolute pressures, encoder counts/angle)
     plant.t, plant.command, plant.effective_valves(), plant.volume(kappa), plant.muscle_torque(phi, p1, p2)
+    plant.valve_log = deque()       # optional: every switch by a command, as (t, valves in force)
     plant.payload_kg = 0.5          # payload change at run time
     plant.external_torque_nm = 0.0  # extra constant disturbance torque on the shaft
     plant.faults = PlantFaults(...) # fault injection (see PlantFaults)
@@ -132,6 +133,9 @@ class Plant:
         self._queue: deque = deque()
         self._cmd = 0  # commanded bits (before the delay)
         self._eff_cmd = 0  # commanded bits after the delay (before stuck faults)
+        #: a deque, or None: every switch of the valves by a command is appended as (t, valves in
+        #: force), so a reader that polls ``state`` less often than the valves switch misses none
+        self.valve_log: deque | None = None
         self._steps = 0  # physics steps done; t = steps·h (no drift)
         self._t_req = 0.0  # time requested by advance()
         self._last_enc = None
@@ -219,6 +223,8 @@ class Plant:
             due = max(due, self._queue[-1][0])
         if due <= self.t:
             self._eff_cmd = bits
+            if self.valve_log is not None:
+                self.valve_log.append((self.t, self.effective_valves()))
         else:
             self._queue.append((due, bits))
 
@@ -297,6 +303,8 @@ class Plant:
             if queue and queue[0][0] <= steps * h + 1e-12:
                 while queue and queue[0][0] <= steps * h + 1e-12:
                     eff_cmd = queue.popleft()[1]
+                if self.valve_log is not None:
+                    self.valve_log.append((steps * h, (eff_cmd | stuck_open) & ~stuck_closed))
             valves = (eff_cmd | stuck_open) & ~stuck_closed
             # --- mechanics (semi-implicit Euler); exp(a3·(κsu ± d)) = e_su·e^(±a3·d) ---
             pk1 = (pa1 - atm) * 1e-3
