@@ -263,3 +263,26 @@ def test_the_emulated_devices_run_at_their_thread_priority_where_allowed(bridge,
         assert sched == os.SCHED_OTHER
     finally:
         normal.close()
+
+
+def test_a_device_cycle_that_keeps_failing_does_not_spin(bridge, monkeypatch):
+    """At SCHED_FIFO a device thread that never waits holds a core: a cycle that fails every time
+    (here the consumer check) still waits MIN_WAIT_S between tries. The bound is the waits' own
+    (a slower machine makes fewer tries), so it does not depend on the machine's speed."""
+    from pam_actuator_ros.bus import emulated
+    tries = [0]
+
+    def failing(self, now):
+        tries[0] += 1
+        raise RuntimeError("a plant bug")
+    rig = emulated.EmulatedRig(bridge)
+    try:
+        monkeypatch.setattr(emulated.EmulatedRig, "_check_consumer", failing)
+        time.sleep(0.05)
+        tries[0] = 0
+        time.sleep(0.3)
+        n = tries[0]
+    finally:
+        monkeypatch.undo()
+        rig.close()
+    assert 0 < n <= 0.3 / emulated.MIN_WAIT_S * 1.5, n

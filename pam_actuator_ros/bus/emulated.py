@@ -78,6 +78,8 @@ OPERATIONAL = "OPERATIONAL"
 #: an output write handled this long after its bus time [s] (a sensor period at 500 Hz): the plant,
 #: advanced before each sample, may have run past the instant, so the switch lands late
 LATE_RPDO_S = 0.002
+#: shortest wait of the device thread between its cycles [s]
+MIN_WAIT_S = 0.0002
 
 
 def _u(node: canopen.LocalNode, index: int, sub: int) -> int:
@@ -406,7 +408,9 @@ class EmulatedRig:
             except Exception:  # a real device keeps running too: counted and logged, not lost
                 self._survived("device cycle")
             wake = min(next_tx.values()) if self.auto_transmit else now + 0.002
-            self._stop.wait(min(0.002, max(0.0, wake - time.monotonic())))
+            # never a wait of 0: at SCHED_FIFO a cycle that keeps failing before it reschedules
+            # would otherwise hold a core
+            self._stop.wait(min(0.002, max(MIN_WAIT_S, wake - time.monotonic())))
 
     def _survived(self, where: str):
         """An exception the device thread lived through: counted (``errors``), the first of each
