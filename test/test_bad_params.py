@@ -156,6 +156,30 @@ def test_only_user_errors_become_one_line(error, code, traceback):
         assert r.stderr.strip().count("\n") == 0 and r.stderr.startswith("[ERROR]"), r.stderr
 
 
+def test_a_node_whose_construction_failed_is_destroyed_before_the_context():
+    """A bad file found after the node was built (rig_file, plant_file): the half-built node's
+    entities go back before rclpy.shutdown, not to the garbage collector after it (where rclpy
+    can hang: nodes.signals.close_ros)."""
+    import sys
+    script = ("import sys, rclpy\n"
+              "from pam_actuator_ros.nodes import _runtime\n"
+              "from pam_actuator_ros.params import ParamError\n"
+              "order = []\n"
+              "class Half(_runtime.PamNode):\n"
+              "    PARAMS = ()\n"
+              "    def __init__(self):\n"
+              "        super().__init__('half_built')\n"
+              "        raise ParamError('rig_file', 'not valid YAML')\n"
+              "    def destroy_node(self):\n"
+              "        order.append(('destroyed', rclpy.ok()))\n"
+              "        return super().destroy_node()\n"
+              "code = _runtime.run(Half, args=['half_built'])\n"
+              "print(order, code)\n")
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == "[('destroyed', True)] 2", (r.stdout, r.stderr[-2000:])
+
+
 def test_override_names_are_read_from_the_command_line_as_rcl_matches_sections(tmp_path):
     """What the unknown-key check sees (rclpy keeps a node's overrides private): the params files'
     sections that match the node, and ``-p`` overrides for it or for every node."""

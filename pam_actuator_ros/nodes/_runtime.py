@@ -174,6 +174,10 @@ def describe(prm: Param, runtime: bool) -> ParameterDescriptor:
 FIRST_REPORT_WAIT_S = 10.0
 
 
+#: every PamNode built in this process, finished or not (run() destroys them all before the context)
+_BUILT: list = []
+
+
 class PamNode(Node):
     """A node whose parameters come from a declarative table and that reports diagnostics.
 
@@ -193,6 +197,7 @@ class PamNode(Node):
     def __init__(self, name: str, **kwargs):
         kwargs.setdefault("namespace", DEFAULT_NAMESPACE)  # `-r __ns:=...` still wins
         super().__init__(name, **kwargs)
+        _BUILT.append(self)
         self._table = {p.name: p for p in self.PARAMS}
         self.p = {}
         for prm in self.PARAMS:
@@ -538,5 +543,8 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
                     finalize(node)
                 node.on_exit()
         finally:
-            close_ros(executor, nodes)
+            # a node whose construction failed (a bad parameter) is destroyed here too, before the
+            # context: left to the garbage collector it came after rclpy.shutdown, where rclpy can
+            # hang (close_ros); suspected where a node started with a bad file did not exit in 20 s
+            close_ros(executor, nodes + [n for n in _BUILT if n not in nodes])
     return 0
