@@ -13,7 +13,10 @@ from pam_actuator_ros.paths import config_file
 
 pytestmark = pytest.mark.simtime  # start-up refusals, no timing: beside the real-time tests
 
-def run_node(bin_dir, name, *args, timeout=20):
+def run_node(bin_dir, name, *args, timeout=120):
+    """The node's exit code and output. ``timeout`` only catches a node that starts instead of
+    refusing (it would run for ever): in the niced lane, beside test_bringup's two-actuator graphs,
+    a refusing start took 21.7 s (its CPU share at nice 10), where 20 s was allowed."""
     cmd = [str(bin_dir / name), "--ros-args", *args]
     try:
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
