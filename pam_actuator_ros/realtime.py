@@ -60,3 +60,8 @@ def set_cpu_affinity(cpus) -> tuple[bool, str]:
         return True, f"CPUs {cpus}"
     except (OSError, ValueError) as e:
         return False, f"CPU affinity {cpus} refused ({e})"
+
+
+#: the simulated plant's device_thread_priority in the composed process (bringup --composed, demo):
+#: below the valve driver's loop (50), above the CAN bridge (40); the GIL bounds it there
+COMPOSED_DEVICE_PRIORITY = 45

@@ -110,9 +110,11 @@ def connect_bus(graphs, params_file: Path, composed: bool):
     file says ``remote`` (returned, to be stopped with stop_bridge), or each composed process on
     its own in-process virtual bus (None)."""
     from ..bringup.graph import read_bus_settings
+    from ..realtime import COMPOSED_DEVICE_PRIORITY
     if composed:
         for g in graphs:
-            g.overlay.update({"can.interface": "virtual", "can.channel": f"pam_virtual{g.namespace.replace('/', '_')}"})
+            g.overlay.update({"can.interface": "virtual", "can.channel": f"pam_virtual{g.namespace.replace('/', '_')}",
+                              "device_thread_priority": COMPOSED_DEVICE_PRIORITY})
         return None
     if read_bus_settings(params_file).get("can.interface") != "remote":
         return None

@@ -205,9 +205,11 @@ def make_graph(args, params_file: Path, plant_file: Path | None):
     slow = {"stiffness_manager": 5, "feedforward": 5}
     overlays = [config_file(f) for f in getattr(args, "overlay", [])]
     if args.config == "composed":
+        from ..realtime import COMPOSED_DEVICE_PRIORITY
         return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", bridge=False, node_args=node_args,
                          nodes=("composed_rig", "stiffness_manager", "feedforward", "position_controller"),
-                         overlay={"can.interface": "virtual", "can.channel": "pam_demo"}, niceness=slow,
+                         overlay={"can.interface": "virtual", "can.channel": "pam_demo",
+                                  "device_thread_priority": COMPOSED_DEVICE_PRIORITY}, niceness=slow,
                          overlays=overlays, lockstep=getattr(args, "lockstep", False))
     return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", niceness=slow, node_args=node_args,
                      overlays=overlays, lockstep=getattr(args, "lockstep", False))

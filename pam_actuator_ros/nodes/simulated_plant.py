@@ -116,10 +116,12 @@ class SimulatedPlant(PamNode):
         Param("publish_rate", float, 500.0, "Hz", (1.0, 5000.0), "rate of the sim/ ground-truth topics"),
         Param("max_catch_up", float, 0.05, "s", (0.001, 1.0),
               "longest stall that is replayed; longer ones are skipped"),
-        Param("device_thread_priority", int, 45, "", (0, 99),
+        Param("device_thread_priority", int, 0, "", (0, 99),
               "SCHED_FIFO priority of the emulated devices' threads (their sensor cadence and output "
-              "switching stand in for the devices' own firmware): below the valve driver's loop (50), "
-              "above the CAN bridge (40); 0: normal scheduling; refused without the right: normal, one warning"),
+              "switching stand in for the devices' own firmware); 0: normal scheduling. 45 (bringup --composed, "
+              "demo) in the composed process, where the GIL bounds it; as a process of its own it took the CPU "
+              "from the control nodes (processes demo: sine 2.47, 1.32° against 0.51, 0.73°). Refused without "
+              "the right: normal, one warning"),
         Param("initial_angle", float, 0.0, "rad", (-1.5, 1.5), "arm angle at start"),
         Param("initial_pressure_1", float, 0.0, "Pa", (0.0, 1.0e6), "muscle 1 gauge pressure at start"),
         Param("initial_pressure_2", float, 0.0, "Pa", (0.0, 1.0e6), "muscle 2 gauge pressure at start"),
