@@ -105,16 +105,21 @@ def graphs_for(args, params_file: Path, plant_file: Path | None = None, managed:
     return out
 
 
+def composed_overlay(channel: str) -> dict:
+    """Parameters of a composed process: its own in-process virtual bus ``channel``, and the
+    emulated devices' threads at SCHED_FIFO (the GIL bounds them there; realtime.py)."""
+    from ..realtime import COMPOSED_DEVICE_PRIORITY
+    return {"can.interface": "virtual", "can.channel": channel, "device_thread_priority": COMPOSED_DEVICE_PRIORITY}
+
+
 def connect_bus(graphs, params_file: Path, composed: bool):
     """Put the graphs on their bus: one python-can-remote bridge for all of them when the params
     file says ``remote`` (returned, to be stopped with stop_bridge), or each composed process on
     its own in-process virtual bus (None)."""
     from ..bringup.graph import read_bus_settings
-    from ..realtime import COMPOSED_DEVICE_PRIORITY
     if composed:
         for g in graphs:
-            g.overlay.update({"can.interface": "virtual", "can.channel": f"pam_virtual{g.namespace.replace('/', '_')}",
-                              "device_thread_priority": COMPOSED_DEVICE_PRIORITY})
+            g.overlay.update(composed_overlay(f"pam_virtual{g.namespace.replace('/', '_')}"))
         return None
     if read_bus_settings(params_file).get("can.interface") != "remote":
         return None

@@ -20,7 +20,7 @@ import yaml
 from ..benchmarks.hoststeal import StealMeter
 from ..nodes.signals import catch_signals, close_ros, spin_once
 from ..paths import config_file
-from .bringup import plant_file_arg
+from .bringup import composed_overlay, plant_file_arg
 from .main import UsageError
 
 
@@ -205,11 +205,9 @@ def make_graph(args, params_file: Path, plant_file: Path | None):
     slow = {"stiffness_manager": 5, "feedforward": 5}
     overlays = [config_file(f) for f in getattr(args, "overlay", [])]
     if args.config == "composed":
-        from ..realtime import COMPOSED_DEVICE_PRIORITY
         return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", bridge=False, node_args=node_args,
                          nodes=("composed_rig", "stiffness_manager", "feedforward", "position_controller"),
-                         overlay={"can.interface": "virtual", "can.channel": "pam_demo",
-                                  "device_thread_priority": COMPOSED_DEVICE_PRIORITY}, niceness=slow,
+                         overlay=composed_overlay("pam_demo"), niceness=slow,
                          overlays=overlays, lockstep=getattr(args, "lockstep", False))
     return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", niceness=slow, node_args=node_args,
                      overlays=overlays, lockstep=getattr(args, "lockstep", False))

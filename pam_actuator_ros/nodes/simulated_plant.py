@@ -224,10 +224,6 @@ class SimulatedPlant(PamNode):
     # --- real-time loop ----------------------------------------------------------------------
     def _tick(self):
         now = time.monotonic()
-        if self.rig is not None and self.rig.thread_priority == "refused" and not self._rt_warned:
-            self._rt_warned = True
-            self.get_logger().warning(f"device_thread_priority: SCHED_FIFO {self.p['device_thread_priority']} "
-                                      f"refused; the emulated devices run at normal priority ({realtime.HOWTO})")
         if self.rig is not None and now >= self._bus_retry_at and self.rig.broken():
             # the bus connection died (bridge restarted). A real device stays on its bus, so the
             # old rig keeps running until its heartbeat consumer has applied the error behaviour
@@ -256,8 +252,7 @@ class SimulatedPlant(PamNode):
             while log:
                 bits = log.popleft()[1]
                 if bits != self._last_outputs:
-                    self._last_outputs = bits
-                    self.pub_valves.publish(UInt8(data=int(bits)))
+                    self._publish_valves(bits)
             if self.plant.effective_valves() != self._last_outputs or now >= self._next_pub:
                 self._publish(now >= self._next_pub)
                 if now >= self._next_pub:
@@ -293,11 +288,14 @@ class SimulatedPlant(PamNode):
             if sample:
                 self._push_sensors()
 
+    def _publish_valves(self, bits: int):
+        self._last_outputs = bits
+        self.pub_valves.publish(UInt8(data=int(bits)))
+
     def _publish(self, all_topics: bool, stamp=None):
         s = self.plant.state
         stamp = stamp or self.get_clock().now().to_msg()
-        self._last_outputs = s.valves
-        self.pub_valves.publish(UInt8(data=int(s.valves)))
+        self._publish_valves(s.valves)
         if not all_topics:
             return
         js = JointState(name=[JOINT], position=[s.phi], velocity=[s.omega], effort=[s.torque])
@@ -534,6 +532,10 @@ class SimulatedPlant(PamNode):
 
     # --- diagnostics / shutdown --------------------------------------------------------------
     def diagnostics(self):
+        if self.rig is not None and self.rig.thread_priority == "refused" and not self._rt_warned:
+            self._rt_warned = True  # once, at the first status (not on the 250 Hz timer)
+            self.get_logger().warning(f"device_thread_priority: SCHED_FIFO {self.p['device_thread_priority']} "
+                                      f"refused; the emulated devices run at normal priority ({realtime.HOWTO})")
         with self._plant_lock:  # one snapshot: a stall skipped between the reads would count twice
             s, skipped, stalls = self.plant.state, self.skipped_s, self.stalls
             wall = time.monotonic() - self._t0

@@ -302,7 +302,7 @@ class ValveDriver(ManagedPamNode):
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping the last set-point")
         age = self._command_age(msg.header.stamp)
-        if not self.sim_time and age > 0.0:
+        if age > 0.0:  # 0: lockstep, unstamped or another host's clock (_command_age)
             self.command_age.append(age)
         if age > self.p["command_timeout"]:
             # a command that waited in the queue while this process was starved is stale, however
@@ -535,7 +535,6 @@ class ValveDriver(ManagedPamNode):
 
     def diagnostics(self):
         now = time.monotonic()
-        lat = self.inner_latency.values() if len(self.inner_latency) else None
         loop_vals, faults = self._loop_values()
         vals = {"mode": self.p["mode"], "can.interface": self.p["can.interface"], "can.channel": self.p["can.channel"],
                 "outputs": f"0x{(self.written or 0):02X}", "commanded": f"0x{self.commanded:02X}",
@@ -544,12 +543,9 @@ class ValveDriver(ManagedPamNode):
                 "pressure_sample_rate_hz": self.sample_rate.rate(),
                 **{f"rt.{k}": v for k, v in self.rt.items()},
                 **loop_vals,
-                "inner_latency_p50_ms": float(np.percentile(lat, 50) * 1e3) if lat is not None else math.nan,
-                "inner_latency_p99_ms": float(np.percentile(lat, 99) * 1e3) if lat is not None else math.nan,
-                "inner_latency_samples": len(self.inner_latency)}
-        ages = self.command_age.values() if len(self.command_age) else None
-        for q in (50, 99):
-            vals[f"command_age_p{q}_ms"] = float(np.percentile(ages, q) * 1e3) if ages is not None else math.nan
+                **_p50_p99_ms("inner_latency", self.inner_latency),
+                "inner_latency_samples": len(self.inner_latency),
+                **_p50_p99_ms("command_age", self.command_age)}
         vals["lifecycle"] = self.lifecycle_label()
         if not self.configured:
             return WARN, "unconfigured: bus closed, valves not driven (waiting for configure)", vals
@@ -594,6 +590,14 @@ class ValveDriver(ManagedPamNode):
             self.state_pub.publish(UInt8(data=0))
         master.close(final_outputs=0)
         return True
+
+
+def _p50_p99_ms(name: str, values: LatestValues) -> dict:
+    """``{name}_p50_ms`` and ``{name}_p99_ms`` of values held in seconds (NaN while there are none)."""
+    if not len(values):
+        return {f"{name}_p50_ms": math.nan, f"{name}_p99_ms": math.nan}
+    p50, p99 = np.percentile(values.values(), (50, 99)) * 1e3
+    return {f"{name}_p50_ms": float(p50), f"{name}_p99_ms": float(p99)}
 
 
 def main(args=None):
