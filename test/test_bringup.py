@@ -131,7 +131,11 @@ def bringup(tmp_path):
 
 
 def drive_and_wait_for_data(ns: str, n: int = 20, timeout: float = 40.0):
-    """A probe in namespace ``ns`` that publishes a target angle (so valves switch) and collects topics."""
+    """A probe in namespace ``ns`` that publishes a target angle (so valves switch) and collects topics.
+
+    The target steps between ±0.3 rad every second: a hold needs no switching once the pressures are
+    there, and with one constant target the arm could reach it before sim/valve_outputs had matched
+    (a fresh clone failed "the valves never switched": the first sample was already at 0.3 rad)."""
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64, UInt8
     probe = RosProbe(ns=ns)
@@ -140,7 +144,7 @@ def drive_and_wait_for_data(ns: str, n: int = 20, timeout: float = 40.0):
               "outputs": probe.subscribe(UInt8, "sim/valve_outputs"),
               "state": probe.subscribe(UInt8, "valves/state")}
     target = probe.node.create_publisher(Float64, "target_angle", 10)
-    probe.node.create_timer(0.02, lambda: target.publish(Float64(data=0.3)))
+    probe.node.create_timer(0.02, lambda: target.publish(Float64(data=0.3 if int(time.monotonic()) % 2 else -0.3)))
     # every topic the tests assert on must have matched: DDS matches each publisher on its own, and
     # waiting for two of the four let a late valves/state match leave that list empty (a CI failure)
     ok = wait_for(lambda: len(topics["js"]) > n and len(topics["truth"]) > n and topics["outputs"]
