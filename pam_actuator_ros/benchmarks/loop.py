@@ -30,12 +30,14 @@ def _graph(config: str, rate: float, log_dir: Path, realtime: bool):
     period = 1.0 / rate
     rates = {"valve_driver": {"pdo_period": period, **({} if realtime else {"thread_priority": 0})},
              "simulated_plant": {"publish_rate": 50.0}}
-    if config == "composed":
+    if config == "composed":  # as bringup --composed and demo run it
+        from ..cli.bringup import composed_overlay
         nodes = ("composed_rig", "stiffness_manager", "feedforward", "position_controller")
         node_args = {"composed_rig": {}, "valve_driver": rates["valve_driver"],
-                     "simulated_plant": rates["simulated_plant"]}
+                     "simulated_plant": {**rates["simulated_plant"],
+                                         **({} if realtime else {"device_thread_priority": 0})}}
         return NodeGraph(config_file("sim.yaml"), nodes=nodes, log_dir=log_dir, bridge=False, node_args=node_args,
-                         overlay={"can.interface": "virtual", "can.channel": "pam_bench"})
+                         overlay=composed_overlay("pam_bench"))
     return NodeGraph(config_file("sim.yaml"), nodes=NODE_ORDER, log_dir=log_dir, node_args=rates)
 
 

@@ -100,10 +100,11 @@ def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
     from ..reliability.probe import GraphProbe
 
     log_dir = Path(log_dir or tempfile.mkdtemp(prefix="pam-bench-safety-"))
-    if config == "composed":
+    if config == "composed":  # as bringup --composed and demo run it
+        from ..cli.bringup import composed_overlay
         graph = NodeGraph(config_file("sim.yaml"), log_dir=log_dir, bridge=False,
                           nodes=("composed_rig", "stiffness_manager", "feedforward", "position_controller"),
-                          overlay={"can.interface": "virtual", "can.channel": f"pam_safety_{os.getpid()}"})
+                          overlay=composed_overlay(f"pam_safety_{os.getpid()}"))
     else:
         graph = NodeGraph(config_file("sim.yaml"), log_dir=log_dir)
     probe = GraphProbe(name="safety_probe")

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..paths import config_file
+from .hoststeal import StealMeter
 
 WINDOW_S = 30.0
 WARMUP_S = 10.0
@@ -170,7 +171,7 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
         t_start = [clock(k) for k in range(actuators)]  # the scenario's time 0: cycles are counted from here
         for st in state:
             st["next"] = 0.0
-        wall0 = time.monotonic()
+        wall0, steal = time.monotonic(), StealMeter()
         spin_until(WARMUP_S)
         for g in graphs:
             g.check_alive()
@@ -211,7 +212,7 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
             row["rss_mb"] = _rss(named)  # the curve: bounded buffers filling level off, a leak does not
             windows.append(row)
             w0 = w1
-        wall_s = time.monotonic() - wall0
+        wall_s, steal_pct = time.monotonic() - wall0, steal.percent()
         rss1 = _rss(named)
         arms = {}
         first_cycle = int(math.ceil(WARMUP_S / CYCLE_S))  # the first cycle that began after the warm-up
@@ -252,7 +253,8 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
                         "max_gap_ms": over_windows(arm, "max_gap_ms", max),
                         "rate_hz_min": over_windows(arm, "rate_hz", min)}
     return {"minutes": minutes, "actuators": actuators, "config": config, "lockstep": lockstep,
-            "time": "simulated" if lockstep else "wall", "wall_s": round(wall_s, 1), "driver_process": driver,
+            "time": "simulated" if lockstep else "wall", "wall_s": round(wall_s, 1), "host_steal_pct": steal_pct,
+            "driver_process": driver,
             "rss_start_mb": rss0, "rss_end_mb": rss1, "rss_growth_pct": growth,
             "rss_growth_max_pct": max((g for g in growth.values() if g is not None), default=math.nan),
             "arms": summary, "windows": windows, "log_dir": str(log_dir)}
