@@ -8,7 +8,8 @@ Cases, each on a moving target (5° at 0.5 Hz) that keeps the valves switching:
 - ``respawn_<node>``: at a 10° hold, kill -9 of a node, which the graph starts again after
   ``RESPAWN_DELAY_S`` (what `bringup --respawn` does): time until the node reports again, peak
   deviation of the true angle from the hold, time to valves closed (if they close), and the
-  settling time of a 10° step made right after it is back (is the restarted node in charge?).
+  settling time of a 10° step made right after it is back (is the restarted node in charge?);
+  not for composed_rig, whose restart restarts the simulated plant too.
 "Closed" is the first all-closed sample on the plant's ``sim/valve_outputs`` after which the
 outputs stay closed for ``HOLD_S``; a trial where they do not close within ``WAIT_S`` counts as
 not closed. Killing feedforward or stiffness_manager does not close the valves: the controller
@@ -138,7 +139,7 @@ def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
                 graph.start_node(name)
                 probe.spin_for(3.0, each=drive)
             results[f"kill_{name}"] = _percentiles([trial(kill, restart) for _ in range(trials)])
-        for name in KILLED[config]:
+        for name in (n for n in KILLED[config] if n != "composed_rig"):  # the plant restarts with it: no hold to keep
             results[f"respawn_{name}"] = _summary([respawn_trial(graph, probe, name)
                                                    for _ in range(max(1, min(trials, 5)))])
         pc = graph.procs["position_controller"]
