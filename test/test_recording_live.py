@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import psutil
+import pytest
 from test_bus_emulated import wait_for
 
 
@@ -35,24 +36,31 @@ class FoxgloveClient:
         assert head.startswith(b"HTTP/1.1 101"), head
         self.channels: dict[str, dict] = {}
         self.server_info = None
+        self.frames: dict[int, int] = {}  # frames read, by opcode (for failure messages)
 
-    def _read(self, n):
+    def _need(self, n):
         while len(self.buf) < n:
             chunk = self.sock.recv(65536)
             if not chunk:
                 raise ConnectionError("closed")
             self.buf += chunk
-        out, self.buf = self.buf[:n], self.buf[n:]
-        return out
 
     def frame(self) -> tuple[int, bytes]:
-        b0, b1 = self._read(2)
-        n = b1 & 0x7F
+        """The next whole frame. Nothing is consumed until all of it is in: a socket timeout in the
+        middle of a frame (raised to pump) must not drop its header and misread every later frame."""
+        self._need(2)
+        b0, b1 = self.buf[0], self.buf[1]
+        n, head = b1 & 0x7F, 2
         if n == 126:
-            n = struct.unpack(">H", self._read(2))[0]
+            self._need(4)
+            n, head = struct.unpack_from(">H", self.buf, 2)[0], 4
         elif n == 127:
-            n = struct.unpack(">Q", self._read(8))[0]
-        return b0 & 0x0F, self._read(n)
+            self._need(10)
+            n, head = struct.unpack_from(">Q", self.buf, 2)[0], 10
+        self._need(head + n)
+        data, self.buf = self.buf[head:head + n], self.buf[head + n:]
+        self.frames[b0 & 0x0F] = self.frames.get(b0 & 0x0F, 0) + 1
+        return b0 & 0x0F, data
 
     def send_json(self, obj):
         payload = json.dumps(obj).encode()
@@ -82,6 +90,26 @@ class FoxgloveClient:
 
     def close(self):
         self.sock.close()
+
+
+def test_client_reads_a_frame_whose_rest_comes_after_a_timeout():
+    """The test client itself: a frame split by a socket timeout is read whole once the rest is in."""
+    class Sock:
+        def __init__(self, parts):
+            self.parts = parts
+
+        def recv(self, n):
+            part = self.parts.pop(0)
+            if part is None:
+                raise TimeoutError
+            return part
+    c = FoxgloveClient.__new__(FoxgloveClient)
+    payload = b"\x01" + b"x" * 200
+    c.buf, c.frames = b"", {}
+    c.sock = Sock([bytes([0x82, 126]) + struct.pack(">H", len(payload)) + payload[:50], None, payload[50:]])
+    with pytest.raises(TimeoutError):
+        c.frame()
+    assert c.frame() == (2, payload)
 
 
 def start_graph_bits(tmp_path, bin_dir):
@@ -125,7 +153,7 @@ def test_bridge_serves_topics_with_ros2msg_schema_and_cdr_data(tmp_path, bin_dir
             if op == 2 and d[0] == 0x01 and struct.unpack_from("<I", d, 1)[0] == 7:
                 got.append(d[13:])
             return len(got) >= 5
-        assert client.pump(data_frame, 15), len(got)
+        assert client.pump(data_frame, 15), (len(got), client.frames, ch)
         from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import JointState
         msg = deserialize_message(bytes(got[-1]), JointState)
