@@ -1,5 +1,5 @@
 # Default demo scenario (pam-actuator demo). Times in s, angles in degrees, stiffness in N·m/rad,
-# payload in kg. Every event starts a segment; see README "Scenario files".
+# payload in kg. Every event starts a segment; format: docs/demo.md.
 description: steps, a sine, stiffness change at constant angle, payload change
 duration: 20.0
 events:
