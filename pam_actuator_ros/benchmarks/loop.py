@@ -31,8 +31,8 @@ def _graph(config: str, rate: float, log_dir: Path, realtime: bool):
     rates = {"valve_driver": {"pdo_period": period, **({} if realtime else {"thread_priority": 0})},
              "simulated_plant": {"publish_rate": 50.0}}
     if config == "composed":  # as bringup --composed and demo run it
-        from ..cli.bringup import composed_overlay
-        nodes = ("composed_rig", "stiffness_manager", "feedforward", "position_controller")
+        from ..cli.bringup import composed_nodes, composed_overlay
+        nodes = composed_nodes()
         node_args = {"composed_rig": {}, "valve_driver": rates["valve_driver"],
                      "simulated_plant": {**rates["simulated_plant"],
                                          **({} if realtime else {"device_thread_priority": 0})}}

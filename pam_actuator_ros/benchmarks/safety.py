@@ -102,9 +102,8 @@ def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
 
     log_dir = Path(log_dir or tempfile.mkdtemp(prefix="pam-bench-safety-"))
     if config == "composed":  # as bringup --composed and demo run it
-        from ..cli.bringup import composed_overlay
-        graph = NodeGraph(config_file("sim.yaml"), log_dir=log_dir, bridge=False,
-                          nodes=("composed_rig", "stiffness_manager", "feedforward", "position_controller"),
+        from ..cli.bringup import composed_nodes, composed_overlay
+        graph = NodeGraph(config_file("sim.yaml"), log_dir=log_dir, bridge=False, nodes=composed_nodes(),
                           overlay=composed_overlay(f"pam_safety_{os.getpid()}"))
     else:
         graph = NodeGraph(config_file("sim.yaml"), log_dir=log_dir)

@@ -80,10 +80,10 @@ def graphs_for(args, params_file: Path, plant_file: Path | None = None, managed:
     every simulated_plant node (a ``/**/simulated_plant`` overlay section: also inside composed_rig).
     ``managed``: the managed nodes wait for their transitions (LifecycleManager) instead of autostarting."""
     from ..bringup.graph import HARDWARE_NODES, NODE_ORDER, NodeGraph
-    from ..nodes.registry import COMPOSED_RIG_NODES, MANAGED_NODES
+    from ..nodes.registry import MANAGED_NODES
     nodes = NODE_ORDER if args.sim else HARDWARE_NODES
     if args.composed:
-        nodes = ("composed_rig",) + tuple(n for n in nodes if n not in COMPOSED_RIG_NODES)
+        nodes = composed_nodes(nodes)
     out = []
     for k in range(args.actuators):
         ns = "/pam" if args.actuators == 1 else f"/pam/arm_{k + 1}"
@@ -103,6 +103,14 @@ def graphs_for(args, params_file: Path, plant_file: Path | None = None, managed:
                              lockstep=getattr(args, "lockstep", False),
                              clock="/clock" if args.actuators == 1 else f"{ns}/clock"))
     return out
+
+
+def composed_nodes(nodes=None) -> tuple:
+    """``nodes`` (default: the simulated graph's) with valve_driver, sensor_bridge and the plant
+    replaced by the one composed_rig process that hosts them, in start order."""
+    from ..bringup.graph import NODE_ORDER
+    from ..nodes.registry import COMPOSED_RIG_NODES
+    return ("composed_rig",) + tuple(n for n in (nodes or NODE_ORDER) if n not in COMPOSED_RIG_NODES)
 
 
 def composed_overlay(channel: str) -> dict:

@@ -20,7 +20,7 @@ import yaml
 from ..benchmarks.hoststeal import StealMeter
 from ..nodes.signals import catch_signals, close_ros, spin_once
 from ..paths import config_file
-from .bringup import composed_overlay, plant_file_arg
+from .bringup import composed_nodes, composed_overlay, plant_file_arg
 from .main import UsageError
 
 
@@ -206,7 +206,7 @@ def make_graph(args, params_file: Path, plant_file: Path | None):
     overlays = [config_file(f) for f in getattr(args, "overlay", [])]
     if args.config == "composed":
         return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", bridge=False, node_args=node_args,
-                         nodes=("composed_rig", "stiffness_manager", "feedforward", "position_controller"),
+                         nodes=composed_nodes(),
                          overlay=composed_overlay("pam_demo"), niceness=slow,
                          overlays=overlays, lockstep=getattr(args, "lockstep", False))
     return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", niceness=slow, node_args=node_args,
