@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 
 class ParamError(ValueError):
@@ -26,7 +26,12 @@ class Param:
     unit: str = ""
     range: tuple | None = None  # (lo, hi) inclusive, None = unbounded; for str: allowed values
     description: str = ""
-    choices: tuple = field(default=())
+    #: allowed values; or a function returning them, for a list only a library knows (asked when needed,
+    #: so declaring the table imports nothing)
+    choices: tuple | Callable[[], tuple] = field(default=())
+
+    def allowed(self) -> tuple:
+        return self.choices() if callable(self.choices) else self.choices
 
     def check(self, value: Any) -> Any:
         """Return ``value`` coerced to the declared type, or raise ParamError."""
@@ -41,8 +46,9 @@ class Param:
             raise ParamError(self.name, f"expected {t.__name__}, got {type(value).__name__} {value!r}")
         if t is float and not math.isfinite(value):
             raise ParamError(self.name, f"must be finite, got {value!r}")
-        if self.choices and value not in self.choices:
-            raise ParamError(self.name, f"must be one of {list(self.choices)}, got {value!r}")
+        allowed = self.allowed()
+        if allowed and value not in allowed:
+            raise ParamError(self.name, f"must be one of {list(allowed)}, got {value!r}")
         if self.range is not None and t in (int, float):
             lo, hi = self.range
             if (lo is not None and value < lo) or (hi is not None and value > hi):
@@ -66,6 +72,7 @@ def markdown_table(table: Iterable[Param]) -> str:
     """The parameter reference (docs/reference.md) for one node."""
     rows = ["| parameter | type | default | unit | range | description |", "|---|---|---|---|---|---|"]
     for p in table:
-        rng = "/".join(map(str, p.choices)) if p.choices else ("" if p.range is None else f"{p.range[0]}…{p.range[1]}")
+        allowed = p.allowed()
+        rng = "/".join(map(str, allowed)) if allowed else ("" if p.range is None else f"{p.range[0]}…{p.range[1]}")
         rows.append(f"| `{p.name}` | {p.type.__name__} | `{p.default!r}` | {p.unit} | {rng} | {p.description} |")
     return "\n".join(rows)

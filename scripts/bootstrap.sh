@@ -38,6 +38,10 @@ if [ "$(cat "$STAMP" 2>/dev/null)" != "$WANT" ]; then
     done
     echo "$WANT" > "$STAMP"
 fi
+# Bytecode for the editable package, as a wheel or colcon install has it (and a host with
+# PYTHONDONTWRITEBYTECODE would otherwise never write): each node process compiled the package
+# again at start. Only what changed is compiled.
+"$VENV/bin/python" -m compileall -q "$ROOT/pam_actuator_ros" >/dev/null
 
 # The ROS wheels do not set these; DDS must stay on this host (no LAN multicast).
 export VIRTUAL_ENV="$VENV"

@@ -203,3 +203,40 @@ def test_override_names_are_read_from_the_command_line_as_rcl_matches_sections(t
     assert sorted(override_names(argv, "/pam/arm_1/valve_driver")) == sorted(["can.interface", "mode", "command_timout",
                                                                               "for_me"])
     assert override_names(["x"], "/pam/valve_driver") == []
+
+
+def test_a_node_off_the_bus_checks_a_shared_section_without_loading_the_others():
+    """sim.yaml's `/**` section carries bus keys (can.*): a node off the bus accepts them from the
+    bus rows. Checking them against every node's table imported python-can, the plant and the
+    valve driver: 0.2 s of the 0.3 s a feed-forward took to build on an idle host, ×5 beside the
+    running graph, where a respawned node has to be back within 2 s."""
+    import sys
+    script = ("import sys\n"
+              "from pam_actuator_ros.nodes import _runtime\n"
+              "from pam_actuator_ros.nodes.feedforward import FeedForwardNode\n"
+              f"_runtime.init_ros(['feedforward', '--ros-args', '--params-file', {str(config_file('sim.yaml'))!r}])\n"
+              "node = FeedForwardNode()\n"
+              "print(node.p['muscle_file'], sorted(m for m in sys.modules if m == 'can' or m.startswith(\n"
+              "      ('pam_actuator_ros.nodes.valve_driver', 'pam_actuator_ros.nodes.simulated_plant'))))\n"
+              "node.destroy_node()\n")
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.split(maxsplit=1) == ["muscle_mas20.yaml", "[]\n"], r.stdout
+
+
+def test_a_destroyed_node_is_let_go():
+    """run() keeps every node it built until it destroys them (a half-built one too, above); a
+    destroyed one is dropped at once, so a process that builds many keeps none alive."""
+    import sys
+    script = ("from pam_actuator_ros.nodes import _runtime\n"
+              "from pam_actuator_ros.nodes.stiffness_manager import StiffnessManagerNode\n"
+              "from pam_actuator_ros.nodes.valve_driver import ValveDriver\n"
+              "_runtime.init_ros(['x', '--ros-args', '-p', 'autostart:=false'])\n"
+              "nodes = [StiffnessManagerNode(), ValveDriver(), StiffnessManagerNode()]\n"
+              "print(len(_runtime._BUILT), end=' ')\n"
+              "for n in nodes:\n"
+              "    n.destroy_node()\n"
+              "print(len(_runtime._BUILT))\n")
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.split() == ["3", "0"], r.stdout

@@ -4,14 +4,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import can
-
 from ..params import Param
+
+
+def can_interfaces() -> tuple:
+    """python-can's interface names, its plugins' included (python-can-remote's `remote`). Asked
+    only when a value is checked: importing python-can takes 0.1 s, and a node off the bus reads
+    these rows too, to know a `/**` section's keys."""
+    import can
+    return tuple(sorted(can.interfaces.VALID_INTERFACES))
 
 CAN_PARAMS = (
     Param("can.interface", str, "socketcan", "", None,
           "python-can interface: socketcan on the rig, remote (python-can-remote bridge) or virtual in simulation",
-          choices=tuple(sorted(can.interfaces.VALID_INTERFACES))),
+          choices=can_interfaces),
     Param("can.channel", str, "can0", "", None, "channel: can0 / vcan0, or ws://127.0.0.1:PORT/ for remote"),
     Param("can.bitrate", int, 500000, "bit/s", (10000, 1000000), "bus bit rate (ignored by virtual/remote)"),
     Param("can.io_node_id", int, 0x10, "", (1, 127), "CANopen node-ID of the CiA 401 I/O module"),

@@ -167,14 +167,16 @@ def describe(prm: Param, runtime: bool) -> ParameterDescriptor:
             d.integer_range = [IntegerRange(from_value=-2 ** 63 if lo is None else int(lo),
                                             to_value=2 ** 63 - 1 if hi is None else int(hi))]
     if prm.choices:
-        d.additional_constraints = "one of: " + ", ".join(map(str, prm.choices))
+        d.additional_constraints = "one of: " + ", ".join(map(str, prm.allowed()))
     return d
 
 
 FIRST_REPORT_WAIT_S = 10.0
 
 
-#: every PamNode built in this process, finished or not (run() destroys them all before the context)
+#: every PamNode of this process not yet destroyed, its construction finished or not (run()
+#: destroys them all before the context); a destroyed node leaves it, so a test process that
+#: builds many keeps none of them alive
 _BUILT: list = []
 
 
@@ -275,6 +277,10 @@ class PamNode(Node):
         parameters file would silently leave the default in force. Keys that another node of
         the package declares pass: `/**` sections are shared by every node."""
         unknown = foreign_keys(override_names(_ROS_ARGV, self.get_fully_qualified_name()), self._table)
+        # the bus rows a `/**` section shares first: every node's table, which imports every node
+        # module (python-can, the plant), took 0.2 s of a node's 0.3 s start on an idle host
+        from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS
+        unknown = [n for n in unknown if n not in {p.name for p in CAN_PARAMS + SENSOR_SCALE_PARAMS}]
         if not unknown:
             return
         known = parameter_names()
@@ -332,6 +338,11 @@ class PamNode(Node):
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()
         self._diag_pub.publish(arr)
+
+    def destroy_node(self):
+        if self in _BUILT:
+            _BUILT.remove(self)
+        return super().destroy_node()
 
     def on_exit(self):
         """Called once before the node is destroyed (SIGINT/SIGTERM or normal exit), whatever its
