@@ -28,6 +28,17 @@ def test_bench_safety_closed_time_by_hand():
     assert _closed_ms([(1.1, 4), (1.5, 4)], 1.0, now=2.0) is None  # never closed
 
 
+def test_bench_safety_respawn_summary_counts_the_trials_that_met_the_goals():
+    """The worst of each figure, and how many trials were back within 2 s and held within 1°."""
+    from pam_actuator_ros.benchmarks.safety import _summary
+    rows = [{"back_s": 1.5, "peak_deviation_deg": 0.2, "closed_ms": None, "step_settle_s": 0.3},
+            {"back_s": 2.5, "peak_deviation_deg": 1.4, "closed_ms": 30.0, "step_settle_s": None},
+            {"back_s": None, "peak_deviation_deg": 0.5, "closed_ms": None, "step_settle_s": 0.4}]
+    out = _summary(rows)
+    assert out == {"trials": 3, "back_s_max": 2.5, "peak_deviation_deg_max": 1.4, "closed_ms_max": 30.0,
+                   "step_settle_s_max": 0.4, "back_within_2s": 1, "held_within_1deg": 2, "back_s_median": 2.0}
+
+
 def _metrics(steps, sine, reports=None, overlaps=0):
     """A demo's metrics as graph_control reads them: the initial hold, ``steps`` as (settling,
     overshoot), one sine RMS."""

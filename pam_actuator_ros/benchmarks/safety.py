@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -59,11 +60,18 @@ def _percentiles(ms: list) -> dict:
 
 
 def _summary(rows: list) -> dict:
-    """Per respawn case: the worst of each figure over the trials (None where never seen)."""
+    """Per respawn case: the worst of each figure over the trials (None where never seen), and how
+    many trials met the goals, back within 2 s and within 1° of the hold (the worst alone does not
+    say)."""
     out = {"trials": len(rows)}
     for key in rows[0] if rows else ():
         vals = [r[key] for r in rows if r[key] is not None]
         out[f"{key}_max"] = round(max(vals), 3) if vals else None
+    out["back_within_2s"] = sum(1 for r in rows if r["back_s"] is not None and r["back_s"] <= 2.0)
+    out["held_within_1deg"] = sum(1 for r in rows if r["peak_deviation_deg"] is not None
+                                  and r["peak_deviation_deg"] <= 1.0)
+    back = [r["back_s"] for r in rows if r["back_s"] is not None]
+    out["back_s_median"] = round(statistics.median(back), 3) if back else None
     return out
 
 
