@@ -102,3 +102,32 @@ def test_set_point_chain(bin_dir):
         outs = [stop(p) for p in procs]
     for out in outs:
         assert "Traceback" not in out, out
+
+
+def test_no_command_before_the_first_target(bin_dir):
+    """A (re)started manager knows no target: a command worked out for 0° would give the
+    feed-forward the wrong passive muscle at a hold below 0° (and keep it where the target was
+    published once). It publishes nothing until a target comes, then the command for it."""
+    proc = start(bin_dir, "stiffness_manager", "method:=passive_spring", "publish_rate:=20.0")
+    h = Harness()
+    try:
+        n = h.node
+        cmds, diags = [], {}
+        n.create_subscription(Float64MultiArray, "stiffness/command",
+                              lambda m: cmds.append(StiffnessCommand.from_array(m.data)), 50)
+
+        def on_diag(m):
+            d = diag_values(m, "/pam/stiffness_manager")
+            if d:
+                diags["sm"] = d
+        n.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+        a_pub = n.create_publisher(Float64, "target_angle", 10)
+        assert h.spin_until(lambda: "sm" in diags)  # up, and heard from here
+        h.spin_for(1.0)  # 20 publish periods
+        assert cmds == [] and diags["sm"][0] == DiagnosticStatus.WARN and "no target yet" in diags["sm"][1], diags
+        assert h.spin_until(lambda: (a_pub.publish(Float64(data=-0.2)) or True) and cmds)
+        assert cmds[0].method == "passive_spring" and cmds[0].fixed_muscle == 2, cmds[0]
+    finally:
+        h.close()
+        out = stop(proc)
+    assert "Traceback" not in out, out

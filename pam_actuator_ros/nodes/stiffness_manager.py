@@ -3,7 +3,11 @@
 Subscribes target_stiffness (std_msgs/Float64, N·m/rad), target_angle (std_msgs/Float64, rad)
 and joint_command (sensor_msgs/JointState, position = target angle). Publishes
 stiffness/command (std_msgs/Float64MultiArray, internal; layout in control/stiffness.py
-ARRAY_LABELS, also written into layout.dim[0].label) on every change and at publish_rate.
+ARRAY_LABELS, also written into layout.dim[0].label) on every change and at publish_rate, from
+the first target angle on: before it, the command would be worked out for 0° (the passive
+muscle's role, the feasible range), and a restarted manager at a hold below 0° would swap the
+feed-forward's roles (passive_spring at -10°: 580/600 kPa for 476/580), or keep them swapped for
+good where the target is published once; the feed-forward keeps its last command meanwhile.
 The feasible stiffness range at the current target is in /diagnostics; a request outside it
 is clamped (the inverse map keeps the torque) and reported with a throttled warning.
 """
@@ -47,8 +51,8 @@ class StiffnessManagerNode(PamNode):
         self.create_subscription(JointState, "joint_command", self._on_joint_command, 10)
         self.create_timer(1.0 / self.p["publish_rate"], self._publish)
         self.last = None
+        self.have_target = False
         self.published = RateMeter()
-        self._publish()
 
     def on_param_change(self, name, value):
         if name == "method":
@@ -70,7 +74,11 @@ class StiffnessManagerNode(PamNode):
             phi = finite(value, key, -self.max_angle, self.max_angle)
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping {self.core.angle:.4g} rad")
+        self._target(phi)
+
+    def _target(self, phi):
         self.core.angle = phi
+        self.have_target = True
         self._publish_if_changed()
 
     def _on_angle(self, msg):
@@ -81,8 +89,7 @@ class StiffnessManagerNode(PamNode):
             phi = joint_position(msg.name, msg.position, self.p["joint_name"], "joint_command", self.max_angle)
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping {self.core.angle:.4g} rad")
-        self.core.angle = phi
-        self._publish_if_changed()
+        self._target(phi)
 
     def _publish_if_changed(self):
         """Publish at once only when what the feed-forward acts on changed; the timer covers the
@@ -95,6 +102,8 @@ class StiffnessManagerNode(PamNode):
             self._publish(cmd)
 
     def _publish(self, cmd=None):
+        if not self.have_target:
+            return
         cmd = cmd if cmd is not None else self.core.command()
         if cmd.clamped and not (self.last is not None and self.last.clamped
                                 and self.last.k_requested == cmd.k_requested):
@@ -118,7 +127,7 @@ class StiffnessManagerNode(PamNode):
         rate = self.published.rate()
         c = self.last
         if c is None:
-            return WARN, "no command yet", {}
+            return WARN, "no target yet: publishing no stiffness command (the feed-forward keeps its last one)", {}
         vals = {"publish_rate_hz": rate, "method": c.method, "target_angle": self.core.angle,
                 "stiffness_requested": c.k_requested,
                 "stiffness_expected": c.k_expected, "feasible_min": c.k_min, "feasible_max": c.k_max,
