@@ -38,7 +38,8 @@ STIFFNESS_PARAMS = LOAD_PARAMS + (
     Param("role_hysteresis", float, 0.0175, "rad", (0.0, 0.5),
           "passive_spring/stiff: |target angle| beyond which the passive/active roles swap"),
     Param("publish_rate", float, 20.0, "Hz", (0.1, 1000.0),
-          "re-publication rate of stiffness/command (it is also published on every change; none before the first target)"),
+          "re-publication rate of stiffness/command (it is also published on every change; none before the "
+          "first target)"),
 )
 
 FEEDFORWARD_PARAMS = LOAD_PARAMS + (
