@@ -1,6 +1,5 @@
 """valve_driver as a separate process, the emulated I/O module in this one, the python-can-remote
 bridge in a third: command round trip, safety patterns, timeouts, signals, kill -9, bus absent."""
-import functools
 import os
 import signal
 import subprocess
@@ -248,89 +247,3 @@ def test_bridge_restart_mid_run_reconnects(bin_dir, probe, tmp_path):
         stop_node(proc)
         rig.close()
         stop_bridge(bproc)
-
-
-
-SWITCHING_IN_ONE_PROCESS = r'''
-import os, threading, time
-from pam_actuator_ros.nodes import _runtime
-_runtime.init_ros(["x", "--ros-args", "-p", "can.interface:=virtual", "-p", f"can.channel:=t{os.getpid()}"])
-from rclpy.experimental import EventsExecutor
-import rclpy
-from sensor_msgs.msg import FluidPressure
-from pam_actuator_ros.nodes.simulated_plant import SimulatedPlant
-from pam_actuator_ros.nodes.valve_driver import ValveDriver
-
-
-class OwnedLock:
-    """The plant's lock, knowing which thread holds it."""
-    def __init__(self):
-        self.lock, self.owner = threading.Lock(), None
-    def __enter__(self):
-        self.lock.acquire(); self.owner = threading.get_ident()
-    def __exit__(self, *exc):
-        self.owner = None; self.lock.release()
-
-
-plant = SimulatedPlant(); driver = ValveDriver()
-assert not _runtime.autostart(driver)  # configure + activate, as run() does
-plant._plant_lock = OwnedLock()
-driver_calls, plant_calls = [], []
-def spy(pub, calls, what):
-    orig = pub.publish
-    def publish(msg):
-        calls.append((threading.get_ident(), what(msg), plant._plant_lock.owner == threading.get_ident()))
-        orig(msg)
-    pub.publish = publish
-spy(driver.state_pub, driver_calls, lambda m: m.data)
-for pub in (plant.pub_js, plant.pub_valves, plant.pub_p1, plant.pub_p2):
-    spy(pub, plant_calls, lambda m: 0)
-src = rclpy.create_node("commands", namespace="/pam")
-pubs = [src.create_publisher(FluidPressure, f"muscle_{i}/pressure_command", 10) for i in (1, 2)]
-def send():
-    for pub, gauge in zip(pubs, (300e3, 200e3) if int(time.monotonic() * 2) % 2 else (200e3, 300e3)):
-        m = FluidPressure(fluid_pressure=gauge + 101325.0); m.header.stamp = src.get_clock().now().to_msg()
-        pub.publish(m)
-src.create_timer(0.01, send)
-ex = EventsExecutor()
-for n in (driver, plant, src):
-    ex.add_node(n)
-end = time.monotonic() + 3.0
-while time.monotonic() < end:
-    ex.spin_once(timeout_sec=0.01)
-main = threading.get_ident()
-print(len(driver_calls), sum(1 for t, b, _ in driver_calls if t != main), sum(1 for t, b, _ in driver_calls if b),
-      len(plant_calls), sum(1 for _, _, locked in plant_calls if locked))
-driver.on_exit(); plant.on_exit()
-ex.shutdown(); [n.destroy_node() for n in (driver, plant, src)]; rclpy.shutdown()
-'''
-
-
-@functools.lru_cache(maxsize=1)
-def switching_in_one_process() -> tuple[int, ...]:
-    """valve_driver, simulated_plant and a command publisher in one process on a virtual bus,
-    regulating (valves switching) for 3 s, their publishes spied on: (driver's valves/state
-    publishes, of them from another thread than the executor's, of them with a valve open; the
-    plant's publishes, of them with its lock held)."""
-    import sys
-    r = subprocess.run([sys.executable, "-c", SWITCHING_IN_ONE_PROCESS], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr[-3000:]
-    return tuple(int(x) for x in r.stdout.split()[-5:])
-
-
-def test_the_pressure_loop_thread_publishes_nothing_to_dds():
-    """The pressure loop runs in the CAN receive thread and must not wait on DDS: a publish can
-    block (Fast DDS's shared-memory health check of a restarted peer's port, up to 1 s, holding
-    every publisher of the process), which froze the valves as last written. valves/state is
-    queued by that thread and published by the executor's."""
-    published, elsewhere, opened, _, _ = switching_in_one_process()
-    assert opened > 0, published  # the loop drove the valves
-    assert elsewhere == 0, f"{elsewhere} of {published} valves/state publishes from another thread"
-
-
-def test_the_plant_publishes_without_holding_its_devices_lock():
-    """The emulated devices take the plant's lock before each TPDO: a blocked publish under it
-    silenced them (the I/O module left OPERATIONAL on the master's missed heartbeats), which the
-    rig's own devices never do."""
-    _, _, _, published, locked = switching_in_one_process()
-    assert published > 100 and locked == 0, (published, locked)

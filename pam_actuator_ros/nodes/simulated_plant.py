@@ -247,24 +247,16 @@ class SimulatedPlant(PamNode):
         if self.lockstep:
             return  # the step thread advances and publishes
         self._advance(sample=False)  # the devices sample the plant themselves before each TPDO
-        # what to publish, read under the lock; published after it: a DDS publish can block (Fast
-        # DDS's shared-memory health check of a restarted peer's port: up to 1 s), and the device
-        # thread needs the lock before each TPDO, so the emulated devices fell silent meanwhile
-        # (the I/O module left OPERATIONAL on the master's missed heartbeats), as real ones do not
         with self._plant_lock:
-            log, switches, last = self.plant.valve_log, [], self._last_outputs
+            log = self.plant.valve_log
             while log:
                 bits = log.popleft()[1]
-                if bits != last:
-                    switches.append(bits)
-                    last = bits
-            state, due = self.plant.state, now >= self._next_pub
-            if due:
-                self._next_pub = max(self._next_pub + self._pub_period, now)
-        for bits in switches:
-            self._publish_valves(bits)
-        if state.valves != self._last_outputs or due:
-            self._publish(due, state=state)
+                if bits != self._last_outputs:
+                    self._publish_valves(bits)
+            if self.plant.effective_valves() != self._last_outputs or now >= self._next_pub:
+                self._publish(now >= self._next_pub)
+                if now >= self._next_pub:
+                    self._next_pub = max(self._next_pub + self._pub_period, now)
 
     def _advance(self, sample: bool = True):
         """Plant to now (valve switches at their instants); with ``sample``, sensors into the devices."""
@@ -300,8 +292,8 @@ class SimulatedPlant(PamNode):
         self._last_outputs = bits
         self.pub_valves.publish(UInt8(data=int(bits)))
 
-    def _publish(self, all_topics: bool, stamp=None, state=None):
-        s = state if state is not None else self.plant.state
+    def _publish(self, all_topics: bool, stamp=None):
+        s = self.plant.state
         stamp = stamp or self.get_clock().now().to_msg()
         self._publish_valves(s.valves)
         if not all_topics:

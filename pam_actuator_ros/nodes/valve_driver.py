@@ -33,7 +33,6 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections import deque
 
 import numpy as np
 from sensor_msgs.msg import FluidPressure
@@ -150,11 +149,6 @@ class ValveDriver(ManagedPamNode):
         self.command_rate = RateMeter()
         self.fault = "bus not open"
         self.state_pub = self.create_publisher(UInt8, "valves/state", 10)
-        # every byte written, for valves/state: the CAN thread only queues it, the watchdog timer
-        # publishes. A DDS publish can block: Fast DDS's shared-memory transport waits up to 1 s
-        # for a restarted peer's port (its health check), holding every publisher of the process;
-        # in the pressure loop that froze the valves as last written, with the loop's lock held
-        self._states_out: deque[int] = deque()
         self.create_subscription(UInt8, "valves/command", self.on_command, 10)
         for i in (0, 1):
             self.create_subscription(FluidPressure, f"muscle_{i + 1}/pressure_command",
@@ -188,8 +182,7 @@ class ValveDriver(ManagedPamNode):
         with self._lock:
             self._reset_commands()
             self._apply(self.control_time(), force=True)  # inactive: 0x00
-        self._publish_states()  # outside the lock, which the pressure loop takes
-        self.state_pub.publish(UInt8(data=0))  # the last message until activated again
+            self.state_pub.publish(UInt8(data=0))  # the last message until activated again
         if self.master is not None:
             self.master.enter_pre_operational()
 
@@ -430,15 +423,9 @@ class ValveDriver(ManagedPamNode):
         if self.pressure_mode:  # what went out, for the air balance (it may not be the loop's decision)
             self.loop.wrote(now, bits)
         if self.active:
-            self._states_out.append(bits)
-
-    def _publish_states(self):
-        """valves/state: the bytes written since the last call, in order (the executor's thread)."""
-        while self._states_out:
-            self.state_pub.publish(UInt8(data=self._states_out.popleft()))
+            self.state_pub.publish(UInt8(data=bits))
 
     def tick(self):
-        self._publish_states()
         if not self.configured:
             return
         now = time.monotonic()  # the bus and the devices' heartbeats: wall clock
@@ -600,7 +587,6 @@ class ValveDriver(ManagedPamNode):
         except Exception:
             pass
         if self.active:
-            self._publish_states()
             self.state_pub.publish(UInt8(data=0))
         master.close(final_outputs=0)
         return True
