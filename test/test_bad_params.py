@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -24,6 +25,14 @@ def run_node(bin_dir, name, *args, timeout=120):
         raise AssertionError(f"{name} {args} did not exit on bad input: {e.stdout}{e.stderr}") from None
     return r.returncode, r.stdout + r.stderr
 
+
+
+def python_c(script: str):
+    """``python -c script`` in a fresh interpreter (rclpy's state is per process); its result,
+    once it exited with 0."""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return r
 
 def edited(tmp_path, src, section, key, value=None, delete=False, name=None):
     doc = yaml.safe_load(Path(config_file(src)).read_text())
@@ -145,7 +154,6 @@ def test_params_file_key_no_node_declares_is_refused_before_start(tmp_path, sect
     ("ZeroDivisionError('division by zero')", 1, True),
 ])
 def test_only_user_errors_become_one_line(error, code, traceback):
-    import sys
     script = ("import sys\n"
               "from pam_actuator_ros.nodes._runtime import run\n"
               "from pam_actuator_ros.params import ParamError  # noqa: F401\n"
@@ -163,7 +171,6 @@ def test_a_node_whose_construction_failed_is_destroyed_before_the_context():
     """A bad file found after the node was built (rig_file, plant_file): the half-built node's
     entities go back before rclpy.shutdown, not to the garbage collector after it (where rclpy
     can hang: nodes.signals.close_ros)."""
-    import sys
     script = ("import sys, rclpy\n"
               "from pam_actuator_ros.nodes import _runtime\n"
               "from pam_actuator_ros.params import ParamError\n"
@@ -178,8 +185,7 @@ def test_a_node_whose_construction_failed_is_destroyed_before_the_context():
               "        return super().destroy_node()\n"
               "code = _runtime.run(Half, args=['half_built'])\n"
               "print(order, code)\n")
-    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0, r.stderr[-2000:]
+    r = python_c(script)
     assert r.stdout.strip() == "[('destroyed', True)] 2", (r.stdout, r.stderr[-2000:])
 
 
@@ -210,7 +216,6 @@ def test_a_node_off_the_bus_checks_a_shared_section_without_loading_the_others()
     bus rows. Checking them against every node's table imported python-can, the plant and the
     valve driver: 0.2 s of the 0.3 s a feed-forward took to build on an idle host, ×5 beside the
     running graph, where a respawned node has to be back within 2 s."""
-    import sys
     script = ("import sys\n"
               "from pam_actuator_ros.nodes import _runtime\n"
               "from pam_actuator_ros.nodes.feedforward import FeedForwardNode\n"
@@ -219,15 +224,13 @@ def test_a_node_off_the_bus_checks_a_shared_section_without_loading_the_others()
               "print(node.p['muscle_file'], sorted(m for m in sys.modules if m == 'can' or m.startswith(\n"
               "      ('pam_actuator_ros.nodes.valve_driver', 'pam_actuator_ros.nodes.simulated_plant'))))\n"
               "node.destroy_node()\n")
-    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0, r.stderr[-2000:]
+    r = python_c(script)
     assert r.stdout.split(maxsplit=1) == ["muscle_mas20.yaml", "[]\n"], r.stdout
 
 
 def test_a_destroyed_node_is_let_go():
     """run() keeps every node it built until it destroys them (a half-built one too, above); a
     destroyed one is dropped at once, so a process that builds many keeps none alive."""
-    import sys
     script = ("from pam_actuator_ros.nodes import _runtime\n"
               "from pam_actuator_ros.nodes.stiffness_manager import StiffnessManagerNode\n"
               "from pam_actuator_ros.nodes.valve_driver import ValveDriver\n"
@@ -237,6 +240,5 @@ def test_a_destroyed_node_is_let_go():
               "for n in nodes:\n"
               "    n.destroy_node()\n"
               "print(len(_runtime._BUILT))\n")
-    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0, r.stderr[-2000:]
+    r = python_c(script)
     assert r.stdout.split() == ["3", "0"], r.stdout
