@@ -9,7 +9,7 @@ import pytest
 from pam_actuator_ros.model import Muscle, RotaryActuator, load_load, load_muscle, load_rig
 from pam_actuator_ros.paths import config_file
 from pam_actuator_ros.scenario import ScenarioError, load_scenario, parse_scenario
-from pam_actuator_ros.scenario.metrics import Traces, evaluate, overlaps, step_metrics, valve_openings_per_s
+from pam_actuator_ros.scenario.metrics import Traces, evaluate, goals, overlaps, step_metrics, valve_openings_per_s
 
 pytestmark = pytest.mark.core  # pure core: no ROS, no process (./scripts/test --fast)
 
@@ -166,6 +166,23 @@ def test_evaluate_on_a_hand_made_response():
     assert res["loop"]["latency_median_ms"] == pytest.approx(50.5, rel=1e-9)
     assert res["loop"]["rate_hz"] == pytest.approx(250.0, rel=1e-9)
     assert res["loop"]["period_p99_error_ms"] == pytest.approx(2.0, rel=1e-6)
+    # 10 % of a 10° step is 1°, beyond max(3 %, 0.3°): missed; the sine's 0.21° is within 0.5°
+    assert step["step_deg"] == 10.0 and hold["step_deg"] is None
+    assert res["goals"] == {"steps": 1, "steps_met": 0, "steps_missed_at_s": [1.0], "sines": 1, "sines_met": 1}
+
+
+def test_goals_count_steps_by_the_larger_of_3_percent_and_0_3_degrees():
+    """A 30° step may overshoot up to 0.9° (3 %: 0.89° passes, 0.95° not), a 5° step 0.3° (not
+    0.15°: 0.29° passes); settling counts up to 0.5 s; an unsettled step (None) misses; the first target and a
+    step within the settling band are not judged."""
+    def step(t, size, settle, over_deg):
+        return {"kind": "step", "t_start": t, "step_deg": size, "settling_s": settle,
+                "overshoot_pct": None if not size or size <= 0.5 else over_deg / size * 100.0}
+    segs = [step(0.0, None, 0.0, 0.0), step(1.0, 30.0, 0.5, 0.89), step(2.0, 30.0, 0.3, 0.95),
+            step(3.0, 5.0, 0.3, 0.29), step(4.0, 5.0, 0.51, 0.0), step(5.0, 5.0, None, 0.0),
+            step(6.0, 0.4, 0.0, 0.0), {"kind": "sine", "t_start": 7.0, "rms_error_deg": 0.5},
+            {"kind": "sine", "t_start": 8.0, "rms_error_deg": 0.51}]
+    assert goals(segs) == {"steps": 5, "steps_met": 2, "steps_missed_at_s": [2.0, 4.0, 5.0], "sines": 2, "sines_met": 1}
 
 
 def test_plots_name_the_changes_the_angle_does_not_show():

@@ -99,6 +99,7 @@ def evaluate(scenario: Scenario, tr: Traces, actuator, angle_offset_s: float = 0
         w = m & (t >= max(s.t_start, s.t_end - WINDOW_S))
         if s.kind == "step":
             d.update(step_metrics(t, err, phi_deg, s.angle_deg, s.previous_angle_deg, s.t_start, s.t_end))
+            d["step_deg"] = abs(s.angle_deg - s.previous_angle_deg) if s.previous_angle_deg is not None else None
         elif s.kind == "sine":
             d["rms_error_deg"] = _none_if_nan(float(np.sqrt(np.mean(err[m] ** 2)))) if m.any() else None
         ref_angle = s.angle_deg if s.angle_deg is not None else s.sine.offset_deg
@@ -137,4 +138,24 @@ def evaluate(scenario: Scenario, tr: Traces, actuator, angle_offset_s: float = 0
                float(np.max(tr.p2_gauge)) if len(tr.p2_gauge) else 0.0)
     safety = {"inlet_outlet_overlaps": overlaps(tr.valves), "max_pressure_kpa": pmax / 1e3,
               "valve_openings_per_s": valve_openings_per_s(tr.t_valves, tr.valves, duration)}
-    return {"segments": segments, "loop": loop, "safety": safety}
+    return {"segments": segments, "goals": goals(segments), "loop": loop, "safety": safety}
+
+
+#: the demo's goals (README): a step into ±0.5° within 0.5 s, overshoot ≤ max(3 %, 0.3°) of it; a sine ≤ 0.5° RMS
+GOALS = {"settling_s": 0.5, "overshoot_share": 0.03, "overshoot_deg": 0.3, "sine_rms_deg": 0.5}
+
+
+def goals(segments) -> dict:
+    """How many steps and sines met the demo's goals (steps within the settling band count
+    for none: no step to judge), and which steps missed them (their t_start)."""
+    steps = [s for s in segments if s["kind"] == "step" and (s.get("step_deg") or 0.0) > SETTLE_BAND_DEG]
+    sines = [s for s in segments if s["kind"] == "sine"]
+
+    def step_met(s):
+        over_deg = (s["overshoot_pct"] or 0.0) * s["step_deg"] / 100.0
+        return (s["settling_s"] is not None and s["settling_s"] <= GOALS["settling_s"]
+                and over_deg <= max(GOALS["overshoot_share"] * s["step_deg"], GOALS["overshoot_deg"]))
+    missed = [s["t_start"] for s in steps if not step_met(s)]
+    sines_met = sum(1 for s in sines if s["rms_error_deg"] is not None and s["rms_error_deg"] <= GOALS["sine_rms_deg"])
+    return {"steps": len(steps), "steps_met": len(steps) - len(missed), "steps_missed_at_s": missed,
+            "sines": len(sines), "sines_met": sines_met}
