@@ -26,13 +26,13 @@ def run_node(bin_dir, name, *args, timeout=120):
     return r.returncode, r.stdout + r.stderr
 
 
-
 def python_c(script: str):
     """``python -c script`` in a fresh interpreter (rclpy's state is per process); its result,
     once it exited with 0."""
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr[-2000:]
     return r
+
 
 def edited(tmp_path, src, section, key, value=None, delete=False, name=None):
     doc = yaml.safe_load(Path(config_file(src)).read_text())

@@ -476,12 +476,11 @@ def _print_summary(m, say):
             f"{_fmt(s.get('stiffness_error_pct'), '.1f'):>8}{_fmt(s.get('angle_drift_deg')):>8}  {s['feasible']}")
     say("(settle s = settling_s into ±0.5°, cycle pp = limit_cycle_pp_deg, K err = stiffness_error_pct, "
         "drift = angle_drift_deg; names as in metrics.json)")
-    g = m.get("goals")
-    if g:
-        missed = ", ".join(f"{t:g} s" for t in g["steps_missed_at_s"])
-        say(f"goals (steps into ±0.5° within 0.5 s, overshoot ≤ max(3 %, 0.3°); sine ≤ 0.5° RMS): steps "
-            f"{g['steps_met']} of {g['steps']}{f' (missed: {missed})' if missed else ''}, "
-            f"sines {g['sines_met']} of {g['sines']}")
+    g = m["goals"]
+    missed = ", ".join(f"{t:g} s" for t in g["steps_missed_at_s"])
+    say(f"goals (steps into ±0.5° within 0.5 s, overshoot ≤ max(3 %, 0.3°); sine ≤ 0.5° RMS): steps "
+        f"{g['steps_met']} of {g['steps']}{f' (missed: {missed})' if missed else ''}, "
+        f"sines {g['sines_met']} of {g['sines']}")
     lp, sf = m["loop"], m["safety"]
     say(f"loop: {_fmt(lp.get('rate_hz'), '.0f')} Hz, period p99 error {_fmt(lp.get('period_p99_error_ms'))} ms, "
         f"latency p99: inner (pressure PDO → valves) {_fmt(lp.get('inner_latency_p99_ms'))} ms, "

@@ -280,7 +280,8 @@ class PamNode(Node):
         # the bus rows a `/**` section shares first: every node's table, which imports every node
         # module (python-can, the plant), took 0.2 s of a node's 0.3 s start on an idle host
         from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS
-        unknown = [n for n in unknown if n not in {p.name for p in CAN_PARAMS + SENSOR_SCALE_PARAMS}]
+        shared = {p.name for p in CAN_PARAMS + SENSOR_SCALE_PARAMS}
+        unknown = [n for n in unknown if n not in shared]
         if not unknown:
             return
         known = parameter_names()

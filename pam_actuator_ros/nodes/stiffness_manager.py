@@ -95,6 +95,8 @@ class StiffnessManagerNode(PamNode):
         """Publish at once only when what the feed-forward acts on changed; the timer covers the
         slowly varying rest (feasible range at the current angle). Keeps the topic at ~publish_rate
         while target_angle streams at 100+ Hz."""
+        if not self.have_target:  # a target_stiffness before any target: kept for the first command
+            return
         cmd = self.core.command()
         last = self.last
         if (last is None or cmd.method != last.method or cmd.mode != last.mode or cmd.fixed_muscle != last.fixed_muscle
