@@ -231,6 +231,48 @@ def test_the_bridge_runs_at_real_time_priority_where_allowed():
         stop_bridge(proc)
 
 
+def test_a_killed_client_leaves_the_bridge_channel():
+    """python-can-remote 0.3.0's server kept a killed client's virtual bus on the channel, where
+    every later frame queued for good (bus.can_remote_server mends it). After three clients killed
+    with frames flowing, 10 000 frames more must not grow the server: kept, they would be 3 × 10 000
+    messages, about 12 MB."""
+    import subprocess
+    import sys
+
+    import psutil
+
+    proc, url = start_bridge()
+    server = psutil.Process(proc.pid)
+    tx, rx = open_bus("remote", url), open_bus("remote", url)
+    client = [sys.executable, "-c", "import can, sys, time; bus = can.Bus(interface='remote', channel=sys.argv[1]); "
+              "print('up', flush=True); time.sleep(60)", url]
+
+    def send(n, pause=0.0):
+        for _ in range(n):
+            tx.send(can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False))
+            time.sleep(pause)
+    try:
+        for _ in range(3):
+            c = subprocess.Popen(client, stdout=subprocess.PIPE, text=True)
+            assert c.stdout.readline().strip() == "up"
+            send(500, 0.001)
+            c.kill()
+            c.wait()
+            send(500, 0.001)  # the server writes to the dead socket: the send error that lost the bus in 0.3.0
+        rss = server.memory_info().rss
+        send(10000)
+        tx.send(can.Message(arbitration_id=0x7FF, is_extended_id=False))  # the server has handled all before it
+        while (msg := rx.recv(10.0)) is not None and msg.arbitration_id != 0x7FF:
+            pass
+        assert msg is not None
+        grown = server.memory_info().rss - rss
+        assert grown < 4e6, f"the server grew {grown / 1e6:.1f} MB: a killed client's bus still queues frames"
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+        stop_bridge(proc)
+
+
 def test_the_emulated_devices_run_at_their_thread_priority_where_allowed(bridge, master):
     """The emulated devices stand in for the modules' own firmware: the device thread (sensor
     cadence) and the receive thread (output switching) run at SCHED_FIFO ``thread_priority``

@@ -47,11 +47,12 @@ def _child_setup():
 
 
 def start_bridge(port: int | None = None, channel: str = "pam", timeout: float = 10.0):
-    """Start ``python -m can_remote`` on a virtual bus; returns (Popen, channel_url) once it accepts
-    connections. Raises RuntimeError if it does not come up within ``timeout`` seconds."""
+    """Start python-can-remote's server (can_remote_server: mended) on a virtual bus; returns
+    (Popen, channel_url) once it accepts connections. Raises RuntimeError if it does not come up
+    within ``timeout`` seconds."""
     port = port or free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "can_remote", "--interface=virtual", f"--channel={channel}",
-                             "-H", "127.0.0.1", "-p", str(port)],
+    proc = subprocess.Popen([sys.executable, "-m", "pam_actuator_ros.bus.can_remote_server", "--interface=virtual",
+                             f"--channel={channel}", "-H", "127.0.0.1", "-p", str(port)],
                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             preexec_fn=_child_setup if sys.platform.startswith("linux") else None)
     deadline = time.monotonic() + timeout
