@@ -25,6 +25,7 @@ from test_valve_driver import RosProbe
 
 from pam_actuator_ros.cli import bringup as bringup_cli
 from pam_actuator_ros.cli import demo as demo_cli
+from pam_actuator_ros.nodes.registry import SPARE_ENV
 from pam_actuator_ros.paths import config_file
 
 NODES = ("simulated_plant", "valve_driver", "sensor_bridge", "stiffness_manager", "feedforward",
@@ -273,21 +274,30 @@ def test_two_actuators_share_one_bus_with_distinct_node_ids(bringup):
     b.assert_no_orphans()
 
 
+def _is_spare(proc: psutil.Process) -> bool:
+    """Started as a spare (its environment at start: a spare that took over is the node now)."""
+    return SPARE_ENV in proc.environ()
+
+
 def test_respawn_starts_a_killed_node_again(bringup):
-    """--respawn: kill -9 of feedforward is logged, the node starts again with its parameters (a
-    new process) and the graph runs on; a normal stop still ends everything with exit 0. Without
-    --respawn the same kill stops the whole graph (exit 1, the node named)."""
+    """--respawn: each process gets a spare; kill -9 of feedforward is logged, its spare becomes
+    the node (with its parameters) and a new spare follows; the graph runs on; a normal stop still
+    ends everything, spares too, with exit 0. Without --respawn the same kill stops the whole
+    graph (exit 1, the node named)."""
     b = bringup("--sim", "--composed", "--respawn", "--respawn-delay", "0.3")
-    by_role = b.snapshot(4)
+    b.snapshot(4)
     probe, topics, ok = drive_and_wait_for_data("/pam")
     try:
         ready(ok, b.output())
-        old = by_role["feedforward"][0]
+        by_role = b.snapshot(8)  # the four processes and their spares
+        assert all(sorted(map(_is_spare, ps)) == [False, True] for ps in by_role.values()), by_role
+        old, spare = sorted(by_role["feedforward"], key=_is_spare)
         old.kill()
         assert wait_for(lambda: "node feedforward started again" in b.output(), 15), b.output()
         assert "node feedforward exited with code -9" in b.output()
-        new = b.snapshot(4)["feedforward"]
-        assert [p.pid for p in new] != [old.pid] and new[0].is_running()
+        assert spare.is_running() and not _gone(spare)
+        assert wait_for(lambda: len(b.snapshot(8)["feedforward"]) == 2, 15)  # the next spare
+        assert spare.pid in [p.pid for p in b.children]
         n = len(topics["js"])
         assert wait_for(lambda: len(topics["js"]) > n + 50, 10)  # the graph runs on
         from diagnostic_msgs.msg import DiagnosticArray  # the new feedforward reports

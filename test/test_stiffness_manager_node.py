@@ -1,8 +1,11 @@
 """stiffness_manager + feedforward as processes: the set-point chain, method switch at run time,
-clamping report, rejection of invalid targets, joint_command input."""
+clamping report, rejection of invalid targets, joint_command input; a spare process (respawn)."""
 from __future__ import annotations
 
 import math
+import os
+import signal
+import subprocess
 
 import pytest
 import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
@@ -15,6 +18,7 @@ from test_control_harness import Harness, diag_values, start, stop  # noqa: E402
 
 from pam_actuator_ros.control.closed_loop import default_actuator  # noqa: E402
 from pam_actuator_ros.control.stiffness import StiffnessCommand  # noqa: E402
+from pam_actuator_ros.nodes.registry import SPARE_ENV  # noqa: E402
 
 ATM = 101325.0
 
@@ -131,3 +135,51 @@ def test_no_command_before_the_first_target(bin_dir):
         h.close()
         out = stop(proc)
     assert "Traceback" not in out, out
+
+
+def test_a_spare_builds_its_node_only_when_told(bin_dir):
+    """bringup --respawn's spare (nodes._runtime.SPARE_ENV) has made its imports and joined the
+    domain as <node>_spare; it builds its node only when a line comes on stdin, and then is that
+    node (it reports; the placeholder is gone). Told to stop before that (stdin closed, SIGINT)
+    it exits 0 having built nothing."""
+    env = {**os.environ, SPARE_ENV: "1"}
+    h = Harness()
+    seen = set()
+    h.node.create_subscription(DiagnosticArray, "/diagnostics",
+                               lambda m: seen.update(st.name for st in m.status), 10)
+
+    def names():
+        return {ns.rstrip("/") + "/" + n for n, ns in h.node.get_node_names_and_namespaces()}
+
+    def spare():
+        proc = subprocess.Popen([str(bin_dir / "feedforward"), "--ros-args", "-r", "__ns:=/pam"], env=env,
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        assert h.spin_until(lambda: "/pam/feedforward_spare" in names(), 30), stop(proc)
+        return proc
+
+    procs = []
+    try:
+        procs.append(spare())
+        h.spin_for(1.5)  # a built node reports at once: its first status waits for a subscriber (here)
+        assert "/pam/feedforward" not in seen | names()
+        procs[0].stdin.write("go\n")
+        procs[0].stdin.flush()
+        assert h.spin_until(lambda: "/pam/feedforward" in seen)
+        assert h.spin_until(lambda: "/pam/feedforward_spare" not in names())
+        outs = [stop(procs[0])]
+        for tell in (lambda p: p.stdin.close(), lambda p: p.send_signal(signal.SIGINT)):
+            procs.append(spare())
+            tell(procs[-1])
+            assert procs[-1].wait(timeout=15) == 0
+            outs.append(procs[-1].stdout.read())
+            assert "configured" not in outs[-1] and "running" not in outs[-1], outs[-1]
+        h.spin_for(0.5)
+        assert "/pam/feedforward" not in names()
+    finally:
+        h.close()
+        for p in procs:
+            if p.poll() is None:
+                stop(p)
+    assert procs[0].returncode == 0
+    for out in outs:
+        assert "Traceback" not in out, out

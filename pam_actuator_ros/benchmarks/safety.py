@@ -5,8 +5,8 @@ Cases, each on a moving target (5° at 0.5 Hz) that keeps the valves switching:
 - ``kill_<node>``: kill -9 of a node, then it is started again (the graph is not restarted);
 - ``stop_position_controller``: SIGSTOP of the controller (its commands stop: the valve driver's
   command timeout), then SIGCONT.
-- ``respawn_<node>``: at a 10° hold, kill -9 of a node, which the graph starts again after
-  ``RESPAWN_DELAY_S`` (what `bringup --respawn` does): time until the node reports again, peak
+- ``respawn_<node>``: at a 10° hold, kill -9 of a node, which the graph starts again from its
+  spare after ``RESPAWN_DELAY_S`` (what `bringup --respawn` does): time until the node reports again, peak
   deviation of the true angle from the hold, time to valves closed (if they close), and the
   settling time of a 10° step made right after it is back (is the restarted node in charge?);
   not for composed_rig, whose restart restarts the simulated plant too.
@@ -78,7 +78,11 @@ def _summary(rows: list) -> dict:
 def respawn_trial(graph, probe, name) -> dict:
     """Hold 10°, kill -9 ``name``, start it again after RESPAWN_DELAY_S; then a 10° step."""
     target = {"deg": HOLD_DEG}
-    drive = probe.paced(lambda now: math.radians(target["deg"]))
+
+    def angle(now):  # every 20 ms
+        graph.tend_spares()  # as bringup --respawn does while it runs
+        return math.radians(target["deg"])
+    drive = probe.paced(angle)
     probe.spin_for(2.0, each=drive)  # settled at the hold
     t_kill = time.monotonic()
     graph.kill_node(name)
@@ -112,11 +116,15 @@ def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
     if config == "composed":  # as bringup --composed and demo run it
         from ..cli.bringup import composed_nodes, composed_overlay
         graph = NodeGraph(config_file("sim.yaml"), log_dir=log_dir, bridge=False, nodes=composed_nodes(),
-                          overlay=composed_overlay(f"pam_safety_{os.getpid()}"))
+                          overlay=composed_overlay(f"pam_safety_{os.getpid()}"), spares=True)
     else:
-        graph = NodeGraph(config_file("sim.yaml"), log_dir=log_dir)
+        graph = NodeGraph(config_file("sim.yaml"), log_dir=log_dir, spares=True)
     probe = GraphProbe(name="safety_probe")
-    drive = probe.paced(lambda now: math.radians(5.0) * math.sin(2 * math.pi * 0.5 * now))
+
+    def angle(now):  # every 20 ms
+        graph.tend_spares()  # as bringup --respawn does while it runs
+        return math.radians(5.0) * math.sin(2 * math.pi * 0.5 * now)
+    drive = probe.paced(angle)
 
     def switching(timeout=30.0) -> bool:
         t = time.monotonic()

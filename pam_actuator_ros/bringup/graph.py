@@ -10,7 +10,12 @@ from pathlib import Path
 
 import yaml
 
-from ..nodes.registry import HARDWARE_NODES, NODES  # noqa: F401  (HARDWARE_NODES: for cli.bringup)
+from ..nodes.registry import HARDWARE_NODES, NODES, SPARE_ENV  # noqa: F401  (HARDWARE_NODES: for cli.bringup)
+
+#: a spare is started this long after the graph's start or after its predecessor took over, and
+#: at most one per SPARE_EVERY_S: its imports take a core for 0.3-1 s, kept away from a node's own
+#: start and from each other on 2 cores
+SPARE_AFTER_S, SPARE_EVERY_S = 2.0, 1.0
 
 NODE_ORDER = tuple(NODES)  # start order: the plant (devices on the bus) first, the controller last
 
@@ -108,12 +113,16 @@ class NodeGraph:
 
     def __init__(self, params_file, *, namespace="/pam", nodes=NODE_ORDER, log_dir=None, env=None,
                  overlay: dict | None = None, bridge=True, node_args: dict | None = None,
-                 niceness: dict | None = None, overlays=(), lockstep: bool = False, clock: str = "/clock"):
+                 niceness: dict | None = None, overlays=(), lockstep: bool = False, clock: str = "/clock",
+                 spares: bool = False):
         """``overlay``: parameters for every node; ``node_args``: {node name: {param: value}};
         ``niceness``: {node name: increment} for nodes that may yield the CPU to the loop;
         ``overlays``: params files loaded after ``params_file`` (e.g. `identify --out`);
         ``lockstep``: the plant steps with the controllers on /clock, every node on use_sim_time;
-        ``clock``: that clock's topic (each arm of several in lockstep has its own plant and time)."""
+        ``clock``: that clock's topic (each arm of several in lockstep has its own plant and time);
+        ``spares``: keep for each node a process that has made its imports and joined the DDS domain
+        and builds the node when told (nodes._runtime.SPARE_ENV): `start_node` hands over to it,
+        which takes 0.1-0.3 s instead of 1-2 s (bringup --respawn)."""
         self.params_file = Path(params_file)
         self.overlays = [Path(f) for f in overlays]
         for f in [self.params_file, *self.overlays]:  # before anything starts
@@ -142,6 +151,10 @@ class NodeGraph:
         self._overlay_file = None
         self._logs = {}
         self._exited_at: dict[str, float] = {}  # node -> when respawn() saw it exited
+        self.spares = spares
+        self._spares: dict[str, tuple] = {}  # node -> (its spare's Popen, log file)
+        self._spare_due: dict[str, float] = {}  # node -> when its next spare may start
+        self._spare_started = -1e9  # when the last spare started
 
     # --- start ------------------------------------------------------------------------------
     def start(self):
@@ -159,6 +172,22 @@ class NodeGraph:
         for n in self.nodes:
             self.start_node(n)
         return self
+
+    def tend_spares(self):
+        """With ``spares``: start a spare for a node that has none (or whose spare exited), once
+        SPARE_AFTER_S have passed since the start or since the last one took over; one at a time."""
+        now = time.monotonic()
+        if not self.spares or now < self._spare_started + SPARE_EVERY_S:
+            return
+        for n in self.nodes:
+            due = self._spare_due.setdefault(n, now + SPARE_AFTER_S)
+            old = self._spares.get(n)
+            if now >= due and (old is None or old[0].poll() is not None):
+                if old:
+                    self._close_spare(n)
+                self._spares[n] = self._spawn(n, spare=True)
+                self._spare_started = now
+                return
 
     def overlay_doc(self) -> dict:
         """The generated params file's content: ``overlay`` as ``/**``, each ``node_args`` entry as
@@ -181,21 +210,45 @@ class NodeGraph:
         return cmd
 
     def start_node(self, name: str):
-        """Start (or start again) one node with the graph's parameters; its log is appended to."""
+        """Start (or start again) one node with the graph's parameters; its log is appended to.
+        A ready spare (``spares``) takes over if there is one."""
         old = self._logs.pop(name, None)
         if old:
             old.close()
-        out = subprocess.DEVNULL
+        spare = self._spares.pop(name, None)
+        if spare and spare[0].poll() is None:
+            try:
+                spare[0].stdin.write(b"go\n")
+                spare[0].stdin.flush()
+                self.procs[name], self._logs[name] = spare
+                self._spare_due[name] = time.monotonic() + SPARE_AFTER_S
+                return self.procs[name]
+            except OSError:  # it died just now: a new process instead
+                self._spares[name] = spare
+                self._close_spare(name)
+        self.procs[name], self._logs[name] = self._spawn(name)
+        return self.procs[name]
+
+    def _spawn(self, name: str, spare: bool = False) -> tuple:
+        """A node's process (or its spare) and its log file (None without ``log_dir``)."""
+        out = None
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             tag = self.namespace.strip("/").replace("/", "_")
             out = open(self.log_dir / f"{tag}_{name}.log", "a")
-            self._logs[name] = out
         inc = self.niceness.get(name, 0)
-        self.procs[name] = subprocess.Popen(self.command(name), env=self.env, stdout=out,
-                                            stderr=subprocess.STDOUT, start_new_session=True,
-                                            preexec_fn=child_setup(inc))
-        return self.procs[name]
+        proc = subprocess.Popen(self.command(name), env={**self.env, SPARE_ENV: "1"} if spare else self.env,
+                                stdout=out or subprocess.DEVNULL, stderr=subprocess.STDOUT,
+                                stdin=subprocess.PIPE if spare else None, start_new_session=True,
+                                preexec_fn=child_setup(inc))
+        return proc, out
+
+    def _close_spare(self, name: str):
+        proc, out = self._spares.pop(name)
+        interrupt(proc)  # a spare leaves at SIGINT within 0.1 s
+        proc.stdin.close()
+        if out:
+            out.close()
 
     def exited(self) -> dict[str, int]:
         """Nodes whose process has ended: name -> exit code."""
@@ -204,6 +257,7 @@ class NodeGraph:
     def respawn(self, delay: float, say=print) -> list[str]:
         """launch_ros' respawn: start again, with its parameters, every node that exited at least
         ``delay`` s ago; each exit and start is said once. Returns the nodes started now."""
+        self.tend_spares()
         now, started = time.monotonic(), []
         for name, code in self.exited().items():
             seen = self._exited_at.setdefault(name, now)
@@ -253,6 +307,8 @@ class NodeGraph:
 
     def stop(self) -> dict:
         """Stop in the safe order (STOP_STAGES); returns each node's exit code."""
+        for n in list(self._spares):  # they hold nothing: first
+            self._close_spare(n)
         codes = {}
         for stage in STOP_STAGES + (tuple(n for n in self.procs if n not in STOP_ORDER),):
             codes.update(self._stop_nodes(stage))

@@ -7,7 +7,8 @@
 --lockstep: the plant steps with the controllers on a simulated clock (/clock; with several arms,
 composed only, /pam/arm_K/clock each).
 --plant-file FILE: the simulated plant's parameter file (--sim only), e.g. plants/plant_slow_valves.yaml.
---respawn [--respawn-delay S]: a node that exits is started again (launch_ros' respawn); without it
+--respawn [--respawn-delay S]: a node that exits is started again (launch_ros' respawn), by a spare
+process kept ready for it (its imports made, in the DDS domain as <node>_spare); without it
 any exit stops the graph: a rig half running is worse than one stopped, and the valve driver and
 the I/O module close the valves meanwhile either way.
 The managed nodes (valve_driver, sensor_bridge) start with autostart off; bringup configures
@@ -51,8 +52,8 @@ def add_arguments(p):
     p.add_argument("--duration", type=float, default=None,
                    help="stop after this many seconds (default: run until Ctrl-C)")
     p.add_argument("--respawn", action="store_true",
-                   help="start a node that exits again (launch_ros' respawn), with its parameters; without it "
-                        "any exit stops the whole graph")
+                   help="start a node that exits again (launch_ros' respawn), with its parameters, from a spare "
+                        "process kept ready for it; without it any exit stops the whole graph")
     p.add_argument("--respawn-delay", type=float, default=0.5, metavar="S",
                    help="with --respawn: seconds between a node's exit and its new start (launch_ros' respawn_delay)")
 
@@ -100,7 +101,7 @@ def graphs_for(args, params_file: Path, plant_file: Path | None = None, managed:
                 node_args.setdefault(n, {})["autostart"] = False
         out.append(NodeGraph(params_file, namespace=ns, nodes=nodes, log_dir=args.log_dir, bridge=False,
                              node_args=node_args, overlays=[config_file(f) for f in getattr(args, "overlay", [])],
-                             lockstep=getattr(args, "lockstep", False),
+                             lockstep=getattr(args, "lockstep", False), spares=getattr(args, "respawn", False),
                              clock="/clock" if args.actuators == 1 else f"{ns}/clock"))
     return out
 

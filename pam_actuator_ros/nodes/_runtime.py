@@ -6,6 +6,7 @@ import gc
 import importlib
 import os
 import re
+import select
 import sys
 import time
 from pathlib import Path
@@ -21,6 +22,7 @@ from rclpy.lifecycle import LifecycleNodeMixin, LifecycleState, TransitionCallba
 from rclpy.node import Node
 
 from ..params import Param, ParamError
+from .registry import SPARE_ENV
 from .signals import catch_signals, close_ros, signalled
 
 
@@ -520,14 +522,22 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
     except _rclpy.RCLError as e:  # e.g. an unparsable --params-file: one line, no traceback
         print(f"[ERROR] {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
-    nodes, executor = [], None
+    nodes, executor, spare = [], None, None
     try:
+        if os.environ.pop(SPARE_ENV, None):
+            spare = rclpy.create_node(re.sub(r"\W", "_", Path(sys.argv[0]).name) + "_spare",
+                                      enable_rosout=False, start_parameter_services=False)
+            if not _wait_for_go():
+                return 0
         try:
             made = factory()
             nodes = list(made) if isinstance(made, (list, tuple)) else [made]
         except (ParamError, FileNotFoundError) as e:  # the user's to fix: one line (a bug keeps its traceback)
             print(f"[ERROR] {e}", file=sys.stderr)
             return 2
+        if spare is not None:  # the node's own participant is the spare's, discovered long ago
+            spare.destroy_node()
+            spare = None
         for node in nodes:
             failed = autostart(node)
             if failed:
@@ -558,5 +568,16 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
             # a node whose construction failed (a bad parameter) is destroyed here too, before the
             # context: left to the garbage collector it came after rclpy.shutdown, where rclpy can
             # hang (close_ros); suspected where a node started with a bad file did not exit in 20 s
-            close_ros(executor, nodes + [n for n in _BUILT if n not in nodes])
+            close_ros(executor, nodes + [n for n in _BUILT if n not in nodes] + [spare] * (spare is not None))
     return 0
+
+
+def _wait_for_go() -> bool:
+    """A spare process (bringup --respawn) has made its imports and joined the DDS domain (a
+    participant is made with its first node: the placeholder) when it gets here; it builds its node
+    once a line comes on stdin. A respawn then skips the interpreter's start, the imports and the
+    participant's discovery (docs/reliability.md). False when told to stop instead (EOF, SIGINT)."""
+    while not signalled():
+        if select.select([sys.stdin], [], [], 0.1)[0]:
+            return bool(sys.stdin.readline())
+    return False

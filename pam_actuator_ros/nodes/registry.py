@@ -22,6 +22,11 @@ EXTRA_SCRIPTS = {"composed_rig": "pam_actuator_ros.nodes.composed_rig:main",
                  "pam-actuator": "pam_actuator_ros.cli.main:main"}
 
 
+#: set in a spare's environment (bringup --respawn): the process waits for a line on stdin before
+#: it builds its node (nodes._runtime.run)
+SPARE_ENV = "PAM_SPARE"
+
+
 def console_scripts() -> list[str]:
     """setup.py's entry points: one per node (its module's main) plus the extras."""
     return ([f"{n} = {path.split(':')[0]}:main" for n, path in NODES.items()]
