@@ -281,9 +281,9 @@ def _is_spare(proc: psutil.Process) -> bool:
 
 def test_respawn_starts_a_killed_node_again(bringup):
     """--respawn: each process gets a spare; kill -9 of feedforward is logged, its spare becomes
-    the node (with its parameters) and a new spare follows; the graph runs on; a normal stop still
-    ends everything, spares too, with exit 0. Without --respawn the same kill stops the whole
-    graph (exit 1, the node named)."""
+    the node (with its parameters) and a new spare follows; the graph runs on; a spare that dies is
+    said and not replaced; a normal stop still ends everything, spares too, with exit 0. Without
+    --respawn the same kill stops the whole graph (exit 1, the node named)."""
     b = bringup("--sim", "--composed", "--respawn", "--respawn-delay", "0.3")
     b.snapshot(4)
     probe, topics, ok = drive_and_wait_for_data("/pam")
@@ -305,6 +305,11 @@ def test_respawn_starts_a_killed_node_again(bringup):
         probe.node.create_subscription(DiagnosticArray, "/diagnostics",
                                        lambda m: seen.extend(st.name for st in m.status), 10)
         assert wait_for(lambda: "/pam/feedforward" in seen, 10)
+        next_spare = next(p for p in b.children if role(p) == "feedforward" and p.pid != spare.pid)
+        next_spare.kill()  # a spare that dies is not replaced: the node would respawn as a new process
+        assert wait_for(lambda: "the spare of feedforward exited with code -9" in b.output(), 10), b.output()
+        time.sleep(3.0)  # longer than a spare's start after the last take-over
+        assert [p.pid for p in b.snapshot(7)["feedforward"]] == [spare.pid]
         rc, _ = b.stop(signal.SIGINT)
     finally:
         probe.close()
@@ -351,6 +356,24 @@ def test_command_sets_targets_and_parameters_without_the_ros2_cli(bringup):
     finally:
         probe.close()
     assert rc == 0, b.output()
+
+
+def test_respawn_configures_a_killed_valve_driver_again(bringup):
+    """A managed node that respawns is configured and activated again by bringup's lifecycle
+    manager. The killed process's change_state service stays matched for the length of its
+    participant's lease, and a configure sent then was lost: bringup waited 30 s and stopped the
+    graph ("'configure' not answered"). It now waits for an answer to get_state first."""
+    b = bringup("--sim", "--respawn")
+    b.snapshot(7)
+    assert wait_for(lambda: "configured and active (lifecycle)" in b.output(), 40), b.output()
+    old = next(p for p in b.snapshot(7)["valve_driver"] if not _is_spare(p))
+    old.kill()
+    assert wait_for(lambda: "node valve_driver started again" in b.output(), 15), b.output()
+    assert wait_for(lambda: "/pam: valve_driver configured and active (lifecycle)" in b.output(), 20), b.output()
+    assert "error" not in b.output(), b.output()
+    rc, _ = b.stop(signal.SIGINT)
+    assert rc == 0, b.output()
+    b.assert_no_orphans()
 
 
 def test_without_respawn_a_killed_node_stops_the_graph(bringup):

@@ -1,6 +1,7 @@
 """The node graph as separate processes, plus the CAN bridge when the bus is python-can-remote."""
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -68,6 +69,14 @@ def child_setup(niceness: int = 0):
         if niceness:
             os.nice(niceness)
     return setup
+
+
+def _close(proc: subprocess.Popen, log):
+    """Stop a spare (it leaves at SIGINT within 0.1 s) and close its pipe and log."""
+    interrupt(proc)
+    proc.stdin.close()
+    if log:
+        log.close()
 
 
 def _bin(name: str) -> str:
@@ -173,18 +182,23 @@ class NodeGraph:
             self.start_node(n)
         return self
 
-    def tend_spares(self):
-        """With ``spares``: start a spare for a node that has none (or whose spare exited), once
-        SPARE_AFTER_S have passed since the start or since the last one took over; one at a time."""
+    def tend_spares(self, say=print):
+        """With ``spares``: start a spare for a node that has none, once SPARE_AFTER_S have passed
+        since the start or since the last one took over; one at a time. A spare that exits by
+        itself is not replaced (said once): that node then respawns as a new process."""
         now = time.monotonic()
-        if not self.spares or now < self._spare_started + SPARE_EVERY_S:
+        if not self.spares:
+            return
+        for n, (proc, _) in list(self._spares.items()):
+            if proc.poll() is not None:
+                self._close_spare(n)
+                self._spare_due[n] = math.inf
+                say(f"[bringup] {self.namespace}: the spare of {n} exited with code {proc.returncode}; "
+                    f"{n} respawns as a new process")
+        if now < self._spare_started + SPARE_EVERY_S:
             return
         for n in self.nodes:
-            due = self._spare_due.setdefault(n, now + SPARE_AFTER_S)
-            old = self._spares.get(n)
-            if now >= due and (old is None or old[0].poll() is not None):
-                if old:
-                    self._close_spare(n)
+            if n not in self._spares and now >= self._spare_due.setdefault(n, now + SPARE_AFTER_S):
                 self._spares[n] = self._spawn(n, spare=True)
                 self._spare_started = now
                 return
@@ -224,8 +238,9 @@ class NodeGraph:
                 self._spare_due[name] = time.monotonic() + SPARE_AFTER_S
                 return self.procs[name]
             except OSError:  # it died just now: a new process instead
-                self._spares[name] = spare
-                self._close_spare(name)
+                pass
+        if spare:
+            _close(*spare)
         self.procs[name], self._logs[name] = self._spawn(name)
         return self.procs[name]
 
@@ -244,11 +259,7 @@ class NodeGraph:
         return proc, out
 
     def _close_spare(self, name: str):
-        proc, out = self._spares.pop(name)
-        interrupt(proc)  # a spare leaves at SIGINT within 0.1 s
-        proc.stdin.close()
-        if out:
-            out.close()
+        _close(*self._spares.pop(name))
 
     def exited(self) -> dict[str, int]:
         """Nodes whose process has ended: name -> exit code."""
@@ -257,7 +268,7 @@ class NodeGraph:
     def respawn(self, delay: float, say=print) -> list[str]:
         """launch_ros' respawn: start again, with its parameters, every node that exited at least
         ``delay`` s ago; each exit and start is said once. Returns the nodes started now."""
-        self.tend_spares()
+        self.tend_spares(say)
         now, started = time.monotonic(), []
         for name, code in self.exited().items():
             seen = self._exited_at.setdefault(name, now)

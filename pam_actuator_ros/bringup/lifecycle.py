@@ -28,6 +28,7 @@ class LifecycleManager:
         self.ex = EventsExecutor(context=self._ctx)
         self.ex.add_node(self.node)
         self._clients = {}
+        self._state_clients = {}
 
     def _client(self, fqn: str):
         from lifecycle_msgs.srv import ChangeState
@@ -57,11 +58,31 @@ class LifecycleManager:
         if not future.result().success:
             raise LifecycleError(f"{fqn}: '{label}' failed (see its log)")
 
+    def wait_answering(self, fqn: str, timeout: float, ask_every: float = 0.5) -> None:
+        """Until the node answers ``~/get_state`` (asked again every ``ask_every`` s; raise
+        LifecycleError after ``timeout``). After a respawn the killed process's services stay
+        matched until its participant's lease ends (3 s): a request sent then reached it alone and
+        was never answered, so `bringup --respawn` gave up on configuring a restarted valve driver
+        after 30 s and stopped the graph. A get_state may be asked twice; a transition may not."""
+        from lifecycle_msgs.srv import GetState
+        if fqn not in self._state_clients:
+            self._state_clients[fqn] = self.node.create_client(GetState, f"{fqn}/get_state")
+        client, end = self._state_clients[fqn], time.monotonic() + timeout
+        while time.monotonic() < end:
+            if self._spin_until(client.service_is_ready, min(ask_every, end - time.monotonic())):
+                future = client.call_async(GetState.Request())
+                if self._spin_until(future.done, min(ask_every, max(0.0, end - time.monotonic()))):
+                    return
+                client.remove_pending_request(future)
+        raise LifecycleError(f"{fqn}: no answer from {fqn}/get_state within {timeout:g} s")
+
     def bring_up(self, namespace: str, nodes, timeout: float = 30.0) -> list[str]:
         """Configure, then activate, the managed ones of ``nodes`` (names in ``namespace``); the
         first answer may wait for the process to start (``timeout``). Returns the names driven."""
         managed = [n for n in MANAGED_NODES if n in nodes]
         ns = namespace.rstrip("/")
+        for n in managed:  # the process that answers is the one just started
+            self.wait_answering(f"{ns}/{n}", timeout)
         for label in ("configure", "activate"):  # every bus open before the devices start
             for n in managed:
                 self.change(f"{ns}/{n}", label, timeout)

@@ -185,8 +185,10 @@ def run(args) -> int:
             for g in graphs:
                 if args.respawn:
                     started = g.respawn(args.respawn_delay, say=lambda line: print(line, flush=True))
-                    if started:
-                        _bring_up(manager, g, started)
+                    driven = _bring_up(manager, g, started) if started else []
+                    if driven:
+                        print(f"[bringup] {g.namespace}: {', '.join(driven)} configured and active (lifecycle)",
+                              flush=True)
                 else:
                     g.check_alive()
     except (GraphError, LifecycleError) as e:
