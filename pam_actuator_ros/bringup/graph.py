@@ -130,8 +130,8 @@ class NodeGraph:
         ``lockstep``: the plant steps with the controllers on /clock, every node on use_sim_time;
         ``clock``: that clock's topic (each arm of several in lockstep has its own plant and time);
         ``spares``: keep for each node a process that has made its imports and joined the DDS domain
-        and builds the node when told (nodes._runtime.SPARE_ENV): `start_node` hands over to it,
-        which takes 0.1-0.3 s instead of 1-2 s (bringup --respawn)."""
+        and builds the node when told (nodes._runtime.SPARE_ENV): `start_node` hands over to it
+        (bringup --respawn: back 0.6-0.9 s after a kill, its 0.5-s delay included, not 1.2-2.7 s)."""
         self.params_file = Path(params_file)
         self.overlays = [Path(f) for f in overlays]
         for f in [self.params_file, *self.overlays]:  # before anything starts
@@ -186,9 +186,9 @@ class NodeGraph:
         """With ``spares``: start a spare for a node that has none, once SPARE_AFTER_S have passed
         since the start or since the last one took over; one at a time. A spare that exits by
         itself is not replaced (said once): that node then respawns as a new process."""
-        now = time.monotonic()
         if not self.spares:
             return
+        now = time.monotonic()
         for n, (proc, _) in list(self._spares.items()):
             if proc.poll() is not None:
                 self._close_spare(n)

@@ -568,7 +568,7 @@ def run(factory: Callable[[], Node | list], args=None) -> int:
             # a node whose construction failed (a bad parameter) is destroyed here too, before the
             # context: left to the garbage collector it came after rclpy.shutdown, where rclpy can
             # hang (close_ros); suspected where a node started with a bad file did not exit in 20 s
-            close_ros(executor, nodes + [n for n in _BUILT if n not in nodes] + [spare] * (spare is not None))
+            close_ros(executor, nodes + [n for n in _BUILT if n not in nodes] + ([spare] if spare is not None else []))
     return 0
 
 
