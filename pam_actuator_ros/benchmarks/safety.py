@@ -15,7 +15,8 @@ outputs stay closed for ``HOLD_S``; a trial where they do not close within ``WAI
 not closed. Killing feedforward or stiffness_manager does not close the valves: the controller
 holds their last output, by design. These are wall-clock figures (the simulated-time promise is
 asserted in test_lockstep); they include the DDS hop of the observing topic.
-Benchmark: prints, asserts nothing."""
+The managed nodes are configured and activated by bringup's lifecycle manager after every start,
+as under `bringup --respawn`. Benchmark: prints, asserts nothing."""
 from __future__ import annotations
 
 import math
@@ -23,6 +24,7 @@ import os
 import signal
 import statistics
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -75,8 +77,10 @@ def _summary(rows: list) -> dict:
     return out
 
 
-def respawn_trial(graph, probe, name) -> dict:
-    """Hold 10°, kill -9 ``name``, start it again after RESPAWN_DELAY_S; then a 10° step."""
+def respawn_trial(graph, probe, name, bring_up=lambda started: None) -> dict:
+    """Hold 10°, kill -9 ``name``, start it again after RESPAWN_DELAY_S (``bring_up``: configure
+    and activate what was started, in the background); then a 10° step. Back: its diagnostics
+    again, and active where the node is a managed one."""
     target = {"deg": HOLD_DEG}
 
     def angle(now):  # every 20 ms
@@ -86,10 +90,14 @@ def respawn_trial(graph, probe, name) -> dict:
     probe.spin_for(2.0, each=drive)  # settled at the hold
     t_kill = time.monotonic()
     graph.kill_node(name)
-    while not graph.respawn(RESPAWN_DELAY_S, say=lambda line: None):
+    while not (started := graph.respawn(RESPAWN_DELAY_S, say=lambda line: None)):
         probe.spin_for(0.02, each=drive)
-    back = probe.spin_until(lambda: probe.diag.get(name, (0, "", {}, 0.0))[3] > t_kill + RESPAWN_DELAY_S,
-                            10.0, each=drive)
+    bring_up(started)
+
+    def reports_active():
+        _, _, values, t = probe.diag.get(name, (0, "", {}, 0.0))
+        return t > t_kill + RESPAWN_DELAY_S and values.get("lifecycle", "active") == "active"
+    back = probe.spin_until(reports_active, 10.0, each=drive)
     t_back = time.monotonic()
     probe.spin_for(1.0, each=drive)
     hold = [abs(math.degrees(a) - HOLD_DEG) for t, a in probe.angle if t > t_kill]
@@ -110,16 +118,27 @@ def respawn_trial(graph, probe, name) -> dict:
 
 def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
     from ..bringup import NodeGraph
+    from ..bringup.lifecycle import LifecycleManager
+    from ..cli.bringup import _hosted, composed_nodes, composed_overlay
+    from ..nodes.registry import MANAGED_NODES
     from ..reliability.probe import GraphProbe
 
     log_dir = Path(log_dir or tempfile.mkdtemp(prefix="pam-bench-safety-"))
+    managed = {n: {"autostart": False} for n in MANAGED_NODES}  # bringup's lifecycle manager drives them
     if config == "composed":  # as bringup --composed and demo run it
-        from ..cli.bringup import composed_nodes, composed_overlay
         graph = NodeGraph(config_file("sim.yaml"), log_dir=log_dir, bridge=False, nodes=composed_nodes(),
-                          overlay=composed_overlay(f"pam_safety_{os.getpid()}"), spares=True)
+                          overlay=composed_overlay(f"pam_safety_{os.getpid()}"), spares=True, node_args=managed)
     else:
-        graph = NodeGraph(config_file("sim.yaml"), log_dir=log_dir, spares=True)
-    probe = GraphProbe(name="safety_probe")
+        graph = NodeGraph(config_file("sim.yaml"), log_dir=log_dir, spares=True, node_args=managed)
+    probe, manager = GraphProbe(name="safety_probe"), LifecycleManager()
+    driving: list[threading.Thread] = []
+
+    def bring_up(started):
+        """As bringup does after a (re)start, in a thread: the probe keeps spinning meanwhile."""
+        for t in driving:
+            t.join()
+        driving[:] = [threading.Thread(target=manager.bring_up, args=(graph.namespace, _hosted(started)))]
+        driving[0].start()
 
     def angle(now):  # every 20 ms
         graph.tend_spares()  # as bringup --respawn does while it runs
@@ -144,6 +163,7 @@ def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
     results, steal = {}, StealMeter()
     try:
         graph.start()
+        bring_up(graph.nodes)
         probe.spin_for(5.0, each=drive)
         graph.check_alive()
         for name in KILLED[config]:
@@ -152,10 +172,11 @@ def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
 
             def restart(name=name):
                 graph.start_node(name)
+                bring_up([name])
                 probe.spin_for(3.0, each=drive)
             results[f"kill_{name}"] = _percentiles([trial(kill, restart) for _ in range(trials)])
         for name in (n for n in KILLED[config] if n != "composed_rig"):  # the plant restarts with it: no hold to keep
-            results[f"respawn_{name}"] = _summary([respawn_trial(graph, probe, name)
+            results[f"respawn_{name}"] = _summary([respawn_trial(graph, probe, name, bring_up)
                                                    for _ in range(max(1, min(trials, 5)))])
         pc = graph.procs["position_controller"]
 
@@ -166,6 +187,10 @@ def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
             [trial(lambda: pc.send_signal(signal.SIGSTOP), resume) for _ in range(trials)])
         graph.check_alive()
     finally:
+        for t in driving:
+            t.join()
+        manager.deactivate(graph.namespace, _hosted(graph.nodes))
+        manager.close()
         probe.close()
         graph.stop()
     return {"config": config, "host_steal_pct": steal.percent(), **results, "log_dir": str(log_dir)}
