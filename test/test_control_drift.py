@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import random
+from dataclasses import replace
 
 import pytest
 import yaml
@@ -64,20 +65,24 @@ def test_motion_with_the_valves_closed_is_no_drift():
     assert d.rate(0) is None
 
 
-def locked_plant(seed: int, p1: float, p2: float) -> Plant:
-    """The default plant with its end stops at 0 (the arm cannot move: the pressures are the
-    valves' and the faults' alone), at gauge ``p1``, ``p2``."""
-    plant = Plant(ACT, PlantParams(), seed=seed)
+def locked_plant(seed: int, p1: float, p2: float, params: PlantParams | None = None) -> Plant:
+    """The plant (default: the default one) with its end stops at 0 (the arm cannot move: the
+    pressures are the valves' and the faults' alone), at gauge ``p1``, ``p2``."""
+    plant = Plant(ACT, params or PlantParams(), seed=seed)
     plant.phi_limit = 0.0
     plant._k = plant._constants()
     plant.reset(0.0, 0.0, p1, p2)
     return plant
 
 
-def hold(faults, seconds=3.0, at=1.0, set_point=300e3, seed=1):
-    """The pressure loop holding both muscles at ``set_point`` on the locked plant; ``faults`` from
-    ``at`` s. Returns (first fault (t since injection, level, message) or None, loop, bits after)."""
-    plant = locked_plant(seed, set_point, set_point)
+def hold(faults, seconds=3.0, at=1.0, set_point=300e3, seed=1, supply=None, start=None):
+    """The pressure loop holding both muscles at ``set_point`` on the locked plant (its supply
+    ``supply`` gauge Pa, default the model's), from ``start`` (default: at the set-point); ``faults``
+    from ``at`` s. Returns (first fault (t since injection, level, message) or None, loop, bits after)."""
+    params = PlantParams()
+    if supply is not None:
+        params = replace(params, pneumatics=replace(params.pneumatics, supply_pressure_pa=supply))
+    plant = locked_plant(seed, start or set_point, start or set_point, params)
     loop = PressureLoop(ACT, RP)
     loop.set_point(set_point, set_point)
     first, bits_after = None, []
@@ -124,6 +129,27 @@ def test_a_large_leak_or_a_stuck_open_valve_is_an_error_and_closes_the_valves(fa
     assert (first[1], any(x in first[2] for x in texts)) == (level, True), first
     # closed until the retry (2 s) re-arms the check
     assert after and all(b & closed == 0 for b in after[:int(1.5 / DT)]), sorted(set(after))
+
+
+@pytest.mark.core
+def test_a_supply_below_the_configured_one_is_no_lost_air():
+    """Supply 550 kPa (plant_id_low's) where the model says 600, both muscles filled from 400 to a
+    command of 580: the inlets stay open at 550 kPa and the model predicts 0.9 MPa/s that never
+    comes. It reported "muscle 1: loses 869 kPa/s of air (… supply lost): all valves closed"."""
+    first, _, _ = hold({}, seconds=5.0, set_point=580e3, supply=550e3, start=400e3)
+    assert first is None, first
+
+
+@pytest.mark.core
+@pytest.mark.parametrize("faults", [{"valve_stuck_open": M1_OUT}, {"leak_1_m3_s_pa": 5e-10}])
+def test_faults_at_a_hold_close_to_the_supply_are_still_errors(faults):
+    """Held at 570 kPa, inside the band where the air balance judges no fill: a stuck-open outlet
+    or a large leak is still an ERROR within 2 s (the pressure falls out of the band, or the
+    closed-valve rate or the plausibility check sees it first), muscle 1's valves closed."""
+    first, _, after = hold(faults, seconds=5.0, set_point=570e3)
+    assert first is not None and first[0] <= 2.0, first
+    assert first[1] == "ERROR" and "muscle 1" in first[2], first
+    assert after and all(b & (M1_IN | M1_OUT) == 0 for b in after[:int(1.5 / DT)]), sorted(set(after))
 
 
 @pytest.mark.core
@@ -189,7 +215,8 @@ def test_a_stuck_open_inlet_is_still_caught_through_the_stalls():
     assert first[0] <= 1.5, first  # within 0.5 s of the fault
 
 
-PLANTS = (None, "plants/plant_fast_valves.yaml", "plants/plant_slow_valves.yaml", "plants/plant_id_mixed.yaml")
+PLANTS = (None, "plants/plant_fast_valves.yaml", "plants/plant_slow_valves.yaml", "plants/plant_id_mixed.yaml",
+          "plants/plant_id_low.yaml")
 
 
 def fault_free_alarms(scenario: str, plant: str | None):
@@ -207,12 +234,14 @@ def fault_free_alarms(scenario: str, plant: str | None):
 
 
 @pytest.mark.simtime
-@pytest.mark.parametrize("scenario", ["default", "small_steps", "large_steps", "sines"])
+@pytest.mark.parametrize("scenario", ["default", "small_steps", "large_steps", "sines", "mixed_steps", "soft_sines"])
 def test_no_false_alarm_over_the_scenarios_and_plants(scenario):
     """Fault-free runs of the headless closed loop (the graph's tuning) on every shipped scenario,
-    against the default plant and three it was not tuned on, with the `loaded` delays (jitter and
-    spikes, a seed per plant): neither the drift, the plausibility nor the reading check ever fires (16
-    runs in all; the same without delays was checked when the thresholds were set). Simulated
+    against the default plant and four it was not tuned on, with the `loaded` delays (jitter and
+    spikes, a seed per plant): neither the drift, the plausibility nor the reading check ever fires (30
+    runs in all; the same without delays was checked when the thresholds were set). plant_id_low's
+    supply (550 kPa for the model's 600) made large_steps, mixed_steps and soft_sines report
+    "loses … kPa/s of air" until the air balance stopped judging fills close to the supply. Simulated
     time: it runs beside the real-time tests (./scripts/test's second lane), so on one core."""
     alarms = [a for a in map(fault_free_alarms, [scenario] * len(PLANTS), PLANTS) if a]
     assert not alarms

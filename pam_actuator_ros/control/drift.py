@@ -134,9 +134,16 @@ class AirBalance:
     #: longest stretch between two samples that is integrated (beyond it the model's rate at the
     #: stretch's first pressure no longer describes the air that moved)
     MAX_STRETCH = 0.05
+    #: a window in which a muscle's inlet was open within this share of the supply (gauge) below the
+    #: model's supply pressure is not judged: there the predicted inflow is the difference of two
+    #: nearly equal pressures. A supply 8 % below the configured one (plant_id_low: 550 kPa for 600)
+    #: pins a muscle commanded above it at 550 kPa, its inlet open, while the model still predicts
+    #: 0.8–0.9 MPa/s: "loses … kPa/s of air (… supply lost): all valves closed", with no fault.
+    SUPPLY_SHARE = 0.15
 
     def __init__(self, model: ChamberModel, *, window: float):
         self.model, self.window = model, window
+        self._supply_band = (1.0 - self.SUPPLY_SHARE) * model.supply_pressure_pa
         self.reset()
 
     def reset(self):
@@ -145,6 +152,7 @@ class AirBalance:
         self._prev = [None, None]  # (t, p, κ) of the previous sample
         self._valve = [(-math.inf, 0), (-math.inf, 0)]  # (since when, action) of each muscle's valves
         self._part = [(0.0, 0.0), (0.0, 0.0)]  # (fill, drain) of valve states that ended since the last sample
+        self._near_supply = [-math.inf, -math.inf]  # when each muscle last filled close to the supply
 
     def forget(self, i: int):
         """Start muscle ``i`` afresh (its reading stepped: what came before is another baseline)."""
@@ -181,6 +189,8 @@ class AirBalance:
                 return
             f, d = self._flow(i, t)
             pf, pd = self._part[i]
+            if (f > 0.0 or pf > 0.0) and max(p, self._prev[i][1]) >= self._supply_band:  # (a fill: _prev is set)
+                self._near_supply[i] = t
             fill, drain = self._sums[i]
             self._sums[i] = fill, drain = fill + pf + f, drain + pd + d
             self._part[i] = (0.0, 0.0)
@@ -196,9 +206,9 @@ class AirBalance:
 
     def unexplained(self, i: int) -> tuple[float, float, float] | None:
         """(lost air as pressure [Pa/s] — negative: gained —, predicted fill, predicted drain) over
-        the window, or None before a whole window was seen or while the arm moves."""
+        the window, or None before a whole window was seen, while the arm moves or after a fill close to the supply."""
         h = self.hist[i]
-        return self._between(h[0], h[-1]) if self._whole(h) else None
+        return self._between(h[0], h[-1]) if self._whole(i) else None
 
     #: ``recent`` judges two stretches of this share of the window apart, this share between them
     PART, GAP = 0.2, 0.1
@@ -210,7 +220,7 @@ class AirBalance:
         process), shorter than the gap, in one at most. Short stretches, so a fault shows in the
         older one about 0.3 windows after it began."""
         h = self.hist[i]
-        if not self._whole(h):
+        if not self._whole(i):
             return None, None
         t_end, w = h[-1][0], self.window
         # the first entry at or after each time (deque indexing is cheap; every time ≤ t_end)
@@ -219,9 +229,10 @@ class AirBalance:
         return ((self._between(h[a], h[b]) if a < b else None),
                 (self._between(h[c], h[-1]) if c < len(h) - 1 else None))
 
-    def _whole(self, h) -> bool:
-        """A whole window seen (nearly: 0.9 of it)."""
-        return len(h) >= 2 and h[-1][0] - h[0][0] >= 0.9 * self.window
+    def _whole(self, i: int) -> bool:
+        """A whole window of muscle ``i`` seen (nearly: 0.9 of it), with no fill close to the supply in it."""
+        h = self.hist[i]
+        return len(h) >= 2 and h[-1][0] - h[0][0] >= 0.9 * self.window and h[0][0] > self._near_supply[i]
 
     def _between(self, a, b) -> tuple[float, float, float] | None:
         (t0, f0, d0, p0, v0), (t1, f1, d1, p1, v1) = a, b
