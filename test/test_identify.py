@@ -143,6 +143,23 @@ def test_the_arm_fits_torque_table_keeps_the_interpolation_bound_and_is_exact_ou
         assert g(x) == f(x)
 
 
+@pytest.mark.core
+def test_a_supply_below_p_max_lowers_it_in_a_rig_file_the_overlay_loads(tmp_path):
+    """The identified supply 550 kPa under rig.yaml's p_max 600: the rig file is written with
+    p_max 550 kPa (the rest as it was) and the overlay points every node at it."""
+    identified = {k: 1.0 for k in KEYS} | {"pneumatics.supply_pressure_pa": 549.99e3}
+    rig = tmp_path / "id_rig.yaml"
+    assert identify_cli.write_rig(rig, config_file("rig.yaml"), 549.99e3) == 549e3
+    identify_cli.write_overlay(tmp_path / "id.yaml", identified, "test", rig)
+    assert load_rig(rig).max_pressure_pa == 549e3
+    assert load_rig(rig).pulley_radius_m == load_rig(config_file("rig.yaml")).pulley_radius_m
+    assert load_load(rig) == load_load(config_file("rig.yaml"))
+    doc = yaml.safe_load((tmp_path / "id.yaml").read_text())
+    assert doc["/**"]["ros__parameters"]["rig_file"] == str(rig.resolve())
+    identify_cli.write_overlay(tmp_path / "plain.yaml", identified, "test")
+    assert "/**" not in yaml.safe_load((tmp_path / "plain.yaml").read_text())
+
+
 def run_cli(*args, timeout=240):
     exe = str(Path(sys.executable).parent / "pam-actuator")  # the console script, as a user runs it
     return subprocess.run([exe, "identify", *args], capture_output=True, text=True, timeout=timeout)
@@ -191,7 +208,7 @@ def _check_command_result(r, out, tmp_path):
                 "position_controller": {p.name for p in PositionControllerNode.PARAMS}}
     for section, body in doc.items():
         node = section.rsplit("/", 1)[-1]
-        assert set(body["ros__parameters"]) <= declared[node], section
+        assert set(body["ros__parameters"]) <= declared.get(node, {"rig_file"}), section
     assert doc["/**/valve_driver"]["ros__parameters"]["valve.switching_delay"] == pytest.approx(
         res["identified"]["valves.switching_delay_s"])
     assert "identify" in out.read_text().splitlines()[0]

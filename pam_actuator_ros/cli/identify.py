@@ -4,7 +4,8 @@ measure the rig's valves, volumes and arm and write them as a parameter overlay.
 Drives the excitation (identify/excitation.py, ~30 s of rig time) through the valve driver's
 direct mode in this process, then fits (identify/fits.py). With --hardware nothing else may be
 master of the bus: stop `bringup` first. The overlay sets the valve driver's valve.* and
-pneumatics.* values and the controller's observer damping; load it with
+pneumatics.* values and the controller's observer damping, and, where the measured supply is below
+the rig's p_max, a copy of the rig file with p_max lowered to it (PARAMS_rig.yaml); load it with
 `bringup --overlay PARAMS.yaml` or `demo --overlay PARAMS.yaml`.
 """
 from __future__ import annotations
@@ -23,6 +24,9 @@ from .main import UsageError
 #: the share of late valve writes (bus.emulated.LATE_RPDO_S) above which a --sim run warns: none on a
 #: quiet host, 4-6 % beside three CPU hogs (2026-12-24), where the switching delays came out 0.2-1 ms long
 LATE_WARN = 0.01
+#: a supply measured at least this far below the rig's p_max lowers p_max to it (write_rig); closer,
+#: it is the fit's scatter (a 550-kPa supply came out 549.99 kPa)
+SUPPLY_BELOW_PMAX = 10e3
 
 
 def add_arguments(p):
@@ -57,10 +61,13 @@ def _late_share(ctx: dict) -> float | None:
     return ctx["sim_writes_late"] / n if n else None
 
 
-def write_overlay(path: Path, identified: dict, how: str):
+def write_overlay(path: Path, identified: dict, how: str, rig_file: Path | None = None):
+    """The overlay; ``rig_file``: a rig file (write_rig) every node is to load instead of its own."""
     doc = {}
     for key, (node, param) in OVERLAY.items():
         doc.setdefault(f"/**/{node}", {"ros__parameters": {}})["ros__parameters"][param] = float(identified[key])
+    if rig_file is not None:
+        doc["/**"] = {"ros__parameters": {"rig_file": str(rig_file.resolve())}}
     header = (f"# Written by `pam-actuator identify` {time.strftime('%Y-%m-%d %H:%M:%S')}: {how}.\n"
               f"# Load as an overlay: pam-actuator bringup --overlay {path.name} (or demo --overlay).\n"
               f"# Not a parameter (rig file key): load.arm_inertia_kgm2 = {identified['load.arm_inertia_kgm2']:.4g} "
@@ -68,6 +75,21 @@ def write_overlay(path: Path, identified: dict, how: str):
               f"leak {identified['leak_rate_pa_s']:.0f} Pa/s.\n")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(header + yaml.safe_dump(doc, sort_keys=True))
+
+
+def write_rig(path: Path, rig_file: Path, supply: float) -> float:
+    """``rig_file`` with its p_max (rig.max_pressure_pa) lowered to the measured ``supply`` (gauge
+    Pa, down to a whole kPa), written to ``path``; returns that p_max. Planned above the supply, a
+    muscle sits at the supply with its inlet open while the step waits: on plant_id_low (550 kPa
+    for a p_max of 600) mixed_steps' last four steps settled in 1.5–1.8 s, 0.38–0.53 s with a p_max
+    of 540 (headless, the graph's tuning and delays)."""
+    doc = yaml.safe_load(rig_file.read_text())
+    p_max = math.floor(supply / 1e3) * 1e3
+    doc["rig"]["max_pressure_pa"] = p_max
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(f"# {rig_file.name} with p_max lowered to the supply `pam-actuator identify` measured "
+                    f"({supply / 1e3:.1f} kPa).\n" + yaml.safe_dump(doc, sort_keys=False, allow_unicode=True))
+    return p_max
 
 
 def run(args) -> int:
@@ -114,7 +136,13 @@ def run(args) -> int:
     result = identify(trace, act, reg, payload, progress=say)
     how = (f"--sim{' --plant-file ' + args.plant_file if args.plant_file else ''}" if args.sim else "--hardware")
     out = Path(args.out)
-    write_overlay(out, result["identified"], f"{how}, {ctx['rig_time_s']:.0f} s of rig time")
+    supply, rig_out = result["identified"]["pneumatics.supply_pressure_pa"], None
+    if supply <= act.p_max - SUPPLY_BELOW_PMAX:  # the feed-forward would plan pressures the supply cannot give
+        rig_out = out.with_name(f"{out.stem}_rig.yaml")
+        p_max = write_rig(rig_out, config_file(reg["rig_file"]), supply)
+        say(f"[WARN] the supply ({supply / 1e3:.0f} kPa) is below the rig's p_max ({act.p_max / 1e3:.0f} kPa): "
+            f"wrote {rig_out} with p_max {p_max / 1e3:.0f} kPa, which the overlay loads (rig_file)")
+    write_overlay(out, result["identified"], f"{how}, {ctx['rig_time_s']:.0f} s of rig time", rig_out)
     say(f"wrote {out}")
     if args.plot:
         from ..identify.plots import plot_fits
