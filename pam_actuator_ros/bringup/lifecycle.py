@@ -58,22 +58,28 @@ class LifecycleManager:
         if not future.result().success:
             raise LifecycleError(f"{fqn}: '{label}' failed (see its log)")
 
-    def wait_answering(self, fqn: str, timeout: float, ask_every: float = 0.5) -> None:
-        """Until the node answers ``~/get_state`` (asked again every ``ask_every`` s; raise
-        LifecycleError after ``timeout``). After a respawn the killed process's services stay
-        matched until its participant's lease ends (3 s): a request sent then reached it alone and
-        was never answered, so `bringup --respawn` gave up on configuring a restarted valve driver
-        after 30 s and stopped the graph. A get_state may be asked twice; a transition may not."""
+    def wait_answering(self, fqn: str, timeout: float, ask_every: float = 0.2) -> None:
+        """Until the node answers ``~/get_state`` (asked again every ``ask_every`` s, an answer to
+        any of the requests counts; raise LifecycleError after ``timeout``). After a respawn the
+        killed process's services stay matched until its participant's lease ends (3 s): a request
+        sent then reached it alone and was never answered, so `bringup --respawn` gave up on
+        configuring a restarted valve driver after 30 s and stopped the graph. A get_state may be
+        asked twice; a transition may not."""
         from lifecycle_msgs.srv import GetState
         if fqn not in self._state_clients:
             self._state_clients[fqn] = self.node.create_client(GetState, f"{fqn}/get_state")
-        client, end = self._state_clients[fqn], time.monotonic() + timeout
-        while time.monotonic() < end:
-            if self._spin_until(client.service_is_ready, min(ask_every, end - time.monotonic())):
-                future = client.call_async(GetState.Request())
-                if self._spin_until(future.done, min(ask_every, max(0.0, end - time.monotonic()))):
-                    return
-                client.remove_pending_request(future)
+        client, end, asked = self._state_clients[fqn], time.monotonic() + timeout, []
+        try:
+            while time.monotonic() < end:
+                if self._spin_until(client.service_is_ready, min(ask_every, end - time.monotonic())):
+                    asked.append(client.call_async(GetState.Request()))
+                    if self._spin_until(lambda: any(f.done() for f in asked),
+                                        min(ask_every, max(0.0, end - time.monotonic()))):
+                        return
+        finally:
+            for future in asked:
+                if not future.done():
+                    client.remove_pending_request(future)
         raise LifecycleError(f"{fqn}: no answer from {fqn}/get_state within {timeout:g} s")
 
     def bring_up(self, namespace: str, nodes, timeout: float = 30.0) -> list[str]:
