@@ -8,6 +8,7 @@ import time
 import pytest
 import rclpy
 import yaml
+from diagnostic_msgs.msg import DiagnosticArray
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.experimental import EventsExecutor
@@ -25,13 +26,13 @@ MANAGED = ("valve_driver", "sensor_bridge")
 class Rig:
     """The composed rig's three nodes with autostart off, a probe node and one executor."""
 
-    def __init__(self, tmp_path):
+    def __init__(self, tmp_path, **params):
         from pam_actuator_ros.nodes.sensor_bridge import SensorBridge
         from pam_actuator_ros.nodes.simulated_plant import SimulatedPlant
         from pam_actuator_ros.nodes.valve_driver import ValveDriver
         overlay = tmp_path / "lifecycle.yaml"
         overlay.write_text(yaml.safe_dump({"/**": {"ros__parameters": {
-            "can.interface": "virtual", "can.channel": f"pam_lifecycle_{id(self)}", "autostart": False}}}))
+            "can.interface": "virtual", "can.channel": f"pam_lifecycle_{id(self)}", "autostart": False, **params}}}))
         rclpy.init(args=["test_lifecycle", "--ros-args", "-r", "__ns:=/pam", "--params-file",
                          str(config_file("sim.yaml")), "--params-file", str(overlay)])
         self.plant = SimulatedPlant()
@@ -45,10 +46,18 @@ class Rig:
                                        100)
         self.probe.create_subscription(JointState, "joint_states", lambda m: self.joint_states.append(time.monotonic()),
                                        100)
+        self.lifecycle = []  # (node, its lifecycle value) of each /diagnostics status of a managed node
+        self.probe.create_subscription(DiagnosticArray, "/diagnostics", self._diagnostics, 100)
         self.commands = [self.probe.create_publisher(FluidPressure, f"muscle_{i}/pressure_command", 10)
                          for i in (1, 2)]
         self.change = {n: self.probe.create_client(ChangeState, f"{n}/change_state") for n in MANAGED}
         self.get = {n: self.probe.create_client(GetState, f"{n}/get_state") for n in MANAGED}
+
+    def _diagnostics(self, msg):
+        for st in msg.status:
+            node = st.name.rsplit("/", 1)[-1]
+            if node in MANAGED:
+                self.lifecycle.append((node, {kv.key: kv.value for kv in st.values}.get("lifecycle")))
 
     def spin(self, seconds, until=None):
         end = time.monotonic() + seconds
@@ -142,6 +151,21 @@ def test_each_transition_does_what_it_promises(rig):
     for n in MANAGED:
         assert rig.transition(n, Transition.TRANSITION_CONFIGURE) and rig.transition(n, Transition.TRANSITION_ACTIVATE)
     assert rig.spin(3, lambda: devices() == {"OPERATIONAL"}), rig.plant.rig.states
+
+
+def test_each_transition_is_reported_at_once_not_a_period_later(tmp_path):
+    """With a 60-s diagnostics period: the first status on discovery, then one after every
+    transition. Before, a respawned valve driver was seen 'active' up to a period after it was."""
+    rig = Rig(tmp_path, **{"diagnostic_updater.period": 60.0})
+    try:
+        assert rig.spin(5, lambda: {n for n, _ in rig.lifecycle} == set(MANAGED)), rig.lifecycle
+        for tid, label in ((Transition.TRANSITION_CONFIGURE, "inactive"), (Transition.TRANSITION_ACTIVATE, "active"),
+                           (Transition.TRANSITION_DEACTIVATE, "inactive")):
+            for n in MANAGED:
+                assert rig.transition(n, tid)
+                assert rig.spin(2, lambda: rig.lifecycle[-1] == (n, label)), (label, rig.lifecycle[-3:])
+    finally:
+        rig.close()
 
 
 def test_a_failed_configure_leaves_the_node_unconfigured_and_autostart_says_why(rig):

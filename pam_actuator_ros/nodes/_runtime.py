@@ -392,6 +392,10 @@ class ManagedPamNode(LifecycleNodeMixin, PamNode):
                 setattr(self, flag, False)
             return TransitionCallbackReturn.FAILURE if user else TransitionCallbackReturn.ERROR
         self.get_logger().info(said)
+        # the new state in /diagnostics at once, the period from here (diagnostic_updater's
+        # force_update): a respawned valve driver was seen 'active' up to a period after it was
+        self._diag_timer.reset()
+        self._publish_diagnostics()
         return TransitionCallbackReturn.SUCCESS
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
