@@ -77,16 +77,21 @@ def _summary(rows: list) -> dict:
     return out
 
 
+def _drive(graph, probe, angle):
+    """``probe.paced(angle)`` (every 20 ms), tending the graph's spares at each beat as
+    bringup --respawn does while it runs."""
+    def beat(now):
+        graph.tend_spares()
+        return angle(now)
+    return probe.paced(beat)
+
+
 def respawn_trial(graph, probe, name, bring_up=lambda started: None) -> dict:
     """Hold 10°, kill -9 ``name``, start it again after RESPAWN_DELAY_S (``bring_up``: configure
     and activate what was started, in the background); then a 10° step. Back: its diagnostics
     again, and active where the node is a managed one."""
     target = {"deg": HOLD_DEG}
-
-    def angle(now):  # every 20 ms
-        graph.tend_spares()  # as bringup --respawn does while it runs
-        return math.radians(target["deg"])
-    drive = probe.paced(angle)
+    drive = _drive(graph, probe, lambda now: math.radians(target["deg"]))
     probe.spin_for(2.0, each=drive)  # settled at the hold
     t_kill = time.monotonic()
     graph.kill_node(name)
@@ -119,7 +124,7 @@ def respawn_trial(graph, probe, name, bring_up=lambda started: None) -> dict:
 def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
     from ..bringup import NodeGraph
     from ..bringup.lifecycle import LifecycleManager
-    from ..cli.bringup import _hosted, composed_nodes, composed_overlay
+    from ..cli.bringup import _bring_up, _hosted, composed_nodes, composed_overlay
     from ..nodes.registry import MANAGED_NODES
     from ..reliability.probe import GraphProbe
 
@@ -137,13 +142,10 @@ def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
         """As bringup does after a (re)start, in a thread: the probe keeps spinning meanwhile."""
         for t in driving:
             t.join()
-        driving[:] = [threading.Thread(target=manager.bring_up, args=(graph.namespace, _hosted(started)))]
+        driving[:] = [threading.Thread(target=_bring_up, args=(manager, graph, started))]
         driving[0].start()
 
-    def angle(now):  # every 20 ms
-        graph.tend_spares()  # as bringup --respawn does while it runs
-        return math.radians(5.0) * math.sin(2 * math.pi * 0.5 * now)
-    drive = probe.paced(angle)
+    drive = _drive(graph, probe, lambda now: math.radians(5.0) * math.sin(2 * math.pi * 0.5 * now))
 
     def switching(timeout=30.0) -> bool:
         t = time.monotonic()
