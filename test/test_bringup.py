@@ -317,6 +317,24 @@ def test_respawn_starts_a_killed_node_again(bringup):
     b.assert_no_orphans()
 
 
+def _run_cli(cmd, timeout=45.0) -> subprocess.CompletedProcess:
+    """Run a short CLI command; one still running after ``timeout`` fails the test with where its
+    threads were (SIGABRT, faulthandler). `command --payload 30` once printed all its lines and did
+    not exit within 60 s (a fresh-clone CI run, 2026-12-24); 190 runs here since, 150 of them beside
+    two CPU hogs, ended in 1-12 s."""
+    import os
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env={**os.environ, "PYTHONFAULTHANDLER": "1"})
+    try:
+        out, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.send_signal(signal.SIGABRT)
+        out, err = p.communicate(timeout=15)
+        pytest.fail(f"{cmd[1:]} still running {timeout:g} s after it started; stdout:\n{out}\n"
+                    f"its threads on SIGABRT:\n{err}", pytrace=False)
+    return subprocess.CompletedProcess(cmd, p.returncode, out, err)
+
+
 def test_command_sets_targets_and_parameters_without_the_ros2_cli(bringup):
     """`pam-actuator command` against a running graph: the arm goes to the commanded angle; method
     and payload are set on their nodes; an out-of-range payload is refused with the node's reason
@@ -329,13 +347,12 @@ def test_command_sets_targets_and_parameters_without_the_ros2_cli(bringup):
     cmd = [str(Path(sys.executable).parent / "pam-actuator"), "command"]
     try:
         ready(wait_for(lambda: len(truth) > 20, 40), b.output())
-        r = subprocess.run(cmd + ["--angle", "12", "--stiffness", "22", "--method", "antagonistic",
-                                  "--payload", "0.2"], capture_output=True, text=True, timeout=60)
+        r = _run_cli(cmd + ["--angle", "12", "--stiffness", "22", "--method", "antagonistic", "--payload", "0.2"])
         assert r.returncode == 0, r.stdout + r.stderr
         assert "stiffness_manager: method = antagonistic" in r.stdout
         assert "position_controller: payload_kg = 0.2" in r.stdout and "target_angle 12° published" in r.stdout
         assert wait_for(lambda: abs(math.degrees(truth[-1].position[0]) - 12.0) < 1.0, 10), truth[-1].position
-        r = subprocess.run(cmd + ["--payload", "30"], capture_output=True, text=True, timeout=60)
+        r = _run_cli(cmd + ["--payload", "30"])
         assert r.returncode == 1 and "feedforward: payload_kg refused" in r.stdout, r.stdout + r.stderr
         w = subprocess.Popen(cmd + ["--watch"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
