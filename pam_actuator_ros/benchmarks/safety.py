@@ -62,11 +62,11 @@ def _percentiles(ms: list) -> dict:
 
 
 def _summary(rows: list) -> dict:
-    """Per respawn case: the worst of each figure over the trials (None where never seen), and how
+    """Per respawn case: the worst of each figure over the trials (None where never seen), how
     many trials met the goals, back within 2 s and within 1° of the hold (the worst alone does not
-    say)."""
-    out = {"trials": len(rows)}
-    for key in rows[0] if rows else ():
+    say), and in how many a spare took over (the others were cold starts)."""
+    out = {"trials": len(rows), "from_spare": sum(1 for r in rows if r["from_spare"])}
+    for key in (k for k in (rows[0] if rows else ()) if k != "from_spare"):
         vals = [r[key] for r in rows if r[key] is not None]
         out[f"{key}_max"] = round(max(vals), 3) if vals else None
     out["back_within_2s"] = sum(1 for r in rows if r["back_s"] is not None and r["back_s"] <= 2.0)
@@ -93,7 +93,7 @@ def respawn_trial(graph, probe, name, bring_up=lambda started: None) -> dict:
     target = {"deg": HOLD_DEG}
     drive = _drive(graph, probe, lambda now: math.radians(target["deg"]))
     probe.spin_for(2.0, each=drive)  # settled at the hold
-    t_kill = time.monotonic()
+    t_kill, from_spare = time.monotonic(), graph.has_spare(name)
     graph.kill_node(name)
     while not (started := graph.respawn(RESPAWN_DELAY_S, say=lambda line: None)):
         probe.spin_for(0.02, each=drive)
@@ -118,7 +118,7 @@ def respawn_trial(graph, probe, name, bring_up=lambda started: None) -> dict:
     probe.spin_for(1.5, each=drive)
     del probe.angle[:-100], probe.valves[:-100]
     return {"back_s": round(t_back - t_kill, 3) if back else None, "peak_deviation_deg": max(hold, default=None),
-            "closed_ms": closed, "step_settle_s": settle}
+            "closed_ms": closed, "step_settle_s": settle, "from_spare": from_spare}
 
 
 def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:

@@ -258,6 +258,12 @@ class NodeGraph:
                                 preexec_fn=child_setup(inc))
         return proc, out
 
+    def has_spare(self, name: str) -> bool:
+        """Whether a spare of ``name`` is running, ready to take over (a respawn without one is a
+        cold start: 1.2-2.7 s instead of 0.6-0.9 s)."""
+        spare = self._spares.get(name)
+        return spare is not None and spare[0].poll() is None
+
     def _close_spare(self, name: str):
         _close(*self._spares.pop(name))
 
