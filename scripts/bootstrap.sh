@@ -23,9 +23,10 @@ fi
 # pip without the index-location warnings some machines' pip configuration prints (exit code kept)
 pip_install() { "$VENV/bin/python" -m pip install -q --disable-pip-version-check "$@" 2> >(grep -v "^WARNING: Location" >&2); }
 
-# Re-install only when the pins or the package metadata changed.
+# Re-install only when the pins or the package metadata changed (the registry lists the console scripts).
 STAMP="$VENV/.pam_bootstrap_stamp"
-WANT="$(cat "$ROOT/requirements.txt" "$ROOT/setup.py" "$ROOT/setup.cfg" "$ROOT/package.xml" | sha256sum | cut -d' ' -f1)"
+WANT="$(cat "$ROOT/requirements.txt" "$ROOT/setup.py" "$ROOT/setup.cfg" "$ROOT/package.xml" \
+        "$ROOT/pam_actuator_ros/nodes/registry.py" | sha256sum | cut -d' ' -f1)"
 if [ "$(cat "$STAMP" 2>/dev/null)" != "$WANT" ]; then
     echo "[bootstrap] installing pinned requirements into .venv (first run: one to four minutes)" >&2
     pip_install -r "$ROOT/requirements.txt"
@@ -33,7 +34,7 @@ if [ "$(cat "$STAMP" 2>/dev/null)" != "$WANT" ]; then
     # `setup.py develop` would follow setup.cfg's ROS script_dir and hide them in lib/)
     pip_install --no-deps --no-build-isolation --use-pep517 -e "$ROOT"
     for exe in pam-actuator valve_driver sensor_bridge feedforward position_controller stiffness_manager \
-               simulated_plant composed_rig; do
+               simulated_plant composed_rig composed_arm; do
         [ -x "$VENV/bin/$exe" ] || { echo "[bootstrap] $exe was not installed into .venv/bin" >&2; exit 1; }
     done
     echo "$WANT" > "$STAMP"

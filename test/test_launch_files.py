@@ -84,4 +84,4 @@ def test_registry_lists_every_node_module_and_console_script():
         assert f"class {cls}(" in text and "def main(" in text
     assert registry.HARDWARE_NODES == tuple(n for n in registry.NODES if n != "simulated_plant")
     scripts = runpy.run_path(str(ROOT / "pam_actuator_ros" / "nodes" / "registry.py"))["console_scripts"]()
-    assert {s.split(" = ")[0] for s in scripts} == set(registry.NODES) | {"composed_rig", "pam-actuator"}
+    assert {s.split(" = ")[0] for s in scripts} == set(registry.NODES) | set(registry.COMPOSED) | {"pam-actuator"}

@@ -1,4 +1,4 @@
-"""`bench loop [--config processes|composed] [--rate HZ] [--seconds S]`: the closed loop's timing and CPU,
+"""`bench loop [--config processes|composed|composed_arm] [--rate HZ] [--seconds S]`: the closed loop's timing and CPU,
 with the valve driver's real-time options and without them (ratios).
 
 Runs the graph against the simulated plant holding a set-point (with a slow sine so the valves
@@ -10,7 +10,7 @@ loss, and the CPU of every graph process.
 
 *processes*: every node its own process plus the python-can-remote bridge.
 *composed*: valve_driver + sensor_bridge + simulated_plant in one process on an in-process bus
-(composed_rig), the three control nodes as processes.
+(composed_rig), the three control nodes as processes. *composed_arm*: all six in one process.
 """
 from __future__ import annotations
 
@@ -30,10 +30,10 @@ def _graph(config: str, rate: float, log_dir: Path, realtime: bool):
     period = 1.0 / rate
     rates = {"valve_driver": {"pdo_period": period, **({} if realtime else {"thread_priority": 0})},
              "simulated_plant": {"publish_rate": 50.0}}
-    if config == "composed":  # as bringup --composed and demo run it
-        from ..cli.bringup import composed_nodes, composed_overlay
-        nodes = composed_nodes()
-        node_args = {"composed_rig": {}, "valve_driver": rates["valve_driver"],
+    if config != "processes":  # as bringup --composed [arm] and demo run it
+        from ..cli.bringup import COMPOSED_PROCESS, CONFIGS, composed_nodes, composed_overlay
+        nodes = composed_nodes(process=COMPOSED_PROCESS[CONFIGS[config]])
+        node_args = {"valve_driver": rates["valve_driver"],
                      "simulated_plant": {**rates["simulated_plant"],
                                          **({} if realtime else {"device_thread_priority": 0})}}
         return NodeGraph(config_file("sim.yaml"), nodes=nodes, log_dir=log_dir, bridge=False, node_args=node_args,

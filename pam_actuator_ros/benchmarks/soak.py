@@ -88,13 +88,13 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
 
     from ..bringup import GraphError
     from ..bus.bridge import stop_bridge
-    from ..cli.bringup import connect_bus, graphs_for
+    from ..cli.bringup import COMPOSED_PROCESS, CONFIGS, connect_bus, graphs_for
     from ..nodes._runtime import END_OF_TIME_NS, LOCKSTEP_ACK_TOPIC, set_stamp, stamp_ns
     from ..reliability.analysis import overlaps
     from ..reliability.probe import GraphProbe
 
     log_dir = Path(log_dir or tempfile.mkdtemp(prefix="pam-bench-soak-"))
-    args = argparse.Namespace(sim=True, composed=config == "composed", actuators=actuators, log_dir=str(log_dir),
+    args = argparse.Namespace(sim=True, composed=CONFIGS[config], actuators=actuators, log_dir=str(log_dir),
                               overlay=[], lockstep=lockstep)
     graphs = graphs_for(args, config_file("sim.yaml"))
     bridge = None
@@ -138,7 +138,7 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
 
     windows = []
     try:
-        bridge = connect_bus(graphs, config_file("sim.yaml"), config == "composed")
+        bridge = connect_bus(graphs, config_file("sim.yaml"), CONFIGS[config] is not None)
         for g in graphs:
             g.start()
         for k, g in enumerate(graphs):
@@ -180,7 +180,7 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
             tag = f"arm_{k + 1}:" if actuators > 1 else ""
             named.update({f"{tag}{n}": p.pid for n, p in g.procs.items()})
         rss0 = _rss(named)
-        driver = "composed_rig" if config == "composed" else "valve_driver"
+        driver = COMPOSED_PROCESS[CONFIGS[config]] if CONFIGS[config] else "valve_driver"
 
         def inner_misses(p):
             return int(float(p.diag_value("valve_driver", "inner_deadline_misses", 0)))

@@ -23,7 +23,7 @@ NODE_ORDER = tuple(NODES)  # start order: the plant (devices on the bus) first, 
 # stop order, in stages: the valve driver first (it writes "all closed" on SIGINT; composed_rig
 # hosts it), then the command source together (nothing they do can open a valve once the driver is
 # gone), the plant (the devices on the bus) last. A stage's processes stop in parallel.
-STOP_STAGES = (("composed_rig", "valve_driver"),
+STOP_STAGES = (("composed_arm", "composed_rig", "valve_driver"),
                ("position_controller", "feedforward", "stiffness_manager", "sensor_bridge"),
                ("simulated_plant",))
 STOP_ORDER = tuple(n for stage in STOP_STAGES for n in stage)

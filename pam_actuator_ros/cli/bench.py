@@ -15,7 +15,7 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("name", nargs="?", choices=NAMES, help="benchmark to run (default: all but soak)")
     p.add_argument("--json", action="store_true", help="last stdout line: one JSON object")
     # options of the individual benchmarks; each module reads the ones it knows
-    p.add_argument("--config", choices=("processes", "composed"), default="processes",
+    p.add_argument("--config", choices=("processes", "composed", "composed_arm"), default="processes",
                    help="loop, soak, safety, graph_control: graph configuration")
     p.add_argument("--rate", type=float, default=500.0, help="loop: control rate [Hz]")
     p.add_argument("--seconds", type=float, default=None, help="duration of timed benchmarks [s]")

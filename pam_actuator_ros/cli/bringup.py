@@ -2,7 +2,8 @@
 
 --sim: the six nodes against the simulated plant (config/sim.yaml), plus the CAN bridge.
 --hardware: the five rig nodes on SocketCAN (config/hardware.yaml), no simulated plant.
---composed: the hardware-facing nodes and the plant in one process on an in-process bus.
+--composed [rig|arm]: rig (the default): the hardware-facing nodes and the plant in one process on
+an in-process bus, the control nodes in three more; arm: every node of an arm in one process.
 --actuators N: N actuators side by side, namespaces /pam/arm_1 … /pam/arm_N, distinct node-IDs.
 --lockstep: the plant steps with the controllers on a simulated clock (/clock; with several arms,
 composed only, /pam/arm_K/clock each).
@@ -32,8 +33,9 @@ def add_arguments(p):
     mode = p.add_mutually_exclusive_group(required=True)
     mode.add_argument("--sim", action="store_true", help="against the simulated plant (config/sim.yaml)")
     mode.add_argument("--hardware", action="store_true", help="against the rig (config/hardware.yaml, SocketCAN)")
-    p.add_argument("--composed", action="store_true",
-                   help="plant + valve_driver + sensor_bridge in one process (low-CPU configuration; --sim only)")
+    p.add_argument("--composed", nargs="?", const="rig", choices=("rig", "arm"), default=None,
+                   help="rig: plant + valve_driver + sensor_bridge in one process (low-CPU configuration); "
+                        "arm: every node of an arm in one process (lowest CPU); --sim only")
     p.add_argument("--params", default=None, help="parameter file (default: sim.yaml or hardware.yaml)")
     p.add_argument("--overlay", action="append", default=[], metavar="FILE",
                    help="parameter file loaded after --params (repeatable), e.g. the output of `identify --out`")
@@ -84,7 +86,7 @@ def graphs_for(args, params_file: Path, plant_file: Path | None = None, managed:
     from ..nodes.registry import MANAGED_NODES
     nodes = NODE_ORDER if args.sim else HARDWARE_NODES
     if args.composed:
-        nodes = composed_nodes(nodes)
+        nodes = composed_nodes(nodes, COMPOSED_PROCESS[args.composed])
     out = []
     for k in range(args.actuators):
         ns = "/pam" if args.actuators == 1 else f"/pam/arm_{k + 1}"
@@ -106,12 +108,18 @@ def graphs_for(args, params_file: Path, plant_file: Path | None = None, managed:
     return out
 
 
-def composed_nodes(nodes=None) -> tuple:
-    """``nodes`` (default: the simulated graph's) with valve_driver, sensor_bridge and the plant
-    replaced by the one composed_rig process that hosts them, in start order."""
+#: bringup's --composed choice -> the process that hosts the composed nodes
+COMPOSED_PROCESS = {"rig": "composed_rig", "arm": "composed_arm"}
+#: the graph configurations of demo and the benchmarks (--config) -> bringup's --composed
+CONFIGS = {"composed": "rig", "composed_arm": "arm", "processes": None}
+
+
+def composed_nodes(nodes=None, process: str = "composed_rig") -> tuple:
+    """``nodes`` (default: the simulated graph's) with those that ``process`` hosts (composed_rig:
+    valve_driver, sensor_bridge and the plant; composed_arm: all) replaced by it, in start order."""
     from ..bringup.graph import NODE_ORDER
-    from ..nodes.registry import COMPOSED_RIG_NODES
-    return ("composed_rig",) + tuple(n for n in (nodes or NODE_ORDER) if n not in COMPOSED_RIG_NODES)
+    from ..nodes.registry import COMPOSED
+    return (process,) + tuple(n for n in (nodes or NODE_ORDER) if n not in COMPOSED[process])
 
 
 def composed_overlay(channel: str) -> dict:
@@ -214,9 +222,9 @@ def run(args) -> int:
 
 
 def _hosted(processes) -> list[str]:
-    """The node names the given processes host (composed_rig: three)."""
-    from ..nodes.registry import COMPOSED_RIG_NODES
-    return [n for p in processes for n in (COMPOSED_RIG_NODES if p == "composed_rig" else (p,))]
+    """The node names the given processes host (composed_rig: three, composed_arm: all six)."""
+    from ..nodes.registry import COMPOSED
+    return [n for p in processes for n in COMPOSED.get(p, (p,))]
 
 
 def _bring_up(manager, graph, processes) -> list[str]:

@@ -20,7 +20,7 @@ import yaml
 from ..benchmarks.hoststeal import StealMeter
 from ..nodes.signals import catch_signals, close_ros, spin_once
 from ..paths import config_file
-from .bringup import composed_nodes, composed_overlay, plant_file_arg
+from .bringup import COMPOSED_PROCESS, CONFIGS, composed_nodes, composed_overlay, plant_file_arg
 from .main import UsageError
 
 
@@ -38,9 +38,10 @@ def add_arguments(p):
     p.add_argument("--json", action="store_true", help="last stdout line: the metrics as one JSON object")
     p.add_argument("--no-bag", action="store_true", help="do not write the rosbag2 recording")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
-    p.add_argument("--config", choices=("composed", "processes"), default="composed",
+    p.add_argument("--config", choices=("composed", "composed_arm", "processes"), default="composed",
                    help="composed (default): valve_driver + sensor_bridge + plant in one process on an in-process "
-                        "bus, the control nodes as processes; processes: every node its own process over the "
+                        "bus, the control nodes as processes; composed_arm: every node in one process (the "
+                        "lowest CPU); processes: every node its own process over the "
                         "python-can-remote CAN bridge (saturates a 2-core machine together with the recorder: "
                         "docs/performance.md)")
     p.add_argument("--lockstep", action="store_true",
@@ -204,9 +205,9 @@ def make_graph(args, params_file: Path, plant_file: Path | None):
     node_args = {"simulated_plant": {"plant_file": str(plant_file)}} if plant_file else None
     slow = {"stiffness_manager": 5, "feedforward": 5}
     overlays = [config_file(f) for f in getattr(args, "overlay", [])]
-    if args.config == "composed":
+    if args.config != "processes":
         return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", bridge=False, node_args=node_args,
-                         nodes=composed_nodes(),
+                         nodes=composed_nodes(process=COMPOSED_PROCESS[CONFIGS[args.config]]),
                          overlay=composed_overlay("pam_demo"), niceness=slow,
                          overlays=overlays, lockstep=getattr(args, "lockstep", False))
     return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", niceness=slow, node_args=node_args,
@@ -272,8 +273,9 @@ def run(args) -> int:
     col = _Collector(actuator.rig.atmospheric_pressure_pa, args.lockstep)
     recorder = live = None
     try:
-        say("[demo] starting the node graph (" + ("composed rig + 3 control processes" if args.config == "composed"
-                                                  else "6 processes + CAN bridge") + ") ...")
+        say("[demo] starting the node graph (" + {"composed": "composed rig + 3 control processes",
+                                                  "composed_arm": "every node in one process"}.get(
+            args.config, "6 processes + CAN bridge") + ") ...")
         graph.start()
         recorder = TopicRecorder(node, None if args.no_bag else bag, prefixes=(ns,))
         if args.foxglove:

@@ -16,9 +16,11 @@ HARDWARE_NODES = tuple(n for n in NODES if n != "simulated_plant")
 MANAGED_NODES = ("valve_driver", "sensor_bridge")
 #: the nodes the composed_rig process hosts, in its start order (the plant's devices on the bus first)
 COMPOSED_RIG_NODES = ("simulated_plant", "valve_driver", "sensor_bridge")
-#: executables besides the nodes: the composed rig (valve_driver + sensor_bridge + plant in one
-#: process) and the user-facing CLI
+#: the composed processes and the nodes each hosts: composed_arm is the whole simulated arm
+COMPOSED = {"composed_rig": COMPOSED_RIG_NODES, "composed_arm": tuple(NODES)}
+#: executables besides the nodes: the composed processes and the user-facing CLI
 EXTRA_SCRIPTS = {"composed_rig": "pam_actuator_ros.nodes.composed_rig:main",
+                 "composed_arm": "pam_actuator_ros.nodes.composed_arm:main",
                  "pam-actuator": "pam_actuator_ros.cli.main:main"}
 
 
