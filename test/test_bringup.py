@@ -29,7 +29,8 @@ from pam_actuator_ros.nodes.registry import SPARE_ENV
 from pam_actuator_ros.paths import config_file
 
 NODES = ("simulated_plant", "valve_driver", "sensor_bridge", "stiffness_manager", "feedforward",
-         "position_controller", "composed_rig")
+         "position_controller", "composed_rig", "composed_arm")
+DRIVER_HOSTS = ("valve_driver", "composed_rig", "composed_arm")  # the processes that host a valve driver
 
 
 def role(proc: psutil.Process) -> str | None:
@@ -154,11 +155,10 @@ def drive_and_wait_for_data(ns: str, n: int = 20, timeout: float = 40.0):
 
 
 def assert_valves_first(by_role, gone_at):
-    vd = [p.pid for p in by_role.get("valve_driver", by_role.get("composed_rig", []))]
+    vd = [p.pid for r in DRIVER_HOSTS for p in by_role.get(r, [])]
     assert vd
-    others = [gone_at[p.pid] for r, ps in by_role.items() if r not in ("valve_driver", "composed_rig", "bridge")
-              for p in ps]
-    assert max(gone_at[p] for p in vd) <= min(others), (gone_at, by_role)
+    others = [gone_at[p.pid] for r, ps in by_role.items() if r not in DRIVER_HOSTS + ("bridge",) for p in ps]
+    assert max(gone_at[p] for p in vd) <= min(others, default=math.inf), (gone_at, by_role)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
@@ -206,31 +206,42 @@ def assert_managed_and_stopped_without_error(b, logs: dict[str, str]):
         assert not late, f"{f.name} logged an ERROR at a normal stop: {late}"
 
 
-def test_composed_hosts_three_nodes_in_one_process(bringup):
-    b = bringup("--sim", "--composed")
-    by_role = b.snapshot(4)
-    assert sorted(by_role) == ["composed_rig", "feedforward", "position_controller", "stiffness_manager"], by_role
-    assert len(by_role["composed_rig"]) == 1
+@pytest.mark.parametrize("what, process, processes", [
+    ("rig", "composed_rig", ["composed_rig", "feedforward", "position_controller", "stiffness_manager"]),
+    ("arm", "composed_arm", ["composed_arm"])], ids=["rig", "arm"])
+def test_composed_hosts_its_nodes_in_one_process(bringup, what, process, processes):
+    """--composed (rig): the plant, valve driver and sensor bridge in composed_rig, the control
+    nodes in their own processes; --composed arm: all six nodes in composed_arm. Each node is in
+    the graph under its own name, the arm is under control, and a stop closes the valves first."""
+    from pam_actuator_ros.nodes.registry import COMPOSED
+    b = bringup("--sim", "--composed", what)
+    by_role = b.snapshot(len(processes))
+    assert sorted(by_role) == processes, by_role
+    assert len(by_role[process]) == 1
     probe, topics, ok = drive_and_wait_for_data("/pam")
     try:
         ready(ok, b.output())
         # node names come with DDS discovery's participant info, which can trail the topics' data
         # (a fresh-clone run at 12 % steal listed none of the composed process's three while its data flowed)
         names = lambda: {n for n, ns in probe.node.get_node_names_and_namespaces() if ns == "/pam"}  # noqa: E731
-        assert wait_for(lambda: {"valve_driver", "sensor_bridge", "simulated_plant"} <= names(), 15), names()
-        # all three live in the one composed process: no other process hosts them
-        assert len([c for c in psutil.Process(b.proc.pid).children(recursive=True) if role(c)]) == 4
-        cpu = psutil.Process(by_role["composed_rig"][0].pid).cpu_percent(interval=1.0)
+        assert wait_for(lambda: set(COMPOSED[process]) <= names(), 15), names()
+        # the hosted nodes live in the one composed process: no other process hosts them
+        assert len([c for c in psutil.Process(b.proc.pid).children(recursive=True) if role(c)]) == len(processes)
+        # under control: the arm follows the ±0.3 rad square wave (a valve driver without commands,
+        # or a controller that is not running, leaves it where it is)
+        assert wait_for(lambda: any(abs(m.position[0] - 0.3) < 0.03 for m in topics["truth"][-50:]), 15)
+        assert wait_for(lambda: any(abs(m.position[0] + 0.3) < 0.03 for m in topics["truth"][-50:]), 15)
+        cpu = psutil.Process(by_role[process][0].pid).cpu_percent(interval=1.0)
         rc, gone_at = b.stop(signal.SIGTERM)
         time.sleep(0.3)
     finally:
         probe.close()
-    print(f"\n[bringup --composed] composed_rig CPU {cpu:.0f} % of a core, shutdown {b.shutdown_s:.1f} s")
+    print(f"\n[bringup --composed {what}] {process} CPU {cpu:.0f} % of a core, shutdown {b.shutdown_s:.1f} s")
     assert rc == 0, b.output()
     assert_valves_first(by_role, gone_at)
     assert topics["state"] and topics["state"][-1].data == 0
     b.assert_no_orphans()
-    assert_managed_and_stopped_without_error(b, {n: "pam_composed_rig.log" for n in ("valve_driver", "sensor_bridge")})
+    assert_managed_and_stopped_without_error(b, {n: f"pam_{process}.log" for n in ("valve_driver", "sensor_bridge")})
 
 
 def get_params(probe, node: str, names: list[str]) -> list[int]:
@@ -441,15 +452,15 @@ def test_plant_file_resolves_by_name_and_reaches_the_plant_in_every_layout(tmp_p
     plant = bringup_cli.plant_file_arg("plants/plant_fast_valves.yaml")
     assert plant.is_absolute() and plant == config_file("plants/plant_fast_valves.yaml").resolve()
     sim = config_file("sim.yaml")
-    for composed in (False, True):
+    for composed, first in ((None, "simulated_plant"), ("rig", "composed_rig"), ("arm", "composed_arm")):
         args = argparse.Namespace(sim=True, composed=composed, actuators=2, log_dir=str(tmp_path))
         graphs = bringup_cli.graphs_for(args, sim, plant)
         for g in graphs:
-            assert ("composed_rig" in g.nodes) == composed
+            assert g.nodes[0] == first
             assert g.overlay_doc()["/**/simulated_plant"]["ros__parameters"]["plant_file"] == str(plant)
         # arm 2 keeps its own node-IDs next to the plant file
         assert graphs[1].overlay_doc()["/**/simulated_plant"]["ros__parameters"]["can.io_node_id"] == 0x11
-    for config in ("composed", "processes"):
+    for config in ("composed", "composed_arm", "processes"):
         args = argparse.Namespace(namespace="/pam", out=str(tmp_path), config=config)
         g = demo_cli.make_graph(args, sim, plant)
         assert g.overlay_doc()["/**/simulated_plant"]["ros__parameters"] == {"plant_file": str(plant)}
@@ -461,15 +472,15 @@ def test_lockstep_gives_each_composed_arm_its_own_clock_and_refuses_a_shared_bus
     the arm's own topic; one arm keeps /clock. On one shared bus the plants' TIME frames would mix:
     refused with a line that says why."""
     sim = config_file("sim.yaml")
-    args = argparse.Namespace(sim=True, composed=True, actuators=2, log_dir=str(tmp_path), lockstep=True)
+    args = argparse.Namespace(sim=True, composed="rig", actuators=2, log_dir=str(tmp_path), lockstep=True)
     for k, g in enumerate(bringup_cli.graphs_for(args, sim), start=1):
         for node in g.nodes:
             cmd = g.command(node)
             assert cmd[-2:] == ["-r", f"/clock:=/pam/arm_{k}/clock"], cmd
         assert g.overlay_doc()["/**"]["ros__parameters"]["use_sim_time"] is True
-    one = bringup_cli.graphs_for(argparse.Namespace(sim=True, composed=True, actuators=1, log_dir=str(tmp_path),
+    one = bringup_cli.graphs_for(argparse.Namespace(sim=True, composed="rig", actuators=1, log_dir=str(tmp_path),
                                                     lockstep=True), sim)[0]
     assert not any(a.startswith("/clock:=") for a in one.command("composed_rig"))
-    shared = argparse.Namespace(sim=True, hardware=False, composed=False, actuators=2, lockstep=True, plant_file=None)
+    shared = argparse.Namespace(sim=True, hardware=False, composed=None, actuators=2, lockstep=True, plant_file=None)
     with pytest.raises(bringup_cli.UsageError, match="--composed for more than one actuator"):
         bringup_cli.run(shared)
