@@ -67,3 +67,14 @@ def test_bench_graph_control_verdict_by_hand(steps, sine, reports, overlaps, mee
     ok, fig = verdict(_metrics(steps, sine, reports, overlaps))
     assert ok is meets
     assert fig["overshoot_pct"] == [round(o, 1) for _, o in steps]  # the initial hold is not a step
+
+
+def test_bench_safety_refuses_the_layout_whose_one_process_is_the_plant_too():
+    """composed_arm hosts every node with the simulated plant: killing or stopping a node there
+    kills or stops the plant, so there is no fault to time. One line, before any graph starts."""
+    import argparse
+
+    from pam_actuator_ros.benchmarks import safety
+    from pam_actuator_ros.cli.main import UsageError
+    with pytest.raises(UsageError, match="hosts the simulated plant with every node"):
+        safety.run(argparse.Namespace(config="composed_arm", trials=1))

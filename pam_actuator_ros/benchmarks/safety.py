@@ -199,4 +199,8 @@ def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
 
 
 def run(args) -> dict:
+    if args.config not in KILLED:
+        from ..cli.main import UsageError
+        raise UsageError(f"safety has no --config {args.config}: that process hosts the simulated plant with every "
+                         f"node, so a fault of a node is a fault of the plant too (use composed or processes)")
     return measure(trials=getattr(args, "trials", 20), config=args.config)
