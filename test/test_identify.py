@@ -146,7 +146,7 @@ def test_the_arm_fits_torque_table_keeps_the_interpolation_bound_and_is_exact_ou
 @pytest.mark.core
 def test_a_supply_below_p_max_lowers_it_in_a_rig_file_the_overlay_loads(tmp_path):
     """The identified supply 550 kPa under rig.yaml's p_max 600: the rig file is written with
-    p_max 550 kPa (the rest as it was) and the overlay points every node at it."""
+    p_max 550 kPa (the rest as it was, its comments too) and the overlay points every node at it."""
     identified = {k: 1.0 for k in KEYS} | {"pneumatics.supply_pressure_pa": 549.99e3}
     rig = tmp_path / "id_rig.yaml"
     assert identify_cli.write_rig(rig, config_file("rig.yaml"), 549.99e3) == 549e3
@@ -154,6 +154,16 @@ def test_a_supply_below_p_max_lowers_it_in_a_rig_file_the_overlay_loads(tmp_path
     assert load_rig(rig).max_pressure_pa == 549e3
     assert load_rig(rig).pulley_radius_m == load_rig(config_file("rig.yaml")).pulley_radius_m
     assert load_load(rig) == load_load(config_file("rig.yaml"))
+    # the shipped file's comments (where each value comes from) are kept, with the one value changed
+    original, written = config_file("rig.yaml").read_text().splitlines(), rig.read_text().splitlines()[1:]
+    changed = [(a, b) for a, b in zip(original, written) if a != b]
+    assert len(written) == len(original) and len(changed) == 1, changed
+    assert "549000.0" in changed[0][1] and "#" in changed[0][1], changed
+    # a layout the line edit does not fit (a flow mapping) is still written right, comments or not
+    flow = tmp_path / "flow_rig.yaml"
+    flow.write_text(yaml.safe_dump(yaml.safe_load(config_file("rig.yaml").read_text()), default_flow_style=True))
+    identify_cli.write_rig(tmp_path / "flow_out.yaml", flow, 549.99e3)
+    assert load_rig(tmp_path / "flow_out.yaml").max_pressure_pa == 549e3
     doc = yaml.safe_load((tmp_path / "id.yaml").read_text())
     assert doc["/**"]["ros__parameters"]["rig_file"] == str(rig.resolve())
     identify_cli.write_overlay(tmp_path / "plain.yaml", identified, "test")

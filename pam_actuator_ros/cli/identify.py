@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sys
 import time
 from pathlib import Path
@@ -83,12 +84,21 @@ def write_rig(path: Path, rig_file: Path, supply: float) -> float:
     muscle sits at the supply with its inlet open while the step waits: on plant_id_low (550 kPa
     for a p_max of 600) mixed_steps' last four steps settled in 1.5–1.8 s, 0.38–0.53 s with a p_max
     of 540 (headless, the graph's tuning and delays)."""
-    doc = yaml.safe_load(rig_file.read_text())
+    text = rig_file.read_text()
+    doc = yaml.safe_load(text)
     p_max = math.floor(supply / 1e3) * 1e3
     doc["rig"]["max_pressure_pa"] = p_max
+    # the one value changed in place, the file's comments kept; unless that edit does not parse
+    # back to exactly the intended content (another layout), then the whole file is dumped
+    edited, n = re.subn(r"^(\s+max_pressure_pa:\s*)([^#\n]*?)\s*(#.*)?$",
+                        lambda m: f"{m.group(1)}{p_max:.1f}  # the supply identify measured ({rig_file.name}: "
+                                  f"{m.group(2)}{', ' + m.group(3)[1:].strip() if m.group(3) else ''})",
+                        text, flags=re.M)
+    body = edited if n == 1 and yaml.safe_load(edited) == doc else yaml.safe_dump(doc, sort_keys=False,
+                                                                                 allow_unicode=True)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(f"# {rig_file.name} with p_max lowered to the supply `pam-actuator identify` measured "
-                    f"({supply / 1e3:.1f} kPa).\n" + yaml.safe_dump(doc, sort_keys=False, allow_unicode=True))
+                    f"({supply / 1e3:.1f} kPa).\n" + body)
     return p_max
 
 
