@@ -31,8 +31,8 @@ def _graph(config: str, rate: float, log_dir: Path, realtime: bool):
     rates = {"valve_driver": {"pdo_period": period, **({} if realtime else {"thread_priority": 0})},
              "simulated_plant": {"publish_rate": 50.0}}
     if config != "processes":  # as bringup --composed [arm] and demo run it
-        from ..cli.bringup import COMPOSED_PROCESS, CONFIGS, composed_nodes, composed_overlay
-        nodes = composed_nodes(process=COMPOSED_PROCESS[CONFIGS[config]])
+        from ..cli.bringup import composed_nodes, composed_overlay, config_process
+        nodes = composed_nodes(process=config_process(config))
         node_args = {"valve_driver": rates["valve_driver"],
                      "simulated_plant": {**rates["simulated_plant"],
                                          **({} if realtime else {"device_thread_priority": 0})}}

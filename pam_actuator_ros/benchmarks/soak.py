@@ -88,7 +88,7 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
 
     from ..bringup import GraphError
     from ..bus.bridge import stop_bridge
-    from ..cli.bringup import COMPOSED_PROCESS, CONFIGS, connect_bus, graphs_for
+    from ..cli.bringup import CONFIGS, config_process, connect_bus, graphs_for
     from ..nodes._runtime import END_OF_TIME_NS, LOCKSTEP_ACK_TOPIC, set_stamp, stamp_ns
     from ..reliability.analysis import overlaps
     from ..reliability.probe import GraphProbe
@@ -180,7 +180,7 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
             tag = f"arm_{k + 1}:" if actuators > 1 else ""
             named.update({f"{tag}{n}": p.pid for n, p in g.procs.items()})
         rss0 = _rss(named)
-        driver = COMPOSED_PROCESS[CONFIGS[config]] if CONFIGS[config] else "valve_driver"
+        driver = config_process(config) or "valve_driver"
 
         def inner_misses(p):
             return int(float(p.diag_value("valve_driver", "inner_deadline_misses", 0)))

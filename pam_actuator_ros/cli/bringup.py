@@ -114,6 +114,11 @@ COMPOSED_PROCESS = {"rig": "composed_rig", "arm": "composed_arm"}
 CONFIGS = {"composed": "rig", "composed_arm": "arm", "processes": None}
 
 
+def config_process(config: str) -> str | None:
+    """The composed process of a --config (composed: composed_rig, composed_arm: composed_arm), or None."""
+    return COMPOSED_PROCESS.get(CONFIGS[config])
+
+
 def composed_nodes(nodes=None, process: str = "composed_rig") -> tuple:
     """``nodes`` (default: the simulated graph's) with those that ``process`` hosts (composed_rig:
     valve_driver, sensor_bridge and the plant; composed_arm: all) replaced by it, in start order."""

@@ -20,7 +20,7 @@ import yaml
 from ..benchmarks.hoststeal import StealMeter
 from ..nodes.signals import catch_signals, close_ros, spin_once
 from ..paths import config_file
-from .bringup import COMPOSED_PROCESS, CONFIGS, composed_nodes, composed_overlay, plant_file_arg
+from .bringup import composed_nodes, composed_overlay, config_process, plant_file_arg
 from .main import UsageError
 
 
@@ -207,7 +207,7 @@ def make_graph(args, params_file: Path, plant_file: Path | None):
     overlays = [config_file(f) for f in getattr(args, "overlay", [])]
     if args.config != "processes":
         return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", bridge=False, node_args=node_args,
-                         nodes=composed_nodes(process=COMPOSED_PROCESS[CONFIGS[args.config]]),
+                         nodes=composed_nodes(process=config_process(args.config)),
                          overlay=composed_overlay("pam_demo"), niceness=slow,
                          overlays=overlays, lockstep=getattr(args, "lockstep", False))
     return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", niceness=slow, node_args=node_args,
