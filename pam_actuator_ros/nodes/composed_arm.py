@@ -8,16 +8,7 @@ the controller's five topics at 250 Hz were most of what the separate control pr
 The pressure loop still runs in the valve driver's CAN thread. Node names, parameters and topics
 are exactly those of the separate executables.
 """
-import sys
-
 from ._runtime import run
-
-#: the interpreter's thread switch interval here (default 5 ms): the executor, which runs all six
-#: nodes' callbacks, and the CAN threads (pressure loop, emulated devices) share one GIL, near full
-#: on large steps. At 1 ms the controller's commands reached the valve driver sooner: outer-loop
-#: p99 7.8 against 24.7 ms (median of 12 demo pairs, lower in 10); the step and sine goals met about
-#: as often (docs/performance.md). composed_rig keeps the default: there it showed no gain.
-SWITCH_INTERVAL_S = 0.001
 
 
 def _nodes():
@@ -30,7 +21,6 @@ def _nodes():
 
 
 def main(args=None):
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
     raise SystemExit(run(_nodes, args))
 
 
