@@ -25,12 +25,13 @@ from test_valve_driver import RosProbe
 
 from pam_actuator_ros.cli import bringup as bringup_cli
 from pam_actuator_ros.cli import demo as demo_cli
+from pam_actuator_ros.nodes import registry
 from pam_actuator_ros.nodes.registry import SPARE_ENV
 from pam_actuator_ros.paths import config_file
 
-NODES = ("simulated_plant", "valve_driver", "sensor_bridge", "stiffness_manager", "feedforward",
-         "position_controller", "composed_rig", "composed_arm")
-DRIVER_HOSTS = ("valve_driver", "composed_rig", "composed_arm")  # the processes that host a valve driver
+NODES = tuple(registry.NODES) + tuple(registry.COMPOSED)  # every graph process's console script
+#: the processes that host a valve driver
+DRIVER_HOSTS = ("valve_driver",) + tuple(p for p, hosted in registry.COMPOSED.items() if "valve_driver" in hosted)
 
 
 def role(proc: psutil.Process) -> str | None:
@@ -165,7 +166,7 @@ def assert_valves_first(by_role, gone_at):
 def test_sim_graph_runs_and_stops_cleanly(bringup, sig):
     b = bringup("--sim")
     by_role = b.snapshot(7)
-    assert sorted(by_role) == sorted(["bridge"] + list(NODES[:6])), by_role
+    assert sorted(by_role) == sorted(["bridge"] + list(registry.NODES)), by_role
     assert all(len(v) == 1 for v in by_role.values())
     probe, topics, ok = drive_and_wait_for_data("/pam")
     try:
@@ -213,7 +214,6 @@ def test_composed_hosts_its_nodes_in_one_process(bringup, what, process, process
     """--composed (rig): the plant, valve driver and sensor bridge in composed_rig, the control
     nodes in their own processes; --composed arm: all six nodes in composed_arm. Each node is in
     the graph under its own name, the arm is under control, and a stop closes the valves first."""
-    from pam_actuator_ros.nodes.registry import COMPOSED
     b = bringup("--sim", "--composed", what)
     by_role = b.snapshot(len(processes))
     assert sorted(by_role) == processes, by_role
@@ -224,7 +224,7 @@ def test_composed_hosts_its_nodes_in_one_process(bringup, what, process, process
         # node names come with DDS discovery's participant info, which can trail the topics' data
         # (a fresh-clone run at 12 % steal listed none of the composed process's three while its data flowed)
         names = lambda: {n for n, ns in probe.node.get_node_names_and_namespaces() if ns == "/pam"}  # noqa: E731
-        assert wait_for(lambda: set(COMPOSED[process]) <= names(), 15), names()
+        assert wait_for(lambda: set(registry.COMPOSED[process]) <= names(), 15), names()
         # the hosted nodes live in the one composed process: no other process hosts them
         assert len([c for c in psutil.Process(b.proc.pid).children(recursive=True) if role(c)]) == len(processes)
         # under control: the arm follows the ±0.3 rad square wave (a valve driver without commands,
