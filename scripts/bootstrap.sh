@@ -33,8 +33,10 @@ if [ "$(cat "$STAMP" 2>/dev/null)" != "$WANT" ]; then
     # --use-pep517: an editable wheel puts the console scripts into .venv/bin (a legacy
     # `setup.py develop` would follow setup.cfg's ROS script_dir and hide them in lib/)
     pip_install --no-deps --no-build-isolation --use-pep517 -e "$ROOT"
-    for exe in pam-actuator valve_driver sensor_bridge feedforward position_controller stiffness_manager \
-               simulated_plant composed_rig composed_arm; do
+    # every executable the registry names (the nodes, the composed processes, the CLI)
+    EXES="$("$VENV/bin/python" -c 'from pam_actuator_ros.nodes.registry import console_scripts
+print(" ".join(s.split(" = ")[0] for s in console_scripts()))')"
+    for exe in $EXES; do
         [ -x "$VENV/bin/$exe" ] || { echo "[bootstrap] $exe was not installed into .venv/bin" >&2; exit 1; }
     done
     echo "$WANT" > "$STAMP"

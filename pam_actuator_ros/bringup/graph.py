@@ -11,7 +11,7 @@ from pathlib import Path
 
 import yaml
 
-from ..nodes.registry import HARDWARE_NODES, NODES, SPARE_ENV  # noqa: F401  (HARDWARE_NODES: for cli.bringup)
+from ..nodes.registry import COMPOSED, HARDWARE_NODES, NODES, SPARE_ENV  # noqa: F401  (HARDWARE_NODES: for cli.bringup)
 
 #: a spare is started this long after the graph's start or after its predecessor took over, and
 #: at most one per SPARE_EVERY_S: its imports take a core for 0.3-1 s, kept away from a node's own
@@ -20,11 +20,12 @@ SPARE_AFTER_S, SPARE_EVERY_S = 2.0, 1.0
 
 NODE_ORDER = tuple(NODES)  # start order: the plant (devices on the bus) first, the controller last
 
-# stop order, in stages: the valve driver first (it writes "all closed" on SIGINT; composed_rig
-# hosts it), then the command source together (nothing they do can open a valve once the driver is
-# gone), the plant (the devices on the bus) last. A stage's processes stop in parallel.
-STOP_STAGES = (("composed_arm", "composed_rig", "valve_driver"),
-               ("position_controller", "feedforward", "stiffness_manager", "sensor_bridge"),
+# stop order, in stages: the valve driver first (it writes "all closed" on SIGINT), with every
+# composed process that hosts it; then the command sources together (nothing they do can open a
+# valve once the driver is gone); the plant (the devices on the bus) last. A stage's processes stop
+# in parallel.
+STOP_STAGES = (tuple(p for p, hosted in COMPOSED.items() if "valve_driver" in hosted) + ("valve_driver",),
+               tuple(n for n in reversed(NODE_ORDER) if n not in ("valve_driver", "simulated_plant")),
                ("simulated_plant",))
 STOP_ORDER = tuple(n for stage in STOP_STAGES for n in stage)
 
