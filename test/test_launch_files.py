@@ -20,7 +20,7 @@ def _fake_launch(monkeypatch):
     import sys
     import types
     names = {"launch": ["LaunchDescription"], "launch.actions": ["DeclareLaunchArgument", "EmitEvent",
-                                                                  "RegisterEventHandler"],
+                                                                  "OpaqueFunction", "RegisterEventHandler"],
              "launch.substitutions": ["LaunchConfiguration", "PythonExpression"],
              "launch.event_handlers": ["OnProcessStart"], "launch.events": ["matches_action"],
              "launch_ros": [], "launch_ros.actions": ["LifecycleNode", "Node"],
@@ -35,19 +35,28 @@ def _fake_launch(monkeypatch):
     sys.modules["ament_index_python.packages"].get_package_share_directory = lambda pkg: f"/opt/share/{pkg}"
 
 
+def _entities(name, **arguments):
+    """The launch file's actions as launched with ``arguments`` (an OpaqueFunction's returned ones)."""
+    import runpy
+    import types
+    desc = runpy.run_path(str(ROOT / "launch" / name))["generate_launch_description"]()
+    context = types.SimpleNamespace(launch_configurations=arguments)
+    out = []
+    for e in desc.args[0]:
+        out += e.kwargs["function"](context) if type(e).__name__ == "OpaqueFunction" else [e]
+    return out
+
+
 @pytest.mark.parametrize("name, nodes", [("sim.launch.py", "NODES"), ("hardware.launch.py", "HARDWARE_NODES")])
 def test_launch_file_starts_the_registry_nodes_and_drives_the_managed_ones(monkeypatch, name, nodes):
     """Run with stand-ins for launch/launch_ros: every node of the registry's list is started with
     the config's params file and the respawn options; the managed ones as LifecycleNodes with
     autostart off, configured on each process start and activated on reaching 'inactive'."""
-    import runpy
-
     from lifecycle_msgs.msg import Transition
 
     from pam_actuator_ros.nodes import registry
     _fake_launch(monkeypatch)
-    desc = runpy.run_path(str(ROOT / "launch" / name))["generate_launch_description"]()
-    entities = desc.args[0]
+    entities = _entities(name)
     started = [e for e in entities if type(e).__name__ in ("Node", "LifecycleNode")]
     assert [e.kwargs["executable"] for e in started] == list(getattr(registry, nodes))
     declared = {e.args[0]: e.kwargs["default_value"] for e in entities if type(e).__name__ == "DeclareLaunchArgument"}
@@ -67,6 +76,24 @@ def test_launch_file_starts_the_registry_nodes_and_drives_the_managed_ones(monke
         (configure,), (activate,) = on_start[0].kwargs["on_start"], on_inactive[0].kwargs["entities"]
         assert configure.kwargs["event"].kwargs["transition_id"] == Transition.TRANSITION_CONFIGURE
         assert activate.kwargs["event"].kwargs["transition_id"] == Transition.TRANSITION_ACTIVATE
+
+
+@pytest.mark.parametrize("composed, process", [("rig", "composed_rig"), ("arm", "composed_arm")])
+def test_sim_launch_file_composed_starts_the_composed_process_and_the_rest(monkeypatch, composed, process):
+    """composed:=rig|arm starts that process (unnamed: its nodes keep their names) on its in-process
+    virtual bus, plus every node it does not host; each node of the simulated graph runs exactly once."""
+    from pam_actuator_ros.nodes import registry
+    _fake_launch(monkeypatch)
+    entities = _entities("sim.launch.py", composed=composed)
+    started = [e.kwargs["executable"] for e in entities if type(e).__name__ in ("Node", "LifecycleNode")]
+    assert started[0] == process
+    hosted = [n for p in started for n in registry.COMPOSED.get(p, (p,))]
+    assert sorted(hosted) == sorted(registry.NODES)
+    host = next(e for e in entities if type(e).__name__ == "Node")
+    assert "name" not in host.kwargs and "respawn" in host.kwargs
+    assert {"can.interface": "virtual"}.items() <= host.kwargs["parameters"][-1].items()
+    declared = {e.args[0]: e.kwargs for e in entities if type(e).__name__ == "DeclareLaunchArgument"}
+    assert declared["composed"]["default_value"] == "none"
 
 
 @pytest.mark.core
