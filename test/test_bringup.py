@@ -467,6 +467,26 @@ def test_plant_file_resolves_by_name_and_reaches_the_plant_in_every_layout(tmp_p
         assert "/**/simulated_plant" not in demo_cli.make_graph(args, sim, None).overlay_doc()
 
 
+def test_several_composed_arms_get_a_cpu_each_unless_the_params_bind_the_driver(tmp_path, monkeypatch):
+    """Two or more composed_arm processes: arm k's valve driver binds its process to the k-th CPU
+    (in turn). One arm, the other layouts, or a params file that sets cpu_affinity: left unbound."""
+    import os
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    sim = config_file("sim.yaml")
+
+    def bound(composed, actuators, overlay=()):
+        args = argparse.Namespace(sim=True, composed=composed, actuators=actuators, log_dir=str(tmp_path),
+                                  overlay=list(overlay))
+        return [(g.overlay_doc().get("/**/valve_driver") or {}).get("ros__parameters", {}).get("cpu_affinity")
+                for g in bringup_cli.graphs_for(args, sim)]
+    assert bound("arm", 3) == [[0], [1], [0]]
+    assert bound("arm", 1) == [None]
+    assert bound("rig", 2) == [None, None] and bound(None, 2) == [None, None]
+    own = tmp_path / "own.yaml"
+    own.write_text("/**/valve_driver:\n  ros__parameters:\n    cpu_affinity: [1]\n")
+    assert bound("arm", 2, [str(own)]) == [None, None]  # the user's binding, from their file, stays
+
+
 def test_lockstep_gives_each_composed_arm_its_own_clock_and_refuses_a_shared_bus(tmp_path):
     """Two arms in lockstep: each plant steps its own time, so each arm's processes remap /clock to
     the arm's own topic; one arm keeps /clock. On one shared bus the plants' TIME frames would mix:
