@@ -467,24 +467,33 @@ def test_plant_file_resolves_by_name_and_reaches_the_plant_in_every_layout(tmp_p
         assert "/**/simulated_plant" not in demo_cli.make_graph(args, sim, None).overlay_doc()
 
 
-def test_several_composed_arms_get_a_cpu_each_unless_the_params_bind_the_driver(tmp_path, monkeypatch):
-    """Two or more composed_arm processes: arm k's valve driver binds its process to the k-th CPU
-    (in turn). One arm, the other layouts, or a params file that sets cpu_affinity: left unbound."""
+def test_each_composed_process_gets_a_cpu_unless_the_params_bind_the_driver(tmp_path, monkeypatch):
+    """bringup and the demo bind arm K's composed process (either layout) to a CPU of its own, the
+    last one first, in turn (the valve driver's cpu_affinity). The processes layout, or a params
+    file that sets cpu_affinity itself: left unbound."""
     import os
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
     sim = config_file("sim.yaml")
+    own = tmp_path / "own.yaml"
+    own.write_text("/**/valve_driver:\n  ros__parameters:\n    cpu_affinity: [0]\n")
 
     def bound(composed, actuators, overlay=()):
         args = argparse.Namespace(sim=True, composed=composed, actuators=actuators, log_dir=str(tmp_path),
                                   overlay=list(overlay))
-        return [(g.overlay_doc().get("/**/valve_driver") or {}).get("ros__parameters", {}).get("cpu_affinity")
-                for g in bringup_cli.graphs_for(args, sim)]
-    assert bound("arm", 3) == [[0], [1], [0]]
-    assert bound("arm", 1) == [None]
-    assert bound("rig", 2) == [None, None] and bound(None, 2) == [None, None]
-    own = tmp_path / "own.yaml"
-    own.write_text("/**/valve_driver:\n  ros__parameters:\n    cpu_affinity: [1]\n")
+        graphs = bringup_cli.graphs_for(args, sim)
+        if composed:
+            bringup_cli.connect_bus(graphs, sim, True)
+        return [g.overlay.get("cpu_affinity") for g in graphs]
+    assert bound("arm", 3) == [[1], [0], [1]]
+    assert bound("rig", 2) == [[1], [0]] and bound("arm", 1) == [[1]]
+    assert bound(None, 2) == [None, None]
     assert bound("arm", 2, [str(own)]) == [None, None]  # the user's binding, from their file, stays
+
+    def demo(config, overlay=()):
+        args = argparse.Namespace(namespace="/pam", out=str(tmp_path), config=config, overlay=list(overlay))
+        return demo_cli.make_graph(args, sim, None).overlay.get("cpu_affinity")
+    assert demo("composed") == [1] and demo("composed_arm") == [1]
+    assert demo("processes") is None and demo("composed_arm", [str(own)]) is None
 
 
 def test_lockstep_gives_each_composed_arm_its_own_clock_and_refuses_a_shared_bus(tmp_path):

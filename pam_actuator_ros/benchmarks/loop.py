@@ -31,13 +31,14 @@ def _graph(config: str, rate: float, log_dir: Path, realtime: bool):
     rates = {"valve_driver": {"pdo_period": period, **({} if realtime else {"thread_priority": 0})},
              "simulated_plant": {"publish_rate": 50.0}}
     if config != "processes":  # as bringup --composed [arm] and demo run it
-        from ..cli.bringup import composed_nodes, composed_overlay, config_process
+        from ..cli.bringup import composed_cpu, composed_nodes, composed_overlay, config_process
         nodes = composed_nodes(process=config_process(config))
         node_args = {"valve_driver": rates["valve_driver"],
                      "simulated_plant": {**rates["simulated_plant"],
                                          **({} if realtime else {"device_thread_priority": 0})}}
         return NodeGraph(config_file("sim.yaml"), nodes=nodes, log_dir=log_dir, bridge=False, node_args=node_args,
-                         overlay=composed_overlay("pam_bench"))
+                         overlay=composed_overlay("pam_bench", composed_cpu(0, [config_file("sim.yaml")])
+                                                  if realtime else None))
     return NodeGraph(config_file("sim.yaml"), nodes=NODE_ORDER, log_dir=log_dir, node_args=rates)
 
 

@@ -124,15 +124,16 @@ def respawn_trial(graph, probe, name, bring_up=lambda started: None) -> dict:
 def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
     from ..bringup import NodeGraph
     from ..bringup.lifecycle import LifecycleManager
-    from ..cli.bringup import _bring_up, _hosted, composed_nodes, composed_overlay
+    from ..cli.bringup import _bring_up, _hosted, composed_cpu, composed_nodes, composed_overlay
     from ..nodes.registry import MANAGED_NODES
     from ..reliability.probe import GraphProbe
 
     log_dir = Path(log_dir or tempfile.mkdtemp(prefix="pam-bench-safety-"))
     managed = {n: {"autostart": False} for n in MANAGED_NODES}  # bringup's lifecycle manager drives them
     if config == "composed":  # as bringup --composed and demo run it
+        overlay = composed_overlay(f"pam_safety_{os.getpid()}", composed_cpu(0, [config_file("sim.yaml")]))
         graph = NodeGraph(config_file("sim.yaml"), log_dir=log_dir, bridge=False, nodes=composed_nodes(),
-                          overlay=composed_overlay(f"pam_safety_{os.getpid()}"), spares=True, node_args=managed)
+                          overlay=overlay, spares=True, node_args=managed)
     else:
         graph = NodeGraph(config_file("sim.yaml"), log_dir=log_dir, spares=True, node_args=managed)
     probe, manager = GraphProbe(name="safety_probe"), LifecycleManager()

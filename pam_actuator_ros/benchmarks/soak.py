@@ -255,7 +255,7 @@ def measure(minutes: float = 10.0, rate: float = 500.0, log_dir=None, actuators:
     return {"minutes": minutes, "actuators": actuators, "config": config, "lockstep": lockstep,
             "time": "simulated" if lockstep else "wall", "wall_s": round(wall_s, 1), "host_steal_pct": steal_pct,
             "driver_process": driver,
-            "cpu_affinity": {g.namespace: g.node_args.get("valve_driver", {}).get("cpu_affinity") for g in graphs},
+            "cpu_affinity": {g.namespace: g.overlay.get("cpu_affinity") for g in graphs},
             "rss_start_mb": rss0, "rss_end_mb": rss1, "rss_growth_pct": growth,
             "rss_growth_max_pct": max((g for g in growth.values() if g is not None), default=math.nan),
             "arms": summary, "windows": windows, "log_dir": str(log_dir)}

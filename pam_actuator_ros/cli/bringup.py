@@ -3,8 +3,8 @@
 --sim: the six nodes against the simulated plant (config/sim.yaml), plus the CAN bridge.
 --hardware: the five rig nodes on SocketCAN (config/hardware.yaml), no simulated plant.
 --composed [rig|arm]: rig (the default): the hardware-facing nodes and the plant in one process on
-an in-process bus, the control nodes in three more; arm: every node of an arm in one process (with
-several arms, each process bound to a CPU of its own unless the params set cpu_affinity).
+an in-process bus, the control nodes in three more; arm: every node of an arm in one process. Each
+composed process is bound to a CPU of its own (cpu_affinity) unless the params set it.
 --actuators N: N actuators side by side, namespaces /pam/arm_1 … /pam/arm_N, distinct node-IDs.
 --lockstep: the plant steps with the controllers on a simulated clock (/clock; with several arms,
 composed only, /pam/arm_K/clock each).
@@ -36,7 +36,7 @@ def add_arguments(p):
     mode.add_argument("--hardware", action="store_true", help="against the rig (config/hardware.yaml, SocketCAN)")
     p.add_argument("--composed", nargs="?", const="rig", choices=("rig", "arm"), default=None,
                    help="rig: plant + valve_driver + sensor_bridge in one process (low-CPU configuration); "
-                        "arm: every node of an arm in one process (lowest CPU; several arms: a CPU each); --sim only")
+                        "arm: every node of an arm in one process (lowest CPU); each bound to a CPU; --sim only")
     p.add_argument("--params", default=None, help="parameter file (default: sim.yaml or hardware.yaml)")
     p.add_argument("--overlay", action="append", default=[], metavar="FILE",
                    help="parameter file loaded after --params (repeatable), e.g. the output of `identify --out`")
@@ -88,7 +88,6 @@ def graphs_for(args, params_file: Path, plant_file: Path | None = None, managed:
     nodes = NODE_ORDER if args.sim else HARDWARE_NODES
     if args.composed:
         nodes = composed_nodes(nodes, COMPOSED_PROCESS[args.composed])
-    cpus = arm_cpus(args, [params_file, *(config_file(f) for f in getattr(args, "overlay", []))])
     out = []
     for k in range(args.actuators):
         ns = "/pam" if args.actuators == 1 else f"/pam/arm_{k + 1}"
@@ -100,8 +99,6 @@ def graphs_for(args, params_file: Path, plant_file: Path | None = None, managed:
                      "sensor_bridge": ids} if k else {}
         if plant_file:
             node_args.setdefault("simulated_plant", {})["plant_file"] = str(plant_file)
-        if cpus:  # several composed_arm processes: arm k on the k-th CPU (arm_cpus says why)
-            node_args.setdefault("valve_driver", {})["cpu_affinity"] = [cpus[k % len(cpus)]]
         if managed:
             for n in MANAGED_NODES:
                 node_args.setdefault(n, {})["autostart"] = False
@@ -112,23 +109,23 @@ def graphs_for(args, params_file: Path, plant_file: Path | None = None, managed:
     return out
 
 
-def arm_cpus(args, params_files) -> list[int]:
-    """The CPUs the arms' processes are bound to, one each in turn: with several composed_arm
-    processes only, and unless a params file sets the valve driver's cpu_affinity itself (empty:
-    unbound). Each arm's one interpreter lock keeps its process near one core anyway; unbound, two
-    arms on two cores missed the step goals in most soak cycles, where each on its own core met them
-    (docs/performance.md, "A CPU per arm")."""
+def composed_cpu(k: int, params_files) -> int | None:
+    """The CPU arm ``k``'s (0-based) composed process is bound to (the valve driver's cpu_affinity):
+    the CPUs this process may use, from the last one down, in turn; None (unbound) when a params
+    file sets cpu_affinity itself. One interpreter lock holds such a process near one core, so
+    binding it costs no parallelism, and bound it met the goals far more often: two arms 4 of 4
+    soak cycles against 1 of 4, one arm 45 of 48 demo steps against 40 (docs/performance.md,
+    "A CPU per arm")."""
     import os
 
     import yaml
-    if args.composed != "arm" or args.actuators < 2:
-        return []
     for f in params_files:
         for section, body in (yaml.safe_load(Path(f).read_text()) or {}).items():
             if (section == "/**" or str(section).endswith("valve_driver")) and \
                     ((body or {}).get("ros__parameters") or {}).get("cpu_affinity"):
-                return []
-    return sorted(os.sched_getaffinity(0))
+                return None
+    cpus = sorted(os.sched_getaffinity(0))
+    return cpus[-1 - k % len(cpus)]
 
 
 #: bringup's --composed choice -> the process that hosts the composed nodes
@@ -150,11 +147,13 @@ def composed_nodes(nodes=None, process: str = "composed_rig") -> tuple:
     return (process,) + tuple(n for n in (nodes or NODE_ORDER) if n not in COMPOSED[process])
 
 
-def composed_overlay(channel: str) -> dict:
-    """Parameters of a composed process: its own in-process virtual bus ``channel``, and the
-    emulated devices' threads at SCHED_FIFO (the GIL bounds them there; realtime.py)."""
+def composed_overlay(channel: str, cpu: int | None = None) -> dict:
+    """Parameters of a composed process: its own in-process virtual bus ``channel``, the emulated
+    devices' threads at SCHED_FIFO (the GIL bounds them there; realtime.py), and bound to ``cpu``
+    (composed_cpu) unless None."""
     from ..realtime import COMPOSED_DEVICE_PRIORITY
-    return {"can.interface": "virtual", "can.channel": channel, "device_thread_priority": COMPOSED_DEVICE_PRIORITY}
+    out = {"can.interface": "virtual", "can.channel": channel, "device_thread_priority": COMPOSED_DEVICE_PRIORITY}
+    return out if cpu is None else {**out, "cpu_affinity": [cpu]}
 
 
 def connect_bus(graphs, params_file: Path, composed: bool):
@@ -163,8 +162,9 @@ def connect_bus(graphs, params_file: Path, composed: bool):
     its own in-process virtual bus (None)."""
     from ..bringup.graph import read_bus_settings
     if composed:
-        for g in graphs:
-            g.overlay.update(composed_overlay(f"pam_virtual{g.namespace.replace('/', '_')}"))
+        for k, g in enumerate(graphs):
+            g.overlay.update(composed_overlay(f"pam_virtual{g.namespace.replace('/', '_')}",
+                                              composed_cpu(k, [params_file, *g.overlays])))
         return None
     if read_bus_settings(params_file).get("can.interface") != "remote":
         return None
@@ -209,7 +209,7 @@ def run(args) -> int:
             print(f"[bringup] CAN bridge (python-can-remote) at {graphs[0].overlay['can.channel']}", flush=True)
         for g in graphs:
             g.start()
-            cpu = g.node_args.get("valve_driver", {}).get("cpu_affinity")
+            cpu = g.overlay.get("cpu_affinity")
             bound = f", bound to CPU {cpu[0]}" if cpu else ""
             print(f"[bringup] {g.namespace}: started {', '.join(g.nodes)}{bound} (logs in {args.log_dir})", flush=True)
         for g in graphs:

@@ -20,7 +20,7 @@ import yaml
 from ..benchmarks.hoststeal import StealMeter
 from ..nodes.signals import catch_signals, close_ros, spin_once
 from ..paths import config_file
-from .bringup import composed_nodes, composed_overlay, config_process, plant_file_arg
+from .bringup import composed_cpu, composed_nodes, composed_overlay, config_process, plant_file_arg
 from .main import UsageError
 
 
@@ -208,7 +208,8 @@ def make_graph(args, params_file: Path, plant_file: Path | None):
     if args.config != "processes":
         return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", bridge=False, node_args=node_args,
                          nodes=composed_nodes(process=config_process(args.config)),
-                         overlay=composed_overlay("pam_demo"), niceness=slow,
+                         overlay=composed_overlay("pam_demo", composed_cpu(0, [params_file, *overlays])),
+                         niceness=slow,
                          overlays=overlays, lockstep=getattr(args, "lockstep", False))
     return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", niceness=slow, node_args=node_args,
                      overlays=overlays, lockstep=getattr(args, "lockstep", False))
@@ -275,7 +276,9 @@ def run(args) -> int:
     try:
         say("[demo] starting the node graph (" + {"composed": "composed rig + 3 control processes",
                                                   "composed_arm": "every node in one process"}.get(
-            args.config, "6 processes + CAN bridge") + ") ...")
+            args.config, "6 processes + CAN bridge")
+            + (f", the composed process on CPU {graph.overlay['cpu_affinity'][0]}" if graph.overlay.get("cpu_affinity")
+               else "") + ") ...")
         graph.start()
         recorder = TopicRecorder(node, None if args.no_bag else bag, prefixes=(ns,))
         if args.foxglove:
