@@ -74,7 +74,8 @@ REALTIME_PARAMS = (
     Param("lock_memory", bool, False, "", None,
           "mlockall the process at start (no page faults in the loop); ros2_control turns it on for "
           "PREEMPT_RT kernels"),
-    Param("cpu_affinity", list, [], "", None, "CPUs the process is bound to (empty: all)"),
+    Param("cpu_affinity", list, [], "", None, "CPUs the process is bound to (empty: all; bringup and the demo "
+          "bind each composed process to one CPU unless this is set)"),
 )
 
 
