@@ -185,7 +185,8 @@ def test_sim_graph_runs_and_stops_cleanly(bringup, sig):
     assert topics["outputs"][-1].data == 0
     b.assert_no_orphans()
     out = b.output()
-    assert "stopping: valves closed first" in out and "non-zero exit codes" not in out, out
+    aborted = "".join(f.read_text() for f in b.log_dir.glob("*.log") if "Fatal Python error" in f.read_text())
+    assert "stopping: valves closed first" in out and "non-zero exit codes" not in out, out + aborted
     for f in b.log_dir.glob("*.log"):
         assert "Traceback" not in f.read_text(), f.read_text()
     assert_managed_and_stopped_without_error(b, {n: f"pam_{n}.log" for n in ("valve_driver", "sensor_bridge")})
@@ -513,3 +514,26 @@ def test_lockstep_gives_each_composed_arm_its_own_clock_and_refuses_a_shared_bus
     shared = argparse.Namespace(sim=True, hardware=False, composed=None, actuators=2, lockstep=True, plant_file=None)
     with pytest.raises(bringup_cli.UsageError, match="--composed for more than one actuator"):
         bringup_cli.run(shared)
+
+
+def test_a_node_that_ignores_the_stop_signals_is_aborted_with_its_tracebacks(tmp_path):
+    """A process that ignores SIGINT and SIGTERM (a node hung at its exit) gets SIGABRT before
+    SIGKILL: with the fault handler on, as NodeGraph sets it, its log shows where it hung."""
+    import os
+
+    from pam_actuator_ros.bringup.graph import interrupt_all
+    code = ("import signal, sys, time\n"
+            "signal.signal(signal.SIGINT, signal.SIG_IGN); signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+            "def stuck_at_exit():\n"
+            "    print('ready', flush=True)\n"
+            "    while True: time.sleep(1)\n"
+            "stuck_at_exit()\n")
+    log = tmp_path / "node.log"
+    with log.open("w") as f:
+        p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=f,
+                             env={**os.environ, "PYTHONFAULTHANDLER": "1"})
+        assert p.stdout.readline().strip() == b"ready"
+        (rc,) = interrupt_all([p], timeout=0.2)
+    assert rc == -signal.SIGABRT
+    text = log.read_text()
+    assert "Fatal Python error: Aborted" in text and "stuck_at_exit" in text, text

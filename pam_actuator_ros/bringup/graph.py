@@ -42,7 +42,8 @@ def interrupt(proc: subprocess.Popen, timeout: float = 8.0) -> int:
 
 def interrupt_all(procs: list[subprocess.Popen], timeout: float = 8.0) -> list[int]:
     """``interrupt`` for several processes at once: SIGINT to all, then each one still running
-    after ``timeout`` gets SIGTERM, then SIGKILL. Returns the exit codes in order."""
+    after ``timeout`` gets SIGTERM, then SIGABRT (a node's fault handler writes its threads'
+    tracebacks to its log: where it hung), then SIGKILL. Returns the exit codes in order."""
     for p in procs:
         if p.poll() is None:
             p.send_signal(signal.SIGINT)
@@ -55,8 +56,12 @@ def interrupt_all(procs: list[subprocess.Popen], timeout: float = 8.0) -> list[i
             try:
                 p.wait(timeout=3)
             except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+                p.send_signal(signal.SIGABRT)
+                try:
+                    p.wait(timeout=2)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
     return [p.returncode for p in procs]
 
 
@@ -146,6 +151,9 @@ class NodeGraph:
         self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         self.env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
         self.env["PYTHONUNBUFFERED"] = "1"
+        # a node that ignores SIGINT and SIGTERM at stop gets SIGABRT before SIGKILL (interrupt_all):
+        # with the fault handler on, its log then shows where every thread was
+        self.env.setdefault("PYTHONFAULTHANDLER", "1")
         self.overlay = dict(overlay or {})
         self.want_bridge = bridge
         self.node_args = {n: dict(v) for n, v in (node_args or {}).items()}
