@@ -31,7 +31,7 @@ from pam_actuator_ros.paths import config_file
 
 NODES = tuple(registry.NODES) + tuple(registry.COMPOSED)  # every graph process's console script
 #: the processes that host a valve driver
-DRIVER_HOSTS = ("valve_driver",) + tuple(p for p, hosted in registry.COMPOSED.items() if "valve_driver" in hosted)
+DRIVER_HOSTS = registry.hosts("valve_driver")
 
 
 def role(proc: psutil.Process) -> str | None:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import yaml
 
-from ..nodes.registry import COMPOSED, HARDWARE_NODES, NODES, SPARE_ENV  # noqa: F401  (HARDWARE_NODES: for cli.bringup)
+from ..nodes.registry import HARDWARE_NODES, NODES, SPARE_ENV, hosts  # noqa: F401  (HARDWARE_NODES: for cli.bringup)
 
 #: a spare is started this long after the graph's start or after its predecessor took over, and
 #: at most one per SPARE_EVERY_S: its imports take a core for 0.3-1 s, kept away from a node's own
@@ -24,7 +24,7 @@ NODE_ORDER = tuple(NODES)  # start order: the plant (devices on the bus) first, 
 # composed process that hosts it; then the command sources together (nothing they do can open a
 # valve once the driver is gone); the plant (the devices on the bus) last. A stage's processes stop
 # in parallel.
-STOP_STAGES = (tuple(p for p, hosted in COMPOSED.items() if "valve_driver" in hosted) + ("valve_driver",),
+STOP_STAGES = (hosts("valve_driver"),
                tuple(n for n in reversed(NODE_ORDER) if n not in ("valve_driver", "simulated_plant")),
                ("simulated_plant",))
 STOP_ORDER = tuple(n for stage in STOP_STAGES for n in stage)
@@ -36,7 +36,7 @@ class GraphError(RuntimeError):
 
 def interrupt(proc: subprocess.Popen, timeout: float = 8.0) -> int:
     """Stop a process as a user's Ctrl-C would (our nodes close the valves on SIGINT; a process
-    that is not spinning ignores SIGTERM), then SIGTERM, then SIGKILL; returns the exit code."""
+    that is not spinning ignores SIGTERM), then SIGTERM, SIGABRT, SIGKILL; returns the exit code."""
     return interrupt_all([proc], timeout)[0]
 
 
@@ -49,19 +49,16 @@ def interrupt_all(procs: list[subprocess.Popen], timeout: float = 8.0) -> list[i
             p.send_signal(signal.SIGINT)
     deadline = time.monotonic() + timeout
     for p in procs:
-        try:
-            p.wait(timeout=max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.terminate()
+        wait = max(0.0, deadline - time.monotonic())
+        for then, next_wait in ((signal.SIGTERM, 3.0), (signal.SIGABRT, 2.0), (signal.SIGKILL, None)):
             try:
-                p.wait(timeout=3)
+                p.wait(timeout=wait)
+                break
             except subprocess.TimeoutExpired:
-                p.send_signal(signal.SIGABRT)
-                try:
-                    p.wait(timeout=2)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+                p.send_signal(then)
+                wait = next_wait
+        else:
+            p.wait()  # after SIGKILL
     return [p.returncode for p in procs]
 
 
@@ -110,6 +107,16 @@ def check_sections(params_file: Path, nodes) -> None:
             who = "no node of pam_actuator_ros has" if name == "**" or name not in NODES else f"{name} has no"
             raise ParamsFileError(f"params file {params_file}: section '{key}': {who} parameter '{k}'"
                                   + did_you_mean(k, sorted(known)))
+
+
+def node_file_params(params_file: Path, node: str) -> dict:
+    """The parameters ``params_file`` gives ``node``: its ``/**`` section, then each ``…/<node>``
+    section (a later one wins)."""
+    doc = yaml.safe_load(Path(params_file).read_text()) or {}
+    out = {}
+    for key in ["/**"] + [k for k in doc if str(k).rstrip("/").rsplit("/", 1)[-1] == node]:
+        out.update((doc.get(key) or {}).get("ros__parameters") or {})
+    return out
 
 
 def read_bus_settings(params_file: Path) -> dict:

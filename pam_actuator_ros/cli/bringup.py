@@ -118,12 +118,9 @@ def composed_cpu(k: int, params_files) -> int | None:
     "A CPU per arm")."""
     import os
 
-    import yaml
-    for f in params_files:
-        for section, body in (yaml.safe_load(Path(f).read_text()) or {}).items():
-            if (section == "/**" or str(section).endswith("valve_driver")) and \
-                    ((body or {}).get("ros__parameters") or {}).get("cpu_affinity"):
-                return None
+    from ..bringup.graph import node_file_params
+    if any(node_file_params(f, "valve_driver").get("cpu_affinity") for f in params_files):
+        return None
     cpus = sorted(os.sched_getaffinity(0))
     return cpus[-1 - k % len(cpus)]
 

@@ -15,9 +15,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from ..benchmarks.hoststeal import StealMeter
+from ..bringup.graph import node_file_params
 from ..nodes.signals import catch_signals, close_ros, spin_once
 from ..paths import config_file
 from .bringup import composed_cpu, composed_nodes, composed_overlay, config_process, plant_file_arg
@@ -189,11 +189,8 @@ def model_files(params_file) -> tuple[Path, Path]:
     """The (muscle, rig) files the simulated plant loads with ``params_file``: its ``/**`` section,
     then a ``…/simulated_plant`` section, else the node defaults. The metrics (stiffness, feasible
     range) and the angle-limit check must use the model the plant simulates, not config/'s files."""
-    doc = yaml.safe_load(Path(params_file).read_text()) or {}
     files = {"muscle_file": "muscle_mas20.yaml", "rig_file": "rig.yaml"}  # as nodes/_runtime.MODEL_PARAMS
-    for key in ["/**"] + [k for k in doc if str(k).rstrip("/").rsplit("/", 1)[-1] == "simulated_plant"]:
-        section = (doc.get(key) or {}).get("ros__parameters") or {}
-        files.update({k: v for k, v in section.items() if k in files})
+    files.update({k: v for k, v in node_file_params(params_file, "simulated_plant").items() if k in files})
     return config_file(files["muscle_file"]), config_file(files["rig_file"])
 
 

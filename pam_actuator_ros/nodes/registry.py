@@ -18,6 +18,13 @@ MANAGED_NODES = ("valve_driver", "sensor_bridge")
 COMPOSED_RIG_NODES = ("simulated_plant", "valve_driver", "sensor_bridge")
 #: the composed processes and the nodes each hosts: composed_arm is the whole simulated arm
 COMPOSED = {"composed_rig": COMPOSED_RIG_NODES, "composed_arm": tuple(NODES)}
+
+
+def hosts(node: str) -> tuple[str, ...]:
+    """The processes that can run ``node``: its own executable and each composed process hosting it."""
+    return (node,) + tuple(p for p, hosted in COMPOSED.items() if node in hosted)
+
+
 #: executables besides the nodes: the composed processes and the user-facing CLI
 EXTRA_SCRIPTS = {"composed_rig": "pam_actuator_ros.nodes.composed_rig:main",
                  "composed_arm": "pam_actuator_ros.nodes.composed_arm:main",
