@@ -117,7 +117,8 @@ def test_min_jerk_profile_and_shaper():
 def test_shaper_acceleration_is_the_profiles_own_and_a_stream_is_no_step():
     """acceleration() is the second derivative of the shaped angle (checked against sample() by
     finite differences; peak 10/√3·Δ/T² at s = (3 − √3)/6), 0 outside the transition; moving() holds
-    for the angle transition only, and a streamed angle change ends it (a sine started from a hold)."""
+    for the angle transition only, and a streamed angle change ends it (a sine started from a hold);
+    jumping() holds for the transition whatever follows."""
     sh = SetPointShaper(0.3, 0.03, 0.5, 5e3, 0.003)
     sh.reset((0.0, 300e3, 300e3))
     sh.set_target(1.0, (0.5, 400e3, 200e3))
@@ -128,13 +129,14 @@ def test_shaper_acceleration_is_the_profiles_own_and_a_stream_is_no_step():
     s_peak = (3 - math.sqrt(3)) / 6
     assert sh.acceleration(1.0 + 0.3 * s_peak) == pytest.approx(10 / math.sqrt(3) * 0.5 / 0.3 ** 2)
     assert sh.acceleration(1.15) == pytest.approx(0.0, abs=1e-9) and sh.acceleration(1.31) == 0.0
-    assert sh.moving(1.29) and not sh.moving(1.31)
+    assert sh.moving(1.29) and not sh.moving(1.31) and sh.jumping(1.29) and not sh.jumping(1.31)
     sh.set_target(3.0, (0.5, 450e3, 250e3))  # pressure-only blend: no angle transition
-    assert sh.duration > 0 and not sh.moving(3.1) and sh.acceleration(3.1) == 0.0
+    assert sh.duration > 0 and not sh.moving(3.1) and not sh.jumping(3.1) and sh.acceleration(3.1) == 0.0
     sh.set_target(5.0, (0.52, 450e3, 250e3))  # from a hold: a step
     assert sh.moving(5.01)
     sh.set_target(5.01, (0.5225, 450e3, 250e3))  # the target goes on moving: a stream
     assert not sh.moving(5.02)
+    assert sh.jumping(5.02) and not sh.jumping(5.31)  # but the transition into it still runs (the torque check)
 
 
 def test_shaper_judges_jumps_against_the_stream_trend():

@@ -378,11 +378,10 @@ def reported(probe, since, level, tag, node="valve_driver"):
 
 ALL = 0xF
 # faults whose detection needs the arm to follow the moving target: the small leak closed intervals
-# long enough for the closed-valve rate, the bias a still arm for the torque check (in motion the
-# model's error is as large as the bias's torque: docs/reliability.md; beside two CPU hogs the arm
-# swung 25° and no sample was judged in 8 s, fresh-clone run LE). Judged only when the true
-# angle's swing stays within this [°]
-NEEDS_A_HELD_TARGET, HELD_SWING_DEG = {"leak_1_small", "pressure_bias_1"}, 8.0  # twice the Hold's 4° peak to peak
+# long enough for the closed-valve rate. Judged only when the true angle's swing stays within this
+# [°]. (The bias was one until the torque check judged the moving arm too: beside two CPU hogs the
+# arm swung 25° and its still-arm check saw no sample in 8 s, fresh-clone run LE.)
+NEEDS_A_HELD_TARGET, HELD_SWING_DEG = {"leak_1_small"}, 8.0  # twice the Hold's 4° peak to peak
 M1 = M1_IN | M1_OUT
 # fault -> (parameters, level and message part the valve driver (or the node named third) must
 # report or None where detection is not asserted, the valve bits that must then stay closed (None:

@@ -129,6 +129,8 @@ class _Collector:
                 vals = {kv.key: kv.value for kv in st.values}
                 if "torque_check_trips" in vals:
                     self.controller_faults = {"torque_check_trips": int(vals["torque_check_trips"])}
+                    if "torque_residual_peak_nm" in vals:  # how close a clean run came to a trip (threshold 0.5)
+                        self.controller_faults["torque_residual_peak"] = float(vals["torque_residual_peak_nm"])
             if st.name.endswith("/valve_driver"):
                 vals = {kv.key: kv.value for kv in st.values}
                 if "inner_latency_p99_ms" in vals:

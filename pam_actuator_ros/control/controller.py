@@ -90,8 +90,7 @@ class Controller:
                        p["pid.integral_limit"], p["pid.output_limit"], p["pid.integral_band"],
                        p["pid.deadband"], p["pid.settled_band"])
         self.observer = None
-        self.torque_check = TorqueResidual(threshold=p["torque_check.threshold"], hold=p["torque_check.hold"],
-                                           max_velocity=p["torque_check.max_velocity"],
+        self.torque_check = TorqueResidual(threshold=p["torque_check.threshold"], window=p["torque_check.window"],
                                            settle=p["torque_check.settle"])
         self._pause_check = False  # at the next update: a payload change (a start pauses it itself)
         self._set_payload(p["payload_kg"])
@@ -192,7 +191,7 @@ class Controller:
             self.torque_check.pause(t)
             self._pause_check = False
         ob, was = self.observer, self.torque_check.tripped
-        if self.torque_check.update(t, ob.d, ob.omega, self.shaper.moving(t_ahead), g1, g2):
+        if self.torque_check.update(t, ob.d, self.shaper.jumping(t_ahead), g1, g2):
             self.disturbance = ob.d  # observing only: the valve driver closes all valves after its command timeout
             return True
         if was:

@@ -111,12 +111,11 @@ CONTROLLER_PARAMS = (
           "share of the observed disturbance torque compensated directly (0: left to the integral)"),
     # the torque residual: pressure readings the arm's motion contradicts (control/torque_check.py)
     Param("torque_check.threshold", float, 0.5, "N·m", (0.0, 50.0),
-          "observed disturbance torque beyond which the pressure readings (or an unannounced load) are no "
-          "longer friction and model error: no pressure commands until it is gone (0: off)"),
-    Param("torque_check.hold", float, 0.5, "s", (0.01, 10.0),
-          "seconds the residual must stay beyond the threshold to trip, and within half of it to clear"),
-    Param("torque_check.max_velocity", float, 0.3, "rad/s", (0.0, 10.0),
-          "samples with the arm faster than this are not judged (the observer's transient)"),
+          "mean observed disturbance torque beyond which the pressure readings (or an unannounced load) are "
+          "no longer friction and model error: no pressure commands until it is gone (0: off)"),
+    Param("torque_check.window", float, 1.5, "s", (0.05, 10.0),
+          "seconds of samples the residual is averaged over, still or moving: beyond the threshold trips, "
+          "within half of it clears"),
     Param("torque_check.settle", float, 0.3, "s", (0.0, 10.0),
           "seconds after a (re)start or a payload change that are not judged"),
     Param("prediction.horizon", float, 0.002, "s", (0.0, 0.1),

@@ -52,6 +52,7 @@ class SetPointShaper:
         self.duration = 0.0
         self.t_last = None
         self.moving_until = -1e9  # end of the running angle transition (a step being shaped)
+        self.jump_until = -1e9  # the same, kept when the target streams on after the jump
         self.rate = np.zeros(3)  # filtered rate of change of the streamed targets [unit/s]
 
     #: a gap longer than this ends a stream (its trend is forgotten); rate filter time constant
@@ -67,7 +68,7 @@ class SetPointShaper:
         self.t_last = None
         self.rate = np.zeros(3)
         self.t_changed = -1e9
-        self.moving_until = -1e9
+        self.moving_until = self.jump_until = -1e9
 
     def _offset(self, t):
         if self.duration <= 0.0:
@@ -89,6 +90,7 @@ class SetPointShaper:
         if abs(d[0]) > jump and self.angle_time > 0:
             duration = self.angle_time
             self.moving_until = max(self.moving_until, t + duration)
+            self.jump_until = max(self.jump_until, t + duration)
         elif (x[0] == self.target[0] and max(abs(d[1]), abs(d[2])) > self.jump_pressure
               and self.pressure_time > 0):  # pressure-only: stiffness or method change
             duration = self.pressure_time
@@ -113,6 +115,11 @@ class SetPointShaper:
     def moving(self, t: float) -> bool:
         """A step is being shaped at t (the angle transition, not a pressure-only blend)."""
         return t < self.moving_until
+
+    def jumping(self, t: float) -> bool:
+        """An angle transition is under way at t, a step's or a jump's into a stream (a sine
+        starting 25° away): the arm is driven hard, whether or not the target moves on."""
+        return t < self.jump_until
 
     def acceleration(self, t: float) -> float:
         """The shaped angle's second derivative at t [rad/s²]: the minimum-jerk offset's, 0 outside a

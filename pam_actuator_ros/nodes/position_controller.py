@@ -229,6 +229,7 @@ class PositionControllerNode(PamNode):
                 "reference": c.ref, "p1_set_point_kpa_gauge": c.pressure_set_points[0] / 1e3,
                 "p2_set_point_kpa_gauge": c.pressure_set_points[1] / 1e3, "dp_kpa": c.dp / 1e3,
                 "disturbance_nm": c.disturbance, "torque_check_trips": c.torque_check.trips,
+                "torque_residual_peak_nm": round(c.torque_check.peak, 3),  # the margin a clean run left
                 "compute_p99_ms": float(np.percentile(self.compute_ms, 99)) if self.compute_ms else math.nan}
         stopped = self._source_stopped() if self.stale else None
         if stopped:
