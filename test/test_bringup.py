@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -518,7 +519,8 @@ def test_lockstep_gives_each_composed_arm_its_own_clock_and_refuses_a_shared_bus
 
 def test_a_node_that_ignores_the_stop_signals_is_aborted_with_its_tracebacks(tmp_path):
     """A process that ignores SIGINT and SIGTERM (a node hung at its exit) gets SIGABRT before
-    SIGKILL: with the fault handler on, as NodeGraph sets it, its log shows where it hung."""
+    SIGKILL: with the fault handler on, as NodeGraph sets it, its log shows where it hung; before
+    it gdb (where installed) writes every thread's native stack there."""
     import os
 
     from pam_actuator_ros.bringup.graph import interrupt_all
@@ -529,7 +531,7 @@ def test_a_node_that_ignores_the_stop_signals_is_aborted_with_its_tracebacks(tmp
             "    while True: time.sleep(1)\n"
             "stuck_at_exit()\n")
     log = tmp_path / "node.log"
-    with log.open("w") as f:
+    with log.open("a") as f:  # as NodeGraph opens a node's log: the fault handler's lines come after gdb's
         p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=f,
                              env={**os.environ, "PYTHONFAULTHANDLER": "1"})
         assert p.stdout.readline().strip() == b"ready"
@@ -537,3 +539,5 @@ def test_a_node_that_ignores_the_stop_signals_is_aborted_with_its_tracebacks(tmp
     assert rc == -signal.SIGABRT
     text = log.read_text()
     assert "Fatal Python error: Aborted" in text and "stuck_at_exit" in text, text
+    if shutil.which("gdb"):  # and before it, every thread's native stack (the lock a native call waits for)
+        assert "native stacks of process" in text and "Thread 1" in text and "#0 " in text, text

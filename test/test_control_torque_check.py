@@ -37,11 +37,13 @@ def test_trips_when_the_window_mean_passes_the_threshold_and_names_both_readings
     assert feed(c, 0.0, 2.0, 0.4) is None  # within the threshold: friction and model error
     # muscle 1 reads 30 kPa high (d = −g1·b1), or muscle 2 37.5 low: the 1-s mean 0.4·(1−x) − 1.5·x
     # passes −0.5 once the bias fills x = 0.9/1.9 of the window
-    first = feed(c, 2.0, 4.0, -1.5)
+    first = feed(c, 2.0, 2.5, -1.5)
     assert first == pytest.approx(2.0 + 0.9 / 1.9, abs=0.005) and c.trips == 1
+    assert "by at least -0.50 N·m" in c.message() and "muscle 1's reading off by at least +10 kPa" in c.message()
+    feed(c, 2.5, 4.0, -1.5)
     b1, b2 = c.offsets  # the first whole window after the trip: the bias alone
     assert b1 == pytest.approx(30e3) and b2 == pytest.approx(-37.5e3)
-    assert "muscle 1's reading off by +30 kPa" in c.message() and "muscle 2's by -38 kPa" in c.message()
+    assert "by -1.50 N·m: muscle 1's reading off by +30 kPa" in c.message() and "muscle 2's by -38 kPa" in c.message()
 
 
 def test_a_residual_that_swings_with_the_motion_averages_out_and_a_bias_on_it_does_not():

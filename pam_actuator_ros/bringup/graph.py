@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -43,7 +44,8 @@ def interrupt(proc: subprocess.Popen, timeout: float = 8.0) -> int:
 def interrupt_all(procs: list[subprocess.Popen], timeout: float = 8.0) -> list[int]:
     """``interrupt`` for several processes at once: SIGINT to all, then each one still running
     after ``timeout`` gets SIGTERM, then SIGABRT (a node's fault handler writes its threads'
-    tracebacks to its log: where it hung), then SIGKILL. Returns the exit codes in order."""
+    tracebacks to its log: where it hung; before it, ``native_stacks``), then SIGKILL. Returns the
+    exit codes in order."""
     for p in procs:
         if p.poll() is None:
             p.send_signal(signal.SIGINT)
@@ -55,11 +57,31 @@ def interrupt_all(procs: list[subprocess.Popen], timeout: float = 8.0) -> list[i
                 p.wait(timeout=wait)
                 break
             except subprocess.TimeoutExpired:
+                if then == signal.SIGABRT:
+                    native_stacks(p.pid)
                 p.send_signal(then)
                 wait = next_wait
         else:
             p.wait()  # after SIGKILL
     return [p.returncode for p in procs]
+
+
+def native_stacks(pid: int, timeout: float = 30.0) -> None:
+    """Every thread's native stack of a hung process (gdb, where installed), written to the
+    process's own stderr (its log): the Python tracebacks show only the call that did not return
+    (a node's exit hung in rclpy's ``destroy_node``, 2026-12-24), not which lock it waits for, nor
+    which thread holds it."""
+    gdb = shutil.which("gdb")
+    if not gdb:
+        return
+    try:
+        with open(f"/proc/{pid}/fd/2", "a") as err:
+            err.write(f"\n--- native stacks of process {pid}, which outlived SIGTERM (gdb) ---\n")
+            err.flush()
+            cmd = [gdb, "-p", str(pid), "-batch", "-nx", "-iex", "set auto-load off", "-ex", "thread apply all bt"]
+            subprocess.run(cmd, stdout=err, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, timeout=timeout)
+    except (OSError, subprocess.SubprocessError):
+        pass  # a diagnosis only: the stop goes on
 
 
 def child_setup(niceness: int = 0):

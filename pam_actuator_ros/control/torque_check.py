@@ -11,13 +11,14 @@ bias where the samples' times are not known (real time over a bridge).
 Judged on the *mean* of ``d`` over the last ``window`` seconds of samples, whether the arm is still
 or moving: in motion the model's error (the muscles' force at speed, friction changing sign) swings
 ``d`` by as much as a bias does, sample by sample (a moving arm's p99 above 2 N·m headless), but it
-changes sign with the motion and averages out over a second (a fault-free run's 1-s mean stayed
-within 0.36 N·m), while a bias keeps its sign. Not judged: the observer's transients, an angle
-transition under way (a shaped step, or the jump into a sine that starts 25° away: its 0.3 s once
-pushed a fault-free mean to 0.52 N·m headless) and ``settle`` seconds after a (re)start or a payload
-change; the window skips over them and starts afresh at a (re)start. Beyond ``threshold`` trips
-it; a whole window back within half the threshold clears it (the controller keeps observing while
-it holds off: with the valves closed the residual of a bias stays, that of a passing load goes).
+changes sign with the motion and averages out (a fault-free run's 1.5-s mean stayed within
+0.37 N·m headless, over nine scenarios and six plants), while a bias keeps its sign. Not judged:
+the observer's transients, an angle transition under way (a shaped step, or the jump into a sine
+that starts 25° away: its 0.3 s once pushed a fault-free mean to 0.52 N·m headless) and
+``settle`` seconds after a (re)start or a payload change; the window skips over them and starts
+afresh at a (re)start. Beyond ``threshold`` trips it; a whole window back within half the
+threshold clears it (the controller keeps observing while it holds off: with the valves closed the
+residual of a bias stays, that of a passing load goes).
 
 A torque alone does not say *which* transducer is off (muscle 1 reading high looks like muscle 2
 reading low), nor tell a bias from a load nobody announced (a payload the controller was not told
@@ -47,6 +48,7 @@ class TorqueResidual:
         self.residual = 0.0  # the mean d of the last whole window [N·m]
         self.peak = 0.0  # the largest |mean| of a whole window not tripped: the margin a clean run left [N·m]
         self._gains = (math.nan, math.nan)  # |∂τ/∂p| of each muscle at the last sample [N·m/Pa]
+        self._since_trip = False  # the residual is a whole window's since the trip (not the trip's)
         self._samples: deque = deque()  # (dt, d) of the judged samples in the window
         self._span = self._sum = 0.0  # Σdt, Σd·dt over them
         self._quiet_until = -math.inf
@@ -84,11 +86,12 @@ class TorqueResidual:
             return self.tripped  # not a whole window yet
         self.residual = mean = self._sum / self._span
         if self.tripped:
+            self._since_trip = True  # a whole window after the trip: the fault's residual alone
             if abs(mean) <= 0.5 * self.threshold:
                 self.tripped = False
                 self._restart()
         elif abs(mean) > self.threshold:
-            self.tripped = True
+            self.tripped, self._since_trip = True, False
             self.trips += 1
             self._restart()  # clearing needs a whole window after the trip
         else:
@@ -97,14 +100,16 @@ class TorqueResidual:
 
     @property
     def offsets(self) -> tuple[float, float]:
-        """The readings' candidate offsets [Pa] that explain the residual: muscle 1's, or muscle 2's.
-        At the trip the window's mean is only just past the threshold (the bias filled part of it);
-        the first whole window after it holds the bias alone."""
+        """The readings' candidate offsets [Pa] that explain the residual: muscle 1's, or muscle 2's."""
         g1, g2 = self._gains
         return (-self.residual / g1 if g1 > 0 else math.nan, self.residual / g2 if g2 > 0 else math.nan)
 
     def message(self) -> str:
+        """At the trip the window's mean is only just past the threshold, part of it from before
+        the fault: 'at least'; a whole window later, the fault's own residual."""
         b1, b2 = (b / 1e3 for b in self.offsets)
-        return (f"the arm's motion contradicts the pressure readings by {self.residual:+.2f} N·m: muscle 1's reading "
-                f"off by {b1:+.0f} kPa, or muscle 2's by {b2:+.0f} kPa, or a load the controller was not told of: "
-                "no pressure commands (the valve driver closes all valves) until it is gone")
+        least = "" if self._since_trip else "at least "
+        return (f"the arm's motion contradicts the pressure readings by {least}{self.residual:+.2f} N·m: muscle 1's "
+                f"reading off by {least}{b1:+.0f} kPa, or muscle 2's by {least}{b2:+.0f} kPa, or a load the "
+                "controller was not told of: no pressure commands (the valve driver closes all valves) until it is "
+                "gone")
