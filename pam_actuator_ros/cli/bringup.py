@@ -20,6 +20,7 @@ order; exit code 0.
 """
 from __future__ import annotations
 
+import os
 import signal
 import time
 from pathlib import Path
@@ -116,8 +117,6 @@ def composed_cpu(k: int, params_files) -> int | None:
     binding it costs no parallelism, and bound it met the goals far more often: two arms 4 of 4
     soak cycles against 1 of 4, one arm 45 of 48 demo steps against 40 (docs/performance.md,
     "A CPU per arm")."""
-    import os
-
     from ..bringup.graph import node_file_params
     if any(node_file_params(f, "valve_driver").get("cpu_affinity") for f in params_files):
         return None

@@ -273,11 +273,10 @@ def run(args) -> int:
     col = _Collector(actuator.rig.atmospheric_pressure_pa, args.lockstep)
     recorder = live = None
     try:
-        say("[demo] starting the node graph (" + {"composed": "composed rig + 3 control processes",
-                                                  "composed_arm": "every node in one process"}.get(
-            args.config, "6 processes + CAN bridge")
-            + (f", the composed process on CPU {graph.overlay['cpu_affinity'][0]}" if graph.overlay.get("cpu_affinity")
-               else "") + ") ...")
+        layout = {"composed": "composed rig + 3 control processes",
+                  "composed_arm": "every node in one process"}.get(args.config, "6 processes + CAN bridge")
+        cpu = graph.overlay.get("cpu_affinity")
+        say(f"[demo] starting the node graph ({layout}{f', the composed process on CPU {cpu[0]}' if cpu else ''}) ...")
         graph.start()
         recorder = TopicRecorder(node, None if args.no_bag else bag, prefixes=(ns,))
         if args.foxglove:
