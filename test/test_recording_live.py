@@ -37,6 +37,8 @@ class FoxgloveClient:
         self.channels: dict[str, dict] = {}
         self.server_info = None
         self.frames: dict[int, int] = {}  # frames read, by opcode (for failure messages)
+        self.statuses: list[str] = []  # the server's status messages, in order
+        self.subscribed: dict[int, int] = {}  # channel id -> subscription id
 
     def _need(self, n):
         while len(self.buf) < n:
@@ -69,6 +71,21 @@ class FoxgloveClient:
                                else bytes([0x80 | 126]) + struct.pack(">H", len(payload)))
         self.sock.sendall(hdr + mask + bytes(c ^ mask[i % 4] for i, c in enumerate(payload)))
 
+    def subscribe(self, channel_id: int, sub_id: int):
+        self.subscribed[channel_id] = sub_id
+        self.send_json({"op": "subscribe", "subscriptions": [{"id": sub_id, "channelId": channel_id}]})
+
+    def _on_status(self, msg):
+        """foxglove-sdk 0.30.3 sends a channel's advertise before it enters the client's channel map:
+        a subscribe that arrives in between (a busy host, the first channels) is refused with
+        'Unknown channel ID' and never takes effect. Foxglove Studio subscribes on the advertise too;
+        this client, like a robust one, subscribes again (until accepted) to a channel it was advertised."""
+        self.statuses.append(msg.get("message", ""))
+        m = re.fullmatch(r"Unknown channel ID: (\d+)", msg.get("message", ""))
+        if m and int(m.group(1)) in self.subscribed and any(c["id"] == int(m.group(1)) for c in self.channels.values()):
+            time.sleep(0.01)  # the server's advertising thread may still be descheduled: no busy resend
+            self.subscribe(int(m.group(1)), self.subscribed[int(m.group(1))])
+
     def pump(self, until, timeout=15.0):
         """Read frames (advertisements update ``channels``) until ``until(opcode, data)`` is true."""
         end = time.monotonic() + timeout
@@ -84,6 +101,8 @@ class FoxgloveClient:
                 elif msg["op"] == "advertise":
                     for ch in msg["channels"]:
                         self.channels[ch["topic"]] = ch
+                elif msg["op"] == "status":
+                    self._on_status(msg)
             if until(op, data):
                 return True
         return False
@@ -112,6 +131,41 @@ def test_client_reads_a_frame_whose_rest_comes_after_a_timeout():
     assert c.frame() == (2, payload)
 
 
+def test_client_subscribes_again_when_the_server_refuses_an_advertised_channel():
+    """The test client itself: the 'Unknown channel ID' a racing server sends for a channel it has
+    advertised brings a second subscribe with the same id; one for a channel never advertised does not."""
+    def text(obj):
+        payload = json.dumps(obj).encode()
+        return bytes([0x81, len(payload)]) + payload
+
+    class Sock:
+        def __init__(self, parts):
+            self.parts, self.sent = parts, []
+
+        def recv(self, n):
+            return self.parts.pop(0)
+
+        def sendall(self, data):
+            self.sent.append(data)
+    c = FoxgloveClient.__new__(FoxgloveClient)
+    c.buf, c.frames, c.channels, c.statuses, c.subscribed, c.server_info = b"", {}, {}, [], {}, None
+    c.sock = Sock([text({"op": "advertise", "channels": [{"id": 3, "topic": "/a"}]}),
+                   text({"op": "status", "level": 2, "message": "Unknown channel ID: 3"}),
+                   text({"op": "status", "level": 2, "message": "Unknown channel ID: 9"})])
+    c.pump(lambda op, d: c.channels, 1)
+    c.subscribe(3, 7)
+    c.subscribe(9, 8)
+    assert len(c.sock.sent) == 2
+    c.pump(lambda op, d: len(c.statuses) == 2, 1)
+    assert c.statuses == ["Unknown channel ID: 3", "Unknown channel ID: 9"]
+
+    def unmasked(frame):  # a short masked text frame, as send_json writes it
+        mask, payload = frame[2:6], frame[6:]
+        return json.loads(bytes(b ^ mask[i % 4] for i, b in enumerate(payload)))
+    assert [unmasked(f) for f in c.sock.sent[2:]] == [unmasked(c.sock.sent[0])]
+    assert unmasked(c.sock.sent[0]) == {"op": "subscribe", "subscriptions": [{"id": 7, "channelId": 3}]}
+
+
 def start_graph_bits(tmp_path, bin_dir):
     """The simulated plant behind a CAN bridge: real topics to serve."""
     from test_valve_driver import start_node
@@ -129,7 +183,7 @@ def test_bridge_serves_topics_with_ros2msg_schema_and_cdr_data(tmp_path, bin_dir
     bproc, nodes = start_graph_bits(tmp_path, bin_dir)
     live = subprocess.Popen([sys.executable, "-m", "pam_actuator_ros.live", "--port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    client = None
+    client, line = None, ""
     try:
         line = live.stdout.readline()
         m = re.search(r"ws://127\.0\.0\.1:(\d+)", line)
@@ -146,14 +200,14 @@ def test_bridge_serves_topics_with_ros2msg_schema_and_cdr_data(tmp_path, bin_dir
         assert ch["encoding"] == "cdr" and ch["schemaEncoding"] == "ros2msg"
         assert ch["schemaName"] == "sensor_msgs/msg/JointState"
         assert "float64[] position" in ch["schema"] and "MSG: std_msgs/Header" in ch["schema"]
-        client.send_json({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": ch["id"]}]})
+        client.subscribe(ch["id"], 7)
         got = []
 
         def data_frame(op, d):
             if op == 2 and d[0] == 0x01 and struct.unpack_from("<I", d, 1)[0] == 7:
                 got.append(d[13:])
             return len(got) >= 5
-        assert client.pump(data_frame, 15), (len(got), client.frames, ch)
+        assert client.pump(data_frame, 15), (len(got), client.frames, client.statuses, ch)
         from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import JointState
         msg = deserialize_message(bytes(got[-1]), JointState)
@@ -163,6 +217,7 @@ def test_bridge_serves_topics_with_ros2msg_schema_and_cdr_data(tmp_path, bin_dir
             client.close()
         live.send_signal(signal.SIGINT)
         rc = live.wait(timeout=15)
+        print("foxglove bridge output:", line, live.stdout.read())  # shown when the test fails
         for n in nodes:
             stop_node(n)
         stop_bridge(bproc)
