@@ -60,6 +60,11 @@ def test_demo_exits_0_with_progress_summary_and_json(demo_run):
     assert {"segments", "loop", "safety"} <= set(metrics)
     assert len(metrics["segments"]) == 2
     assert (out / "metrics.json").is_file()
+    # the outer loop and its first part, each sample's way to the controller (every command answers
+    # a sample that reached the controller before it, so the part's median cannot exceed the whole's)
+    loop = metrics["loop"]
+    assert 0.0 < loop["sample_age_median_ms"] <= loop["outer_latency_median_ms"], loop
+    assert loop["sample_age_p99_ms"] >= loop["sample_age_median_ms"], loop
 
 
 def test_recording_is_an_mcap_rosbag2_with_all_topics(demo_run):

@@ -71,6 +71,7 @@ class _Collector:
         self.setpoints = []
         self.inner_p99_ms = None  # the valve driver's own figure (diagnostics)
         self.command_age_ms = None  # (p50, p99) of the pressure commands' age as the valve driver takes them
+        self.sample_age_ms = None  # (p50, p99) of joint_states' age as the controller takes them
         self.fault_reports = {}
         self.controller_faults = {}  # position_controller's torque check
         self.inner_samples = 0
@@ -131,6 +132,8 @@ class _Collector:
                     self.controller_faults = {"torque_check_trips": int(vals["torque_check_trips"])}
                     if "torque_residual_peak_nm" in vals:  # how close a clean run came to a trip (threshold 0.5)
                         self.controller_faults["torque_residual_peak"] = float(vals["torque_residual_peak_nm"])
+                if "sample_age_p99_ms" in vals:
+                    self.sample_age_ms = (float(vals["sample_age_p50_ms"]), float(vals["sample_age_p99_ms"]))
             if st.name.endswith("/valve_driver"):
                 vals = {kv.key: kv.value for kv in st.values}
                 if "inner_latency_p99_ms" in vals:
@@ -448,6 +451,10 @@ def run(args) -> int:
     # own starvation too (the demo and its recorder run at nice 10)
     if col.command_age_ms is not None and all(math.isfinite(v) for v in col.command_age_ms):
         (metrics["loop"]["outer_latency_median_ms"], metrics["loop"]["outer_latency_p99_ms"]) = col.command_age_ms
+    # of it, the sample's way to the controller (bus, sensor bridge, DDS); the rest is the controller's
+    # own time and the command's way to the driver
+    if col.sample_age_ms is not None and all(math.isfinite(v) for v in col.sample_age_ms):
+        (metrics["loop"]["sample_age_median_ms"], metrics["loop"]["sample_age_p99_ms"]) = col.sample_age_ms
     metrics["safety"]["fault_reports"] = {**col.fault_reports, **col.controller_faults}
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     sp = arr(col.setpoints, 3)
@@ -487,7 +494,8 @@ def _print_summary(m, say):
     lp, sf = m["loop"], m["safety"]
     say(f"loop: {_fmt(lp.get('rate_hz'), '.0f')} Hz, period p99 error {_fmt(lp.get('period_p99_error_ms'))} ms, "
         f"latency p99: inner (pressure PDO → valves) {_fmt(lp.get('inner_latency_p99_ms'))} ms, "
-        f"outer (sample on the bus → its pressure command at the driver) {_fmt(lp.get('outer_latency_p99_ms'))} ms, "
+        f"outer (sample on the bus → its pressure command at the driver) {_fmt(lp.get('outer_latency_p99_ms'))} ms "
+        f"(the sample at the controller {_fmt(lp.get('sample_age_p99_ms'))} ms), "
         f"CPU stolen by the host {_fmt(lp.get('host_cpu_steal_pct'), '.0f')} %")
     opens = ", ".join(f"{k} {v:.1f}" for k, v in sf["valve_openings_per_s"].items())
     say(f"safety: inlet+outlet overlaps {sf['inlet_outlet_overlaps']}, max pressure {sf['max_pressure_kpa']:.0f} kPa, "

@@ -4,6 +4,7 @@ from __future__ import annotations
 import difflib
 import gc
 import importlib
+import math
 import os
 import re
 import select
@@ -495,6 +496,14 @@ class LatestValues:
     def values(self):
         """A copy of the values held (oldest first order not kept: for percentiles)."""
         return self._a[:self._n].copy()
+
+    def p50_p99_ms(self, name: str) -> dict:
+        """``{name}_p50_ms`` and ``{name}_p99_ms`` of values held in seconds (NaN while there are none)."""
+        import numpy as np
+        if not self._n:
+            return {f"{name}_p50_ms": math.nan, f"{name}_p99_ms": math.nan}
+        p50, p99 = np.percentile(self.values(), (50, 99)) * 1e3
+        return {f"{name}_p50_ms": float(p50), f"{name}_p99_ms": float(p99)}
 
 
 def _fmt(v) -> str:

@@ -24,7 +24,7 @@ from std_msgs.msg import Float64MultiArray
 from ..control.controller import Controller
 from ..control.inputs import InputError, finite, joint_position
 from ..control.params import CONTROLLER_PARAMS
-from ._runtime import COMMON_PARAMS, ERROR, OK, WARN, PamNode, RateMeter, load_actuator, run
+from ._runtime import COMMON_PARAMS, ERROR, OK, WARN, LatestValues, PamNode, RateMeter, load_actuator, run
 from .registry import MANAGED_NODES
 
 
@@ -45,6 +45,9 @@ class PositionControllerNode(PamNode):
         self.n_stale_events = 0
         self.loop = RateMeter()
         self.compute_ms = []
+        # joint_states' age on arrival, real time only: the sample → controller half of the outer
+        # loop whose whole the valve driver reports as command_age
+        self.sample_age = LatestValues(30000)
         self.pub = [self.create_publisher(FluidPressure, f"muscle_{i}/pressure_command", 10) for i in (1, 2)]
         self._cmd = [FluidPressure(), FluidPressure()]  # reused: built once, refilled per sample
         self.create_subscription(JointState, "joint_states", self._on_joint_states, 10)
@@ -140,6 +143,8 @@ class PositionControllerNode(PamNode):
             # this answer, so it acts at the sample's own time, however late this process got to it
             # (its /clock, ahead or behind, would make the prediction depend on the host's load)
             now, age = t_stamp, 0.0
+        elif t_stamp > 0.0:
+            self.sample_age.append(age)
         max_age = self.p["max_sample_age"]
         if max_age > 0 and age > max_age:  # the driver holds the last pressures meanwhile
             self.count("late_samples")
@@ -230,7 +235,8 @@ class PositionControllerNode(PamNode):
                 "p2_set_point_kpa_gauge": c.pressure_set_points[1] / 1e3, "dp_kpa": c.dp / 1e3,
                 "disturbance_nm": c.disturbance, "torque_check_trips": c.torque_check.trips,
                 "torque_residual_peak_nm": round(c.torque_check.peak, 3),  # the margin a clean run left
-                "compute_p99_ms": float(np.percentile(self.compute_ms, 99)) if self.compute_ms else math.nan}
+                "compute_p99_ms": float(np.percentile(self.compute_ms, 99)) if self.compute_ms else math.nan,
+                **self.sample_age.p50_p99_ms("sample_age")}
         stopped = self._source_stopped() if self.stale else None
         if stopped:
             return WARN, f"{self.stale_reason} ({stopped}): no pressure commands", vals

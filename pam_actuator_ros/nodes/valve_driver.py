@@ -34,7 +34,6 @@ import math
 import threading
 import time
 
-import numpy as np
 from sensor_msgs.msg import FluidPressure
 from std_msgs.msg import UInt8
 
@@ -544,9 +543,9 @@ class ValveDriver(ManagedPamNode):
                 "pressure_sample_rate_hz": self.sample_rate.rate(),
                 **{f"rt.{k}": v for k, v in self.rt.items()},
                 **loop_vals,
-                **_p50_p99_ms("inner_latency", self.inner_latency),
+                **self.inner_latency.p50_p99_ms("inner_latency"),
                 "inner_latency_samples": len(self.inner_latency),
-                **_p50_p99_ms("command_age", self.command_age)}
+                **self.command_age.p50_p99_ms("command_age")}
         vals["lifecycle"] = self.lifecycle_label()
         if not self.configured:
             return WARN, "unconfigured: bus closed, valves not driven (waiting for configure)", vals
@@ -591,14 +590,6 @@ class ValveDriver(ManagedPamNode):
             self.state_pub.publish(UInt8(data=0))
         master.close(final_outputs=0)
         return True
-
-
-def _p50_p99_ms(name: str, values: LatestValues) -> dict:
-    """``{name}_p50_ms`` and ``{name}_p99_ms`` of values held in seconds (NaN while there are none)."""
-    if not len(values):
-        return {f"{name}_p50_ms": math.nan, f"{name}_p99_ms": math.nan}
-    p50, p99 = np.percentile(values.values(), (50, 99)) * 1e3
-    return {f"{name}_p50_ms": float(p50), f"{name}_p99_ms": float(p99)}
 
 
 def main(args=None):
