@@ -45,8 +45,8 @@ class PositionControllerNode(PamNode):
         self.n_stale_events = 0
         self.loop = RateMeter()
         self.compute_ms = []
-        # joint_states' age on arrival, real time only: the sample → controller half of the outer
-        # loop whose whole the valve driver reports as command_age
+        # the age on arrival of the joint_states acted on, real time only: the sample → controller
+        # part of the outer loop whose whole the valve driver reports as command_age
         self.sample_age = LatestValues(30000)
         self.pub = [self.create_publisher(FluidPressure, f"muscle_{i}/pressure_command", 10) for i in (1, 2)]
         self._cmd = [FluidPressure(), FluidPressure()]  # reused: built once, refilled per sample
@@ -143,12 +143,12 @@ class PositionControllerNode(PamNode):
             # this answer, so it acts at the sample's own time, however late this process got to it
             # (its /clock, ahead or behind, would make the prediction depend on the host's load)
             now, age = t_stamp, 0.0
-        elif t_stamp > 0.0:
-            self.sample_age.append(age)
         max_age = self.p["max_sample_age"]
         if max_age > 0 and age > max_age:  # the driver holds the last pressures meanwhile
             self.count("late_samples")
             return
+        if not self.sim_time and t_stamp > 0.0:  # the samples acted on (late ones are counted above)
+            self.sample_age.append(age)
         effort = msg.effort[0] if len(msg.effort) == 1 and math.isfinite(msg.effort[0]) else None
         sp = self.core.update(now - age, phi, self.pressure[0][1], self.pressure[1][1], effort, now)
         self._log_torque_check()
