@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from pam_actuator_ros.bringup.graph import child_setup
+from pam_actuator_ros.bringup.graph import child_setup, native_stacks
 from pam_actuator_ros.nodes.registry import NODES as REGISTRY
 
 pytestmark = pytest.mark.simtime  # the build and the nodes' start, no timing: beside the real-time tests
@@ -109,11 +109,14 @@ def _wait_until_up(procs: dict, timeout=60.0):
 
 
 def _exit_and_output(p: subprocess.Popen, timeout=15.0):
-    """(exit code, output) of a process sent SIGINT; one still running after ``timeout`` gets
+    """(exit code, output) of a process sent SIGINT; one still running after ``timeout`` gets its
+    native stacks written to its output (gdb, where installed: the plant hung in rclpy's
+    destroy_node here, fresh clone 2026-12-25, and the Python traceback does not say on what), then
     SIGABRT (its threads' tracebacks, by faulthandler) and the code None."""
     try:
         p.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
+        native_stacks(p.pid)
         p.send_signal(signal.SIGABRT)
         out = p.communicate(timeout=15)[0]
         return None, f"still running {timeout:g} s after SIGINT; its threads on SIGABRT:\n{out}"
