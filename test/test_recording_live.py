@@ -82,9 +82,10 @@ class FoxgloveClient:
         this client, like a robust one, subscribes again (until accepted) to a channel it was advertised."""
         self.statuses.append(msg.get("message", ""))
         m = re.fullmatch(r"Unknown channel ID: (\d+)", msg.get("message", ""))
-        if m and int(m.group(1)) in self.subscribed and any(c["id"] == int(m.group(1)) for c in self.channels.values()):
+        cid = int(m.group(1)) if m else None
+        if cid in self.subscribed and any(c["id"] == cid for c in self.channels.values()):
             time.sleep(0.01)  # the server's advertising thread may still be descheduled: no busy resend
-            self.subscribe(int(m.group(1)), self.subscribed[int(m.group(1))])
+            self.subscribe(cid, self.subscribed[cid])
 
     def pump(self, until, timeout=15.0):
         """Read frames (advertisements update ``channels``) until ``until(opcode, data)`` is true."""

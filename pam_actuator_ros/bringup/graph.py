@@ -76,7 +76,7 @@ def native_stacks(pid: int, timeout: float = 30.0) -> None:
         return
     try:
         with open(f"/proc/{pid}/fd/2", "a") as err:
-            err.write(f"\n--- native stacks of process {pid}, which outlived SIGTERM (gdb) ---\n")
+            err.write(f"\n--- native stacks of process {pid}, which did not stop when signalled (gdb) ---\n")
             err.flush()
             cmd = [gdb, "-p", str(pid), "-batch", "-nx", "-iex", "set auto-load off", "-ex", "thread apply all bt"]
             subprocess.run(cmd, stdout=err, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, timeout=timeout)
