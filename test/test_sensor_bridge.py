@@ -157,13 +157,24 @@ def test_velocity_is_the_filtered_derivative(setup):
 
 
 def test_stale_data_stops_publishing_and_reports_error(setup):
+    """The bridge publishes no joint state more than stale_timeout (on the bus) after the last
+    pressure. Judged on the stamps, after a status sent since the dropout: an ERROR left from before
+    it (a 1-Hz status, sent in a gap under load) once passed the wait at once, and the 50 ms of
+    encoder frames the bridge rightly publishes before it calls the pressures stale came after the
+    count was taken (fresh-clone CI, 2026-12-25: 11 then 37)."""
     rig, probe, topics = setup
-    assert wait_for(lambda: len(topics["joint_states"]) > 10, 15)
+    js, p1 = topics["joint_states"], topics["muscle_1/pressure"]
+    assert wait_for(lambda: len(js) > 10 and len(p1) > 10, 15)
+    probe.diag.pop(DIAG, None)
     rig.sensor_dropout(True)  # pressures stop; the encoder keeps sending
     assert wait_for(lambda: diag(probe)[0] == 2 and "stale" in diag(probe)[1], 3)
-    n = len(topics["joint_states"])
+    time.sleep(0.3)  # what was in flight
+    n = len(js)
     time.sleep(0.3)
-    assert len(topics["joint_states"]) == n  # nothing published while stale
+    assert len(js) == n  # nothing published while stale
+    ns = lambda m: m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec  # noqa: E731
+    after = (ns(js[-1]) - ns(p1[-1])) * 1e-9
+    assert after <= 0.05 + 1e-6, f"a joint state {1000 * after:.1f} ms after the last pressure (stale_timeout 50 ms)"
     rig.sensor_dropout(False)
     assert wait_for(lambda: len(topics["joint_states"]) > n + 10, 3)
     assert wait_for(lambda: diag(probe)[0] == 0, 3)
