@@ -188,6 +188,7 @@ def test_silent_device_closes_valves_and_reports_error(rig, probe, driver):
     assert wait_for(lambda: rig.states["io"] == "OPERATIONAL", 15)
     probe.command = 0x01
     assert wait_for(lambda: rig.outputs == 0x01, 10)
+    probe.diag.pop(DIAG, None)  # a status sent since the silence, not one left from before
     rig.silence_heartbeat(True, node="encoder")
     assert wait_for(lambda: rig.outputs == 0, 3)
     assert wait_for(lambda: probe.diag.get(DIAG, (0, "", {}))[0] == 2 and "no heartbeat" in probe.diag[DIAG][1], 3)
