@@ -137,6 +137,38 @@ def test_no_command_before_the_first_target(bin_dir):
     assert "Traceback" not in out, out
 
 
+def test_feedforward_publishes_a_changed_set_point_per_input_and_an_unchanged_one_at_its_rate(bin_dir):
+    """A target streamed at 100 Hz: each new angle gives its set-point, the same angle again gives
+    none beyond the publish_rate refresh (re-published per input, an unchanged set-point cost the
+    feed-forward's and the controller's CPU in the saturated processes layout, which ignores it)."""
+    proc = start(bin_dir, "feedforward", "publish_rate:=2.0")
+    h = Harness()
+    try:
+        n = h.node
+        sps = []
+        n.create_subscription(Float64MultiArray, "feedforward/set_point", lambda m: sps.append(list(m.data)), 200)
+        pub = n.create_publisher(Float64, "target_angle", 10)
+        assert h.spin_until(lambda: (pub.publish(Float64(data=0.1)) or True) and sps)
+        h.spin_for(0.3)
+        k = len(sps)
+        for _ in range(100):  # 1 s of the same target: at most the refreshes of 2 Hz (3 with a boundary)
+            pub.publish(Float64(data=0.1))
+            h.spin_for(0.01)
+        same = len(sps) - k
+        assert same <= 3, f"{same} set-points for one unchanged target in 1 s (publish_rate 2 Hz)"
+        angles = [0.1 + 0.001 * i for i in range(1, 51)]
+        for a in angles:  # a changing target: a set-point for each
+            pub.publish(Float64(data=a))
+            h.spin_for(0.01)
+        assert h.spin_until(lambda: sps and abs(sps[-1][0] - angles[-1]) < 1e-12, 5)
+        seen = {round(sp[0], 9) for sp in sps}
+        assert all(round(a, 9) in seen for a in angles), sorted(set(map(lambda a: round(a, 9), angles)) - seen)
+    finally:
+        h.close()
+        out = stop(proc)
+    assert "Traceback" not in out, out
+
+
 def test_a_spare_builds_its_node_only_when_told(bin_dir):
     """bringup --respawn's spare (nodes._runtime.SPARE_ENV) has made its imports and joined the
     domain as <node>_spare; it builds its node only when a line comes on stdin, and then is that

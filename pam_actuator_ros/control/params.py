@@ -44,7 +44,7 @@ STIFFNESS_PARAMS = LOAD_PARAMS + (
 
 FEEDFORWARD_PARAMS = LOAD_PARAMS + (
     Param("publish_rate", float, 20.0, "Hz", (0.1, 1000.0),
-          "re-publication rate of feedforward/set_point (it is also published on every input)"),
+          "re-publication rate of feedforward/set_point (it is also published on an input that changes it)"),
 )
 
 CONTROLLER_PARAMS = (

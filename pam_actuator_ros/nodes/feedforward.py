@@ -8,8 +8,10 @@ input_stamp_s]: pressures ABSOLUTE Pa like the muscle_*/pressure topics, always 
 p_max; passive_muscle 0 = both active, 1/2 = that muscle is the passive spring; input_stamp_s the
 ROS time [s] of the input it answers (a joint_command's header stamp, else the arrival of the
 target or stiffness command), so the controller shapes from when the target was given, not from
-when it got there. Published on every input and at publish_rate. Until a stiffness command
-arrives it uses the stiffness method with the stiffness manager's default stiffness.
+when it got there. Published on an input that changes it and at publish_rate: re-published
+unchanged on each sample of a 100-Hz target stream it cost its CPU and the controller's, which
+ignores it (docs/performance.md). Until a stiffness command arrives it uses the stiffness method
+with the stiffness manager's default stiffness.
 """
 from __future__ import annotations
 
@@ -47,6 +49,7 @@ class FeedForwardNode(PamNode):
         self.angle = None
         self.stamp_s = 0.0  # ROS time of the input the set-point answers
         self.last = None
+        self._published_values = None  # the set-point last published, less its stamp
         self.published = RateMeter()
         self.have_command = False
         self.pub = self.create_publisher(Float64MultiArray, "feedforward/set_point", 10)
@@ -64,7 +67,7 @@ class FeedForwardNode(PamNode):
             self.angle = finite(msg.data, "target_angle", -self.max_angle, self.max_angle)
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping {self._angle_text()}")
-        self._publish(self.ros_time_s())
+        self._publish(self.ros_time_s(), changed_only=True)
 
     def _angle_text(self):
         return "no target" if self.angle is None else f"{self.angle:.4g} rad"
@@ -76,7 +79,7 @@ class FeedForwardNode(PamNode):
         except InputError as e:
             return self.reject(e.key, f"{e}; keeping {self._angle_text()}")
         stamp = stamp_ns(msg.header.stamp) * 1e-9
-        self._publish(stamp if stamp > 0 else self.ros_time_s())  # an unstamped command: when it came
+        self._publish(stamp if stamp > 0 else self.ros_time_s(), changed_only=True)  # unstamped: when it came
 
     def _on_command(self, msg):
         try:
@@ -84,23 +87,28 @@ class FeedForwardNode(PamNode):
         except ValueError as e:
             return self.reject("stiffness_command", f"stiffness/command: {e}")
         self.have_command = True
-        self._publish(self.ros_time_s())
+        self._publish(self.ros_time_s(), changed_only=True)
 
-    def _publish(self, stamp_s: float | None = None):
-        """The set-point for the current inputs; ``stamp_s``: a new input's time (else the last one's)."""
+    def _publish(self, stamp_s: float | None = None, changed_only: bool = False):
+        """The set-point for the current inputs; ``stamp_s``: a new input's time (else the last
+        one's); ``changed_only``: not when it equals the last one published."""
         if stamp_s is not None:
             self.stamp_s = max(self.stamp_s, stamp_s)
         if self.angle is None:
             return
         r = self.core.compute(self.cmd, self.angle)
         self.last = r
+        values = [self.angle, r.p1 + self.atm, r.p2 + self.atm, float(r.passive_muscle), r.stiffness,
+                  1.0 if r.clamped else 0.0]
+        if changed_only and values == self._published_values:
+            return
+        self._published_values = values
         if r.clamped:
             self.count("clamped_outputs")
         msg = Float64MultiArray()
         n = len(SET_POINT_LABELS)
         msg.layout.dim = [MultiArrayDimension(label=SET_POINT_LABEL, size=n, stride=n)]
-        msg.data = [self.angle, r.p1 + self.atm, r.p2 + self.atm, float(r.passive_muscle), r.stiffness,
-                    1.0 if r.clamped else 0.0, self.stamp_s]
+        msg.data = values + [self.stamp_s]
         self.pub.publish(msg)
         self.published.tick()
 
