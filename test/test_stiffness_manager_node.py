@@ -6,6 +6,7 @@ import math
 import os
 import signal
 import subprocess
+import time
 
 import pytest
 import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
@@ -67,8 +68,6 @@ def test_set_point_chain(bin_dir):
         # joint_command works as an angle target; its stamp goes on with the set-point (input_stamp_s,
         # the last field): the controller shapes from when the target was given
         assert until_angle(-0.2, lambda: j_pub.publish(JointState(name=["pam_joint"], position=[-0.2])))
-        import time
-
         from builtin_interfaces.msg import Time
         stamp = int(time.time()) + 1000  # later than any arrival so far (the stamp never goes back)
         stamped = JointState(name=["pam_joint"], position=[-0.25])
@@ -139,8 +138,8 @@ def test_no_command_before_the_first_target(bin_dir):
 
 def test_feedforward_publishes_a_changed_set_point_per_input_and_an_unchanged_one_at_its_rate(bin_dir):
     """A target streamed at 100 Hz: each new angle gives its set-point, the same angle again gives
-    none beyond the publish_rate refresh (re-published per input, an unchanged set-point cost the
-    feed-forward's and the controller's CPU in the saturated processes layout, which ignores it)."""
+    none beyond the publish_rate refresh (the controller ignores an unchanged one; re-published per
+    input, it cost both processes CPU in the saturated processes layout)."""
     proc = start(bin_dir, "feedforward", "publish_rate:=2.0")
     h = Harness()
     try:
@@ -150,12 +149,13 @@ def test_feedforward_publishes_a_changed_set_point_per_input_and_an_unchanged_on
         pub = n.create_publisher(Float64, "target_angle", 10)
         assert h.spin_until(lambda: (pub.publish(Float64(data=0.1)) or True) and sps)
         h.spin_for(0.3)
-        k = len(sps)
-        for _ in range(100):  # 1 s of the same target: at most the refreshes of 2 Hz (3 with a boundary)
+        k, t0 = len(sps), time.monotonic()
+        for _ in range(100):  # the same target 100 times: no more than the 2-Hz refreshes meanwhile
             pub.publish(Float64(data=0.1))
             h.spin_for(0.01)
-        same = len(sps) - k
-        assert same <= 3, f"{same} set-points for one unchanged target in 1 s (publish_rate 2 Hz)"
+        h.spin_for(0.1)  # what was in flight
+        same, refreshes = len(sps) - k, int(2.0 * (time.monotonic() - t0)) + 2  # (a loaded host: a longer loop)
+        assert same <= refreshes, f"{same} set-points for one unchanged target sent 100 times ({refreshes} refreshes)"
         angles = [0.1 + 0.001 * i for i in range(1, 51)]
         for a in angles:  # a changing target: a set-point for each
             pub.publish(Float64(data=a))
