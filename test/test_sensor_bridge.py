@@ -13,6 +13,7 @@ from pam_actuator_ros.bus.bridge import start_bridge, stop_bridge
 from pam_actuator_ros.bus.emulated import EmulatedRig
 from pam_actuator_ros.bus.interfaces import open_bus
 from pam_actuator_ros.bus.master import NmtMaster
+from pam_actuator_ros.nodes._runtime import stamp_ns
 
 ATM = 101325.0
 DIAG = "/pam/sensor_bridge"
@@ -172,8 +173,7 @@ def test_stale_data_stops_publishing_and_reports_error(setup):
     n = len(js)
     time.sleep(0.3)
     assert len(js) == n  # nothing published while stale
-    ns = lambda m: m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec  # noqa: E731
-    after = (ns(js[-1]) - ns(p1[-1])) * 1e-9
+    after = (stamp_ns(js[-1].header.stamp) - stamp_ns(p1[-1].header.stamp)) * 1e-9
     assert after <= 0.05 + 1e-6, f"a joint state {1000 * after:.1f} ms after the last pressure (stale_timeout 50 ms)"
     rig.sensor_dropout(False)
     assert wait_for(lambda: len(topics["joint_states"]) > n + 10, 3)

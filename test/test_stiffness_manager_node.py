@@ -161,8 +161,8 @@ def test_feedforward_publishes_a_changed_set_point_per_input_and_an_unchanged_on
             pub.publish(Float64(data=a))
             h.spin_for(0.01)
         assert h.spin_until(lambda: sps and abs(sps[-1][0] - angles[-1]) < 1e-12, 5)
-        seen = {round(sp[0], 9) for sp in sps}
-        assert all(round(a, 9) in seen for a in angles), sorted(set(map(lambda a: round(a, 9), angles)) - seen)
+        wanted, seen = {round(a, 9) for a in angles}, {round(sp[0], 9) for sp in sps}
+        assert wanted <= seen, sorted(wanted - seen)
     finally:
         h.close()
         out = stop(proc)
