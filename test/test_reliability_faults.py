@@ -36,6 +36,11 @@ What each fault does in the plant -> how it is detected -> the handling -> the r
   balance "loses … (large leak, outlet stuck open or supply lost)", whichever comes first -> their (all) valves
   closed -> re-armed after plausibility.retry (2 s).
 
+Each fault the valve driver reports leaves its fault trace (the pressure samples and valve writes
+of the last 2 s, control/fault_trace.py) beside the graph's logs; for the closed-valve drift's
+faults (the stuck valves, the leaks) a replay of that trace through a fresh pressure loop finds it
+again: the file holds what the detection rested on.
+
 Safety invariants checked for every fault: no inlet+outlet overlap in what the driver writes
 (valves/state; on the plant's sim/valve_outputs too unless a valve is stuck — a stuck valve is
 itself an "overlap" of the hardware), no pressure set-point above p_max (position_controller's
@@ -51,10 +56,15 @@ import time
 
 import pytest
 import rclpy  # noqa: E402,F401  (a missing ROS install fails here, never skips)
+import yaml
 from _infra import FAST_STATUS, domain_id, ready, rebuild_after_failure  # noqa: E402
 
 from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
+from pam_actuator_ros.control.closed_loop import default_actuator  # noqa: E402
+from pam_actuator_ros.control.fault_trace import read_csv, replay  # noqa: E402
 from pam_actuator_ros.control.params import REGULATOR_PARAMS  # noqa: E402
+from pam_actuator_ros.control.pressure_loop import PressureLoop  # noqa: E402
+from pam_actuator_ros.params import validate  # noqa: E402
 from pam_actuator_ros.paths import config_file  # noqa: E402
 from pam_actuator_ros.reliability.analysis import M1_IN, M1_OUT, overlaps  # noqa: E402
 from pam_actuator_ros.reliability.probe import GraphProbe  # noqa: E402
@@ -401,6 +411,12 @@ PLANT_FAULTS = {
 }
 
 
+#: faults the closed-valve drift (or the air balance) reports, whose trace is replayed
+DRIFT_FAULTS = {"valve_stuck_open_m1_inlet", "valve_stuck_open_m1_outlet", "leak_1_large"}
+_VD = yaml.safe_load(config_file("sim.yaml").read_text())["/**/valve_driver"]["ros__parameters"]
+RP = validate(REGULATOR_PARAMS, {p.name: _VD[p.name] for p in REGULATOR_PARAMS if p.name in _VD})  # the driver's
+
+
 @pytest.mark.parametrize("name", list(PLANT_FAULTS))
 def test_plant_fault(graph, name):
     """Inject a plant fault while holding a moving set-point; see the table in the module docstring."""
@@ -410,6 +426,7 @@ def test_plant_fault(graph, name):
     each = each_of(hold, watch)
     wait_running(probe, hold)
     assert_switching(probe, each)
+    traces_before = set(g.log_dir.glob("fault_trace_*.csv"))
     t_inj = inject(probe, **faults)
     det = probe.spin_until(reported(probe, t_inj, *expect), 8, each=each) if expect else False
     t_det = time.monotonic()
@@ -425,6 +442,15 @@ def test_plant_fault(graph, name):
             res["not_judged"] = f"the arm swung {swing:.1f}° peak to peak on the 4° sine; drift check saw {seen}"
         else:
             assert det, f"{name} not reported as {expect} (arm swing {swing:.1f}°): {msgs}; valve_driver saw {seen}"
+    if expect and (len(expect) < 3 or expect[2] == "valve_driver"):  # the driver's own report: its trace
+        new = sorted(set(g.log_dir.glob("fault_trace_*.csv")) - traces_before)
+        assert new, f"{name}: no fault trace in {g.log_dir}"
+        rows = read_csv(new[0])
+        res["trace_rows"] = len(rows)
+        if name in DRIFT_FAULTS:  # what the drift check found, found again from the file alone
+            again = replay(rows, PressureLoop(default_actuator(), RP))
+            res["replayed"] = again[0][1] if again else None
+            assert again, f"{name}: the replay of {new[0].name} ({len(rows)} rows) found nothing"
     if expect:
         t_check = time.monotonic() + 0.1  # what was written before the report arrived has passed
         probe.spin_for(0.6, each=each)

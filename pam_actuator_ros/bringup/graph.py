@@ -186,6 +186,9 @@ class NodeGraph:
         self.overlay = dict(overlay or {})
         self.want_bridge = bridge
         self.node_args = {n: dict(v) for n, v in (node_args or {}).items()}
+        if self.log_dir and set(hosts("valve_driver")) & set(self.nodes):
+            # the pressure loop's fault traces beside the node logs (nodes/valve_driver.py)
+            self.node_args.setdefault("valve_driver", {}).setdefault("fault_trace.dir", str(self.log_dir))
         self.lockstep = lockstep
         self.clock = clock
         if lockstep:

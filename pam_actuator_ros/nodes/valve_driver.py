@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from pathlib import Path
 
 from sensor_msgs.msg import FluidPressure
 from std_msgs.msg import UInt8
@@ -41,6 +42,7 @@ from .. import realtime
 from ..bus.codec import make_safe
 from ..bus.master import Connector, NmtMaster, SensorReceiver
 from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds_files, sensor_scales
+from ..control.fault_trace import FaultTrace, write_csv
 from ..control.inputs import InputError, finite
 from ..control.params import REGULATOR_PARAMS
 from ..control.pressure_loop import PressureLoop
@@ -104,6 +106,12 @@ class ValveDriver(ManagedPamNode):
               "I/O module heartbeat consumer time for this master: outputs 0 after this much silence (0: keep theirs)"),
         Param("nmt_start_retry", float, 0.5, "s", (0.05, 10.0),
               "NMT start re-sent to a non-OPERATIONAL device at most this often"),
+        Param("fault_trace.seconds", float, 2.0, "s", (0.0, 60.0),
+              "when a check of the pressure loop fires (leak, stuck valve, pressure not following, reading step), "
+              "the pressure samples and valve writes of the last this many seconds are written to a CSV "
+              "(0: none kept); at most 10 files per run"),
+        Param("fault_trace.dir", str, "", "", None,
+              "directory of those CSV files (empty: the ROS log directory, ROS_LOG_DIR or ~/.ros/log)"),
     ) + REALTIME_PARAMS
 
     RUNTIME_PARAMS = frozenset({"mode"})
@@ -163,6 +171,8 @@ class ValveDriver(ManagedPamNode):
         self._rt_thread = None
         self._eds = None  # (I/O module, encoder) EDS paths, once configured
         self._faults_seen = (0, 0, 0)  # (drift detections, plausibility trips, reading steps) as last logged
+        self.trace = FaultTrace(p["fault_trace.seconds"])  # the loop's last seconds, written when a check fires
+        self._traced_seen = (0, 0, 0)  # the same counts, as last traced
         self._apply_process_realtime()
 
     # --- lifecycle (ManagedPamNode) -----------------------------------------------------------
@@ -355,9 +365,12 @@ class ValveDriver(ManagedPamNode):
             # when it was taken, unbounded (a stalled receive thread delivers samples bunched)
             taken = t if wire is None else t - wire
             if self._command_fresh(t):
+                set_points = self.loop.set_points
                 self.commanded = self.loop.update(t, self.pressures[0], self.pressures[1], self.phi, age, taken)
+                self.trace.sample(t, taken, *self.pressures, self.phi, set_points, self.loop.bits)
             else:  # not driven: the reading is still watched (a sensor fault that comes and goes meanwhile)
                 self.loop.observe(t, self.pressures[0], self.pressures[1], self.phi, taken)
+                self.trace.sample(t, taken, *self.pressures, self.phi, None, None)
             self._apply(t, force=self.sim_time)  # lockstep: every sample is answered on the bus
             if sent is not None:  # this sample's decision is on the bus (or nothing needed changing)
                 lat = time.time() - sent
@@ -420,6 +433,7 @@ class ValveDriver(ManagedPamNode):
             self.write_error = f"write failed: {type(e).__name__}: {e}"
             return
         self.written, self.written_at = bits, now
+        self.trace.write(now, bits)
         if self.pressure_mode:  # what went out, for the air balance (it may not be the loop's decision)
             self.loop.wrote(now, bits)
         if self.active:
@@ -454,6 +468,7 @@ class ValveDriver(ManagedPamNode):
         with self._lock:
             self._apply(self.control_time())
         self._log_faults()
+        self._write_trace()
 
     def _log_faults(self):
         """One log line per new detection of the pressure loop's checks (leak, stuck valve,
@@ -484,6 +499,38 @@ class ValveDriver(ManagedPamNode):
                 self.get_logger().error(self.loop.reading.last[1] + (f" ({steps} steps since the last line)"
                                                                      if steps > 1 else ""))
             self._faults_seen = seen
+
+    def _write_trace(self):
+        """On a new detection of the pressure loop's checks: its last seconds to a CSV
+        (control/fault_trace.py), named in the log. A file that cannot be written is said, not raised."""
+        loop = self.loop
+        seen = (loop.drift.detections, loop.plausibility.trips, loop.reading.detections)
+        if seen == self._traced_seen:
+            return
+        self._traced_seen = seen
+        with self._lock:
+            rows = self.trace.take()
+            faults = [f"{level} {message}" for level, message in loop.faults]
+            last = [x for x in (loop.drift.last, loop.reading.last) if x is not None]
+        if rows is None:
+            return
+        p = self.p
+        node, now = self.get_fully_qualified_name(), time.gmtime()
+        label = node.strip("/").replace("/", "_")
+        name = f"fault_trace_{label}_{time.strftime('%Y%m%d-%H%M%S', now)}_{self.trace.files}.csv"
+        header = [f"{node}, {time.strftime('%Y-%m-%dT%H:%M:%SZ', now)}: "
+                  f"detections {seen[0]}, plausibility trips {seen[1]}, reading steps {seen[2]}",
+                  *(f"standing: {f}" for f in faults), *(f"last detection at {t:.3f} s: {m}" for t, m in last),
+                  "t_s, taken_s: control clock (monotonic, or simulated under use_sim_time); pressures gauge Pa; "
+                  "bits: the valve byte written (0x1/0x2 muscle 1 inlet/outlet, 0x4/0x8 muscle 2)",
+                  "drift: " + ", ".join(f"{k} {p['drift.' + k]}" for k in ("settle", "window", "chunk", "z",
+                                                                           "rise_error", "leak_error"))]
+        directory = p["fault_trace.dir"] or _ros_log_dir()
+        try:
+            path = write_csv(Path(directory) / name, rows, header)
+        except OSError as e:
+            return self.get_logger().warning(f"fault trace not written to {directory}: {e}")
+        self.get_logger().info(f"fault trace ({len(rows)} rows, the last {p['fault_trace.seconds']:g} s): {path}")
 
     def _log_device_states(self, silent):
         """One INFO line per device state change (NMT state as heard, or silent), so a normal run's
@@ -590,6 +637,11 @@ class ValveDriver(ManagedPamNode):
             self.state_pub.publish(UInt8(data=0))
         master.close(final_outputs=0)
         return True
+
+
+def _ros_log_dir() -> str:
+    import rclpy.logging
+    return rclpy.logging.get_logging_directory()
 
 
 def main(args=None):

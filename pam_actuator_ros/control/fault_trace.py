@@ -1,0 +1,104 @@
+"""The pressure loop's flight recorder: the last seconds of what it read and what was written.
+
+A check that closes valves (or warns) judges a second of samples; its message alone cannot say
+whether the air really moved as it claims, or whether a sample that came late or a write that
+acted late bent its window. So the valve driver keeps every pressure sample and every write of the
+last ``seconds`` here and writes them to a CSV when a check fires, for the detection to be judged
+afterwards from the samples that made it. Pure: times are arguments, pressures gauge Pa.
+"""
+from __future__ import annotations
+
+import csv
+import math
+from collections import deque
+from pathlib import Path
+
+#: a ``sample`` row: when it arrived (t_s), when it was taken (taken_s), the gauge pressures, the
+#: arm angle, the set-points in force and the loop's decision (bits; empty with NaN set-points: the
+#: loop only watched); a ``write`` row: the valve bits written to the bus at t_s
+COLUMNS = ("t_s", "kind", "taken_s", "p1_pa", "p2_pa", "phi_rad", "set_point_1_pa", "set_point_2_pa", "bits")
+
+
+class FaultTrace:
+    """The rows of the last ``seconds`` (0: nothing kept); at most ``max_files`` files written."""
+
+    def __init__(self, seconds: float, max_files: int = 10):
+        self.seconds, self.max_files = seconds, max_files
+        self.rows: deque[tuple] = deque()
+        self.files = 0
+
+    def sample(self, t: float, taken: float, p1: float, p2: float, phi: float, set_points, decided: int | None):
+        """A pressure sample and what the loop made of it: its ``set_points`` and ``decided`` bits
+        (both None: the loop was not driving, only watching)."""
+        if self.seconds <= 0.0:
+            return
+        sp1, sp2 = set_points if set_points is not None else (math.nan, math.nan)
+        self.rows.append((t, "sample", taken, p1, p2, phi, sp1, sp2, "" if decided is None else int(decided)))
+        while self.rows and self.rows[0][0] < t - self.seconds:
+            self.rows.popleft()
+
+    def write(self, t: float, bits: int):
+        if self.seconds > 0.0:
+            self.rows.append((t, "write", "", "", "", "", "", "", int(bits)))
+
+    def take(self) -> list[tuple] | None:
+        """A copy of the rows kept, for one file (call it under the lock the recording thread
+        holds); None when nothing is kept or ``max_files`` were taken already."""
+        if self.seconds <= 0.0 or self.files >= self.max_files:
+            return None
+        self.files += 1
+        return list(self.rows)
+
+
+def write_csv(path: Path, rows, header: list[str]) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        for line in header:
+            f.write(f"# {line}\n")
+        w = csv.writer(f)
+        w.writerow(COLUMNS)
+        w.writerows(rows)
+    return path
+
+
+def read_csv(path: str | Path) -> list[dict]:
+    """The rows of a trace as dicts (numbers as floats, bits as int), for judging it afterwards."""
+    out = []
+    with Path(path).open() as f:
+        for row in csv.DictReader(line for line in f if not line.startswith("#")):
+            out.append({k: (v if k == "kind" else int(v) if k == "bits" and v else float(v) if v else None)
+                        for k, v in row.items()})
+    return out
+
+
+def replay(rows, loop) -> list[tuple[float, str]]:
+    """Feed a trace's rows to the drift check of ``loop`` (a fresh PressureLoop with the driver's
+    actuator and parameters) as the driver fed its own; returns the detections (t, message) it
+    makes. What a detection rests on can then be judged, and a change of the check tried on it."""
+    from .pressure_loop import _open
+    from .valves import actions_of
+    drift, found = loop.drift, []
+    opened = written = 0  # valve bits written since the last sample; the bits in force
+    for r in rows:
+        t = r["t_s"]
+        if r["kind"] == "write":
+            written = r["bits"]
+            opened |= written
+            drift.wrote(t, actions_of(written))
+            continue
+        p1, p2, phi = r["p1_pa"], r["p2_pa"], r["phi_rad"]
+        if r["bits"] is None:
+            continue  # the loop only watched (PressureLoop.observe)
+        if not all(math.isfinite(x) for x in (p1, p2, r["set_point_1_pa"], r["set_point_2_pa"])):
+            written = 0  # no set-point or no reading: all closed, nothing judged (PressureLoop.update)
+            drift.wrote(t, (0, 0))
+            continue
+        k1, k2 = loop.act.contractions(phi if math.isfinite(phi) else 0.0)
+        n = drift.detections
+        drift.update(t, _open(opened | written), (p1, p2), (float(k1), float(k2)))
+        if drift.detections > n:
+            found.append(drift.last)
+        written = r["bits"]  # the loop's decision, as it takes it (PressureLoop.wrote)
+        opened = written
+        drift.wrote(t, actions_of(written))
+    return found
