@@ -1,18 +1,21 @@
 """The pressure loop's flight recorder (control/fault_trace.py): it keeps the last seconds, its
 file reads back as written, and a replay of it through a fresh loop finds what the loop found
-(a stuck-open inlet) and nothing in a fault-free hold. Locked arm, simulated time: deterministic."""
+(a stuck-open inlet) and nothing in a fault-free hold; `pam-actuator fault-trace` shows it. Locked
+arm, simulated time: deterministic."""
 from __future__ import annotations
 
 import math
 
 import pytest
 
+from pam_actuator_ros.cli.main import main
 from pam_actuator_ros.control.closed_loop import default_actuator
-from pam_actuator_ros.control.fault_trace import FaultTrace, read_csv, replay, write_csv
+from pam_actuator_ros.control.fault_trace import FaultTrace, read_csv, replay, replay_header, write_csv
 from pam_actuator_ros.control.params import REGULATOR_PARAMS
 from pam_actuator_ros.control.pressure_loop import PressureLoop
 from pam_actuator_ros.control.valves import M1_IN
 from pam_actuator_ros.params import validate
+from pam_actuator_ros.paths import config_file
 from pam_actuator_ros.plant import Plant, PlantParams
 from pam_actuator_ros.plant.core import PlantFaults
 
@@ -116,3 +119,42 @@ def test_a_replay_of_a_fault_free_hold_finds_nothing(tmp_path, seed):
     found, rows = recorded_hold({}, seed)
     assert not found
     assert replay(read_csv(write_csv(tmp_path / "free.csv", rows, [])), PressureLoop(ACT, RP)) == []
+
+
+def trace_file(tmp_path, faults, seed=0):
+    """A stuck-inlet (or fault-free) hold's trace with the header the driver writes."""
+    _, rows = recorded_hold(faults, seed)
+    files = config_file("muscle_mas20.yaml"), config_file("rig.yaml")
+    header = ["a hold on the locked plant", *replay_header(*files, RP)]
+    return write_csv(tmp_path / "fault_trace_test.csv", rows, header)
+
+
+@pytest.mark.core
+def test_the_fault_trace_command_replays_a_trace_and_shows_its_closed_stretches(tmp_path, capsys):
+    path = trace_file(tmp_path, {"valve_stuck_open": M1_IN})
+    assert main(["fault-trace", str(path), "--plot", str(tmp_path / "t.png")]) == 0
+    out = capsys.readouterr().out
+    assert "# a hold on the locked plant" in out and "regulator:" not in out  # the header, less the replay's lines
+    assert "replayed: " in out and "muscle 1: gains" in out.split("replayed: ")[1].splitlines()[0]
+    stretches = out.split("muscle 1: ")[-1].split("muscle 2:")[0]  # the stuck inlet rises in its closed stretches
+    slopes = [float(line.split()[-2]) for line in stretches.splitlines()[1:] if line.strip()]
+    assert slopes and max(slopes) > 50.0, stretches
+    assert (tmp_path / "t.png").stat().st_size > 10_000
+    # a check changed for the replay: with the balance and rate thresholds out of reach, nothing is found
+    assert main(["fault-trace", str(path), "--set", "drift.leak_error=1e7", "--set", "drift.rise_error=1e7"]) == 0
+    assert "replayed with drift.leak_error=1e7, drift.rise_error=1e7: no detection" in capsys.readouterr().out
+
+
+@pytest.mark.core
+def test_the_fault_trace_command_refuses_what_it_cannot_judge(tmp_path, capsys):
+    other = tmp_path / "other.csv"
+    other.write_text("a,b\n1,2\n")
+    assert main(["fault-trace", str(other)]) == 2
+    assert "not a valve driver's fault trace" in capsys.readouterr().err
+    assert main(["fault-trace", str(tmp_path / "missing.csv")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    path = trace_file(tmp_path, {})
+    assert main(["fault-trace", str(path), "--set", "drift.setle=0.02"]) == 2
+    assert "--set 'drift.setle=0.02'" in capsys.readouterr().err
+    assert main(["fault-trace", str(path), "--set", "drift.settle=-1"]) == 2
+    assert "drift.settle" in capsys.readouterr().err

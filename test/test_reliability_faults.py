@@ -61,7 +61,7 @@ from _infra import FAST_STATUS, domain_id, ready, rebuild_after_failure  # noqa:
 
 from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
 from pam_actuator_ros.control.closed_loop import default_actuator  # noqa: E402
-from pam_actuator_ros.control.fault_trace import read_csv, replay  # noqa: E402
+from pam_actuator_ros.control.fault_trace import read_csv, read_header, replay  # noqa: E402
 from pam_actuator_ros.control.params import REGULATOR_PARAMS  # noqa: E402
 from pam_actuator_ros.control.pressure_loop import PressureLoop  # noqa: E402
 from pam_actuator_ros.params import validate  # noqa: E402
@@ -443,14 +443,21 @@ def test_plant_fault(graph, name):
         else:
             assert det, f"{name} not reported as {expect} (arm swing {swing:.1f}°): {msgs}; valve_driver saw {seen}"
     if expect and (len(expect) < 3 or expect[2] == "valve_driver"):  # the driver's own report: its trace
-        new = sorted(set(g.log_dir.glob("fault_trace_*.csv")) - traces_before)
-        assert new, f"{name}: no fault trace in {g.log_dir}"
-        rows = read_csv(new[0])
-        res["trace_rows"] = len(rows)
+        def new_traces():
+            return sorted(set(g.log_dir.glob("fault_trace_*.csv")) - traces_before)
+        probe.spin_until(lambda: new_traces(), 1.0, each=each)
+        assert new_traces(), f"{name}: no fault trace in {g.log_dir}"
+        res["trace_rows"] = len(read_csv(new_traces()[0]))
         if name in DRIFT_FAULTS:  # what the drift check found, found again from the file alone
+            # (the plausibility check may come first, in a trace of its own: the drift's follows)
+            def drift_traces():
+                return [f for f in new_traces() if any(k.startswith("last detection at") for k in read_header(f))]
+            probe.spin_until(lambda: drift_traces(), 1.0, each=each)
+            assert drift_traces(), f"{name}: no trace of a drift detection: {[f.name for f in new_traces()]}"
+            rows = read_csv(drift_traces()[0])
             again = replay(rows, PressureLoop(default_actuator(), RP))
             res["replayed"] = again[0][1] if again else None
-            assert again, f"{name}: the replay of {new[0].name} ({len(rows)} rows) found nothing"
+            assert again, f"{name}: the replay of {drift_traces()[0].name} ({len(rows)} rows) found nothing"
     if expect:
         t_check = time.monotonic() + 0.1  # what was written before the report arrived has passed
         probe.spin_for(0.6, each=each)

@@ -23,7 +23,10 @@ API for the simulated plant (thread-safe; the rig runs its own threads):
                       thread_priority=0)
     rig.outputs -> int                  valve bits actually driven (0 after heartbeat loss)
     rig.add_output_callback(fn)         fn(bits: int) on every change of the driven outputs
-    rig.output_time -> float            time.monotonic() of that change (the RPDO's bus time)
+    rig.output_time -> float            time.monotonic() of that change (the RPDO's bus time, at most
+                                        10 ms before this emulation's thread got to it)
+    rig.output_bus_time -> float        the RPDO's bus time itself, on time.monotonic() (how late the
+                                        change acts in a plant is judged against it)
     rig.set_pressures(p1_abs_pa, p2_abs_pa)   absolute Pa -> transducer raw (saturating)
     rig.set_angle(angle_rad)            joint angle -> encoder counts (wraps)
     rig.transmit()                      send the sensor TPDOs now (use with auto_transmit=False)
@@ -118,7 +121,7 @@ class EmulatedRig:
         self._was_operational = False
         self._master_hb_at = None  # consumer armed after the first heartbeat (CiA 301)
         self.heartbeat_lost_count = 0
-        self.output_time = time.monotonic()
+        self.output_time = self.output_bus_time = time.monotonic()
         self.heartbeat_lost_at = None
         self.heartbeat_loss = None  # {"heartbeat_at", "previous_check_at", "detected_at"} of the last loss
         self._last_check = None
@@ -304,12 +307,13 @@ class EmulatedRig:
         self.io.data_store.setdefault(0x6401, {}).update({1: struct.pack("<h", raw1), 2: struct.pack("<h", raw2)})
         self.encoder.data_store.setdefault(0x6004, {})[0] = struct.pack("<I", self._counts)
 
-    def _drive(self, bits: int, at: float | None = None):
+    def _drive(self, bits: int, at: float | None = None, bus: float | None = None):
         with self._lock:
             changed = bits != self._outputs
             self._outputs = bits
             if changed:
                 self.output_time = time.monotonic() if at is None else at
+                self.output_bus_time = self.output_time if bus is None else bus
             self.io.data_store.setdefault(0x6200, {})[1] = bytes([bits])
         if changed:
             for fn in self._callbacks:
@@ -347,7 +351,7 @@ class EmulatedRig:
         late = self._to_wall_ns(now) * 1e-9 - ts if ts else 0.0
         if late > LATE_RPDO_S:
             self.counters["rpdo_late"] += 1
-        self._drive(pdo_map.data[0], now - min(max(late, 0.0), 0.01))
+        self._drive(pdo_map.data[0], now - min(max(late, 0.0), 0.01), bus=now - max(late, 0.0))
         with self.rpdo_received:
             self.rpdo_count += 1
             self.rpdo_received.notify_all()

@@ -72,6 +72,7 @@ class _Collector:
         self.inner_p99_ms = None  # the valve driver's own figure (diagnostics)
         self.command_age_ms = None  # (p50, p99) of the pressure commands' age as the valve driver takes them
         self.sample_age_ms = None  # (p50, p99) of joint_states' age as the controller takes them
+        self.plant_late_ms = None  # (p50, p99, max) of how late the plant's valves acted against their RPDOs
         self.fault_reports = {}
         self.controller_faults = {}  # position_controller's torque check
         self.inner_samples = 0
@@ -123,6 +124,8 @@ class _Collector:
             self.status[st.name.rsplit("/", 1)[-1]] = st.message
             if st.name.endswith("/simulated_plant"):
                 vals = {kv.key: kv.value for kv in st.values}
+                if "valve_switch_late_p99_ms" in vals:  # the emulation's own lateness (simulated_plant.py)
+                    self.plant_late_ms = tuple(float(vals[f"valve_switch_late_{k}_ms"]) for k in ("p50", "p99", "max"))
                 if vals.get("lockstep") == "True":
                     self.lockstep = {k[len("lockstep."):]: float(v)
                                      for k, v in vals.items() if k.startswith("lockstep.")}
@@ -455,6 +458,11 @@ def run(args) -> int:
     # own time and the command's way to the driver
     if col.sample_age_ms is not None and all(math.isfinite(v) for v in col.sample_age_ms):
         (metrics["loop"]["sample_age_median_ms"], metrics["loop"]["sample_age_p99_ms"]) = col.sample_age_ms
+    # the simulated plant's valves acting late against their RPDOs' bus time (its process starved):
+    # what a real I/O module does not do, and what the control then fights
+    if col.plant_late_ms is not None and all(math.isfinite(v) for v in col.plant_late_ms):
+        for k, v in zip(("median", "p99", "max"), col.plant_late_ms):
+            metrics["loop"][f"plant_valve_late_{k}_ms"] = v
     metrics["safety"]["fault_reports"] = {**col.fault_reports, **col.controller_faults}
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     sp = arr(col.setpoints, 3)

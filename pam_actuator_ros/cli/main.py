@@ -1,4 +1,4 @@
-"""`pam-actuator <subcommand>`: demo, calibrate, characteristics, bringup, identify, bench, command, bag-info.
+"""`pam-actuator <subcommand>`: demo, bringup, command, calibrate, identify, bench and more (SUBCOMMANDS).
 
 Each subcommand lives in its own module with ``add_arguments(parser)`` and ``run(args) -> int``;
 they are imported lazily so `pam-actuator calibrate` does not pay for rclpy.
@@ -20,6 +20,7 @@ SUBCOMMANDS = {
     "bench": "benchmarks: model, can, plant, control, loop, soak, safety",
     "command": "command a running graph (angle, stiffness, method, payload) and watch it, without the ros2 CLI",
     "bag-info": "topics, counts and duration of a recording (rosbag2), without the ros2 CLI",
+    "fault-trace": "judge the valve driver's record of a detection: replay it, its samples, its closed stretches",
 }
 
 

@@ -9,6 +9,7 @@ afterwards from the samples that made it. Pure: times are arguments, pressures g
 from __future__ import annotations
 
 import csv
+import json
 import math
 from collections import deque
 from pathlib import Path
@@ -61,6 +62,37 @@ def write_csv(path: Path, rows, header: list[str]) -> Path:
     return path
 
 
+def replay_header(muscle_file: str, rig_file: str, regulator: dict) -> list[str]:
+    """The header lines a replay needs (loop_for): the actuator's files and the loop's parameters."""
+    return ["actuator: " + json.dumps({"muscle_file": str(muscle_file), "rig_file": str(rig_file)}),
+            "regulator: " + json.dumps(regulator)]
+
+
+def read_header(path: str | Path) -> dict[str, str]:
+    """The ``# key: value`` lines of a trace (``actuator`` and ``regulator`` are JSON), first key kept."""
+    out = {}
+    with Path(path).open() as f:
+        for line in f:
+            if not line.startswith("# "):
+                break
+            key, _, value = line[2:].rstrip("\n").partition(": ")
+            out.setdefault(key, value)
+    return out
+
+
+def loop_for(header: dict[str, str], overrides: dict | None = None):
+    """A fresh PressureLoop as the driver that wrote the trace had it (its actuator files and
+    regulator parameters from the header), with ``overrides`` of those parameters."""
+    from ..model import Muscle, RotaryActuator, load_load, load_muscle, load_rig
+    from ..params import validate
+    from .params import REGULATOR_PARAMS
+    from .pressure_loop import PressureLoop
+    files = json.loads(header["actuator"])
+    act = RotaryActuator(Muscle(load_muscle(files["muscle_file"])), load_rig(files["rig_file"]),
+                         load_load(files["rig_file"]))
+    return PressureLoop(act, validate(REGULATOR_PARAMS, {**json.loads(header["regulator"]), **(overrides or {})}))
+
+
 def read_csv(path: str | Path) -> list[dict]:
     """The rows of a trace as dicts (numbers as floats, bits as int), for judging it afterwards."""
     out = []
@@ -102,3 +134,42 @@ def replay(rows, loop) -> list[tuple[float, str]]:
         opened = written
         drift.wrote(t, actions_of(written))
     return found
+
+
+def closed_stretches(rows, loop, muscle: int, since: float) -> list[tuple[float, float, int, float]]:
+    """Muscle ``muscle``'s (0, 1) stretches from ``since`` with both its valves written closed, as
+    (first sample's time, last's, samples, slope [Pa/s] with the arm's motion removed as the
+    drift check removes it): where a "rises / falls with its valves closed" came from. The samples
+    the check skips after a closing (``drift.settle``) are skipped here too."""
+    mask = 0x3 if muscle == 0 else 0xC
+    settle, model = loop.drift.drift.settle, loop.drift.drift.model
+    out, cur, closed_at = [], [], None
+
+    def close_stretch():
+        if len(cur) >= 3:
+            t = [c[0] for c in cur]
+            x = [c[1] for c in cur]
+            tm, xm = sum(t) / len(t), sum(x) / len(x)
+            stt = sum((a - tm) ** 2 for a in t)
+            slope = sum((a - tm) * (b - xm) for a, b in zip(t, x)) / stt if stt > 0 else math.nan
+            out.append((t[0], t[-1], len(cur), slope))
+        cur.clear()
+
+    for r in rows:
+        if r["kind"] == "write":
+            if r["bits"] & mask:
+                closed_at = None
+                close_stretch()
+            elif closed_at is None:
+                closed_at = r["t_s"]
+            continue
+        if closed_at is None or r["t_s"] < since or r["t_s"] - closed_at < settle:
+            continue
+        p, phi = r["p1_pa" if muscle == 0 else "p2_pa"], r["phi_rad"]
+        if not (math.isfinite(p) and math.isfinite(phi)):
+            continue
+        v = model.volume(float(loop.act.contractions(phi)[muscle]))
+        v0 = cur[0][2] if cur else v
+        cur.append((r["t_s"], model.carried(p, v, v0), v0))
+    close_stretch()
+    return out

@@ -33,6 +33,7 @@ override the plant file's sensors section.
 from __future__ import annotations
 
 import collections
+import math
 import threading
 import time
 from dataclasses import replace
@@ -52,6 +53,7 @@ from ._runtime import (
     LOCKSTEP_ACK_TOPIC,
     OK,
     WARN,
+    LatestValues,
     PamNode,
     load_actuator,
     run,
@@ -163,7 +165,11 @@ class SimulatedPlant(PamNode):
         self._rt_warned = False
         self._bus_retry_at = 0.0
         self._rig_lost_at = None
-        self._events: collections.deque = collections.deque()  # (monotonic time, bits) from the CAN thread
+        # (monotonic time, bits, the RPDO's bus time) from the CAN thread
+        self._events: collections.deque = collections.deque()
+        # how late each valve change acted against its RPDO's bus time [s]: a real module switches on
+        # receipt; this one when the plant's threads get to it (a starved process: late)
+        self.switch_late = LatestValues(30000)
         self._plant_lock = threading.Lock()  # the device thread and the executor both advance it
         self._last_outputs = 0
         self.stalls = 0
@@ -211,7 +217,7 @@ class SimulatedPlant(PamNode):
         if self.lockstep:
             rig.add_output_callback(self._on_outputs_lockstep)
         else:
-            rig.add_output_callback(lambda bits: self._events.append((rig.output_time, bits)))
+            rig.add_output_callback(lambda bits: self._events.append((rig.output_time, bits, rig.output_bus_time)))
             self.rig.before_transmit = self._advance
         self._apply_rig_faults()
         self._push_sensors()
@@ -241,7 +247,8 @@ class SimulatedPlant(PamNode):
                 self.rig = None
                 self._rig_lost_at = None
                 # a device whose consumer fired drives 0 (no-op then)
-                self._events.append((self.plant.t if self.lockstep else now, 0))
+                t_off = self.plant.t if self.lockstep else now
+                self._events.append((t_off, 0, t_off))
         if self.rig is None and now >= self._bus_retry_at:
             self._open_rig()
         if self.lockstep:
@@ -268,11 +275,11 @@ class SimulatedPlant(PamNode):
                 self.skipped_s += gap - self.p["max_catch_up"]
                 self._last += gap - self.p["max_catch_up"]
                 events = self._events  # in place: the CAN thread appends to it meanwhile
-                for i, (t, b) in enumerate(list(events)):
-                    events[i] = (max(t, self._last), b)
+                for i, (t, b, t_bus) in enumerate(list(events)):
+                    events[i] = (max(t, self._last), b, t_bus)
             plant, events = self.plant, self._events
             while events:
-                t_ev, bits = events[0]
+                t_ev, bits, t_bus = events[0]
                 if t_ev > now:
                     break
                 events.popleft()
@@ -282,6 +289,8 @@ class SimulatedPlant(PamNode):
                 # an RPDO the device thread handled after the plant had passed its bus time acts
                 # from that time: a real I/O module switches on receipt, not when a thread runs
                 plant.set_valves(bits, at=plant.t - (self._last - t_ev))
+                delay = plant.params.valves.switching_delay_s
+                self.switch_late.append(max(self._last, t_ev + delay) - (t_bus + delay))
             if now > self._last:
                 plant.advance(now - self._last)
                 self._last = now
@@ -337,7 +346,7 @@ class SimulatedPlant(PamNode):
         """The I/O module switched: inner_delay after the sample it answers (simulated time); the
         instants of the last switch to open / to all closed are kept (diagnostics, safety tests)."""
         t = self._sample_ns * 1e-9 + self.p["lockstep.inner_delay"]
-        self._events.append((t, bits))
+        self._events.append((t, bits, t))
         self.outputs_at["open" if bits else "closed"] = t
 
     def _on_commands_taken(self, both):
@@ -474,7 +483,7 @@ class SimulatedPlant(PamNode):
         """Lockstep: the plant to simulated time t_s, the valve switches at their (simulated) instants."""
         plant, events = self.plant, self._events
         while events and events[0][0] <= t_s:
-            t_ev, bits = events.popleft()
+            t_ev, bits, _ = events.popleft()
             if t_ev > plant.t:
                 plant.advance(t_ev - plant.t)
             plant.set_valves(bits)
@@ -543,7 +552,10 @@ class SimulatedPlant(PamNode):
         values = {"sim_time": s.t, "wall_time": wall, "skipped_s": skipped, "stalls": stalls,
                   "angle_rad": s.phi, "p1_pa": s.p1 + self.atm, "p2_pa": s.p2 + self.atm,
                   "valve_outputs": s.valves, "payload_kg": self.plant.payload_kg,
-                  "faults": ",".join(faults) or "none", "lockstep": self.lockstep}
+                  "faults": ",".join(faults) or "none", "lockstep": self.lockstep,
+                  **self.switch_late.p50_p99_ms("valve_switch_late"),
+                  "valve_switch_late_max_ms": 1e3 * float(np.max(self.switch_late.values())) if len(self.switch_late)
+                  else math.nan}
         if self.lockstep:
             values.update({f"lockstep.{k}": v for k, v in self.lockstep_counts.items()})
             values["lockstep.outer_period_ms"] = self._outer_period_ns / 1e6

@@ -42,11 +42,12 @@ from .. import realtime
 from ..bus.codec import make_safe
 from ..bus.master import Connector, NmtMaster, SensorReceiver
 from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds_files, sensor_scales
-from ..control.fault_trace import FaultTrace, write_csv
+from ..control.fault_trace import FaultTrace, replay_header, write_csv
 from ..control.inputs import InputError, finite
 from ..control.params import REGULATOR_PARAMS
 from ..control.pressure_loop import PressureLoop
 from ..params import Param
+from ..paths import config_file
 from ._runtime import (
     AUTOSTART_PARAM,
     COMMANDS_TAKEN,
@@ -523,8 +524,9 @@ class ValveDriver(ManagedPamNode):
                   *(f"standing: {f}" for f in faults), *(f"last detection at {t:.3f} s: {m}" for t, m in last),
                   "t_s, taken_s: control clock (monotonic, or simulated under use_sim_time); pressures gauge Pa; "
                   "bits: the valve byte written (0x1/0x2 muscle 1 inlet/outlet, 0x4/0x8 muscle 2)",
-                  "drift: " + ", ".join(f"{k} {p['drift.' + k]}" for k in ("settle", "window", "chunk", "z",
-                                                                           "rise_error", "leak_error"))]
+                  # what `pam-actuator fault-trace` replays it with
+                  *replay_header(config_file(p["muscle_file"]), config_file(p["rig_file"]),
+                                 {q.name: p[q.name] for q in REGULATOR_PARAMS})]
         directory = p["fault_trace.dir"] or _ros_log_dir()
         try:
             path = write_csv(Path(directory) / name, rows, header)
