@@ -26,7 +26,7 @@ DT = 0.002
 
 
 @pytest.mark.core
-def test_the_trace_keeps_the_last_seconds_and_a_bounded_number_of_files():
+def test_the_trace_keeps_the_last_seconds_and_the_newest_files(tmp_path):
     trace = FaultTrace(seconds=0.5, max_files=2)
     for i in range(500):
         trace.sample(i * DT, i * DT - 0.001, 1e5, 2e5, 0.1, (1e5, 2e5), 0)
@@ -35,7 +35,9 @@ def test_the_trace_keeps_the_last_seconds_and_a_bounded_number_of_files():
     t_end = 499 * DT
     assert min(r[0] for r in trace.rows) >= t_end - 0.5 - DT  # nothing older than its seconds
     assert sum(r[1] == "sample" for r in trace.rows) == 251  # 0.5 s at 500 Hz, both ends
-    assert trace.take() and trace.take() and trace.take() is None
+    for k in range(3):
+        trace.keep(write_csv(tmp_path / f"trace_{k}.csv", trace.take(), []))
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["trace_1.csv", "trace_2.csv"]  # the oldest deleted
     off = FaultTrace(seconds=0.0)
     off.sample(0.0, 0.0, 1e5, 1e5, 0.0, None, None)
     off.write(0.0, 1)

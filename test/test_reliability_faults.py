@@ -451,7 +451,7 @@ def test_plant_fault(graph, name):
         if name in DRIFT_FAULTS:  # what the drift check found, found again from the file alone
             # (the plausibility check may come first, in a trace of its own: the drift's follows)
             def drift_traces():
-                return [f for f in new_traces() if any(k.startswith("last detection at") for k in read_header(f))]
+                return [f for f in new_traces() if any(k.startswith("drift detection at") for k in read_header(f))]
             probe.spin_until(lambda: drift_traces(), 1.0, each=each)
             assert drift_traces(), f"{name}: no trace of a drift detection: {[f.name for f in new_traces()]}"
             rows = read_csv(drift_traces()[0])

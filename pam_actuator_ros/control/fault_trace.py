@@ -21,12 +21,15 @@ COLUMNS = ("t_s", "kind", "taken_s", "p1_pa", "p2_pa", "phi_rad", "set_point_1_p
 
 
 class FaultTrace:
-    """The rows of the last ``seconds`` (0: nothing kept); at most ``max_files`` files written."""
+    """The rows of the last ``seconds`` (0: nothing kept); of the files written, the newest
+    ``max_files`` are kept (the oldest deleted, as a rotating log: a long run's latest faults are
+    always traced, on a bounded disk)."""
 
-    def __init__(self, seconds: float, max_files: int = 10):
+    def __init__(self, seconds: float, max_files: int = 20):
         self.seconds, self.max_files = seconds, max_files
         self.rows: deque[tuple] = deque()
         self.files = 0
+        self.written: deque[Path] = deque()
 
     def sample(self, t: float, taken: float, p1: float, p2: float, phi: float, set_points, decided: int | None):
         """A pressure sample and what the loop made of it: its ``set_points`` and ``decided`` bits
@@ -44,11 +47,17 @@ class FaultTrace:
 
     def take(self) -> list[tuple] | None:
         """A copy of the rows kept, for one file (call it under the lock the recording thread
-        holds); None when nothing is kept or ``max_files`` were taken already."""
-        if self.seconds <= 0.0 or self.files >= self.max_files:
+        holds); None when nothing is kept."""
+        if self.seconds <= 0.0:
             return None
         self.files += 1
         return list(self.rows)
+
+    def keep(self, path: Path):
+        """``path`` was written: the oldest files beyond ``max_files`` are deleted."""
+        self.written.append(Path(path))
+        while len(self.written) > self.max_files:
+            self.written.popleft().unlink(missing_ok=True)
 
 
 def write_csv(path: Path, rows, header: list[str]) -> Path:

@@ -110,7 +110,9 @@ class ValveDriver(ManagedPamNode):
         Param("fault_trace.seconds", float, 2.0, "s", (0.0, 60.0),
               "when a check of the pressure loop fires (leak, stuck valve, pressure not following, reading step), "
               "the pressure samples and valve writes of the last this many seconds are written to a CSV "
-              "(0: none kept); at most 10 files per run"),
+              "(0: none kept)"),
+        Param("fault_trace.max_files", int, 20, "", (1, 10000),
+              "the newest this many fault trace files of this node are kept, older ones deleted"),
         Param("fault_trace.dir", str, "", "", None,
               "directory of those CSV files (empty: the ROS log directory, ROS_LOG_DIR or ~/.ros/log)"),
     ) + REALTIME_PARAMS
@@ -172,7 +174,8 @@ class ValveDriver(ManagedPamNode):
         self._rt_thread = None
         self._eds = None  # (I/O module, encoder) EDS paths, once configured
         self._faults_seen = (0, 0, 0)  # (drift detections, plausibility trips, reading steps) as last logged
-        self.trace = FaultTrace(p["fault_trace.seconds"])  # the loop's last seconds, written when a check fires
+        # the loop's last seconds, written when a check fires
+        self.trace = FaultTrace(p["fault_trace.seconds"], p["fault_trace.max_files"])
         self._traced_seen = (0, 0, 0)  # the same counts, as last traced
         self._apply_process_realtime()
 
@@ -508,11 +511,14 @@ class ValveDriver(ManagedPamNode):
         seen = (loop.drift.detections, loop.plausibility.trips, loop.reading.detections)
         if seen == self._traced_seen:
             return
-        self._traced_seen = seen
+        before, self._traced_seen = self._traced_seen, seen
         with self._lock:
             rows = self.trace.take()
             faults = [f"{level} {message}" for level, message in loop.faults]
-            last = [x for x in (loop.drift.last, loop.reading.last) if x is not None]
+            # what fired since the last trace (a check's last detection may be an older trace's)
+            new = [(check, x) for check, x, n, n0 in (("drift", loop.drift.last, seen[0], before[0]),
+                                                    ("reading", loop.reading.last, seen[2], before[2]))
+                   if n > n0 and x is not None]
         if rows is None:
             return
         p = self.p
@@ -521,7 +527,9 @@ class ValveDriver(ManagedPamNode):
         name = f"fault_trace_{label}_{time.strftime('%Y%m%d-%H%M%S', now)}_{self.trace.files}.csv"
         header = [f"{node}, {time.strftime('%Y-%m-%dT%H:%M:%SZ', now)}: "
                   f"detections {seen[0]}, plausibility trips {seen[1]}, reading steps {seen[2]}",
-                  *(f"standing: {f}" for f in faults), *(f"last detection at {t:.3f} s: {m}" for t, m in last),
+                  *(f"standing: {f}" for f in faults),
+                  *(f"{check} detection at {t:.3f} s: {m}" for check, (t, m) in new),
+                  *(["plausibility trip"] if seen[1] > before[1] else []),
                   "t_s, taken_s: control clock (monotonic, or simulated under use_sim_time); pressures gauge Pa; "
                   "bits: the valve byte written (0x1/0x2 muscle 1 inlet/outlet, 0x4/0x8 muscle 2)",
                   # what `pam-actuator fault-trace` replays it with
@@ -530,6 +538,7 @@ class ValveDriver(ManagedPamNode):
         directory = p["fault_trace.dir"] or _ros_log_dir()
         try:
             path = write_csv(Path(directory) / name, rows, header)
+            self.trace.keep(path)
         except OSError as e:
             return self.get_logger().warning(f"fault trace not written to {directory}: {e}")
         self.get_logger().info(f"fault trace ({len(rows)} rows, the last {p['fault_trace.seconds']:g} s): {path}")
