@@ -42,6 +42,7 @@ from .. import realtime
 from ..bus.codec import make_safe
 from ..bus.master import Connector, NmtMaster, SensorReceiver
 from ..bus.params import CAN_PARAMS, SENSOR_SCALE_PARAMS, eds_files, sensor_scales
+from ..control.angle import AngleAt
 from ..control.fault_trace import FaultTrace, replay_header, write_csv
 from ..control.inputs import InputError, finite
 from ..control.params import REGULATOR_PARAMS
@@ -136,7 +137,8 @@ class ValveDriver(ManagedPamNode):
         self.rx: SensorReceiver | None = None
         self._lock = threading.Lock()  # the CAN callback and the executor both write outputs
         self.pressure_command = [None, None]  # gauge Pa
-        self.phi = math.nan  # latest encoder angle
+        self.phi = math.nan  # the encoder angle at the latest pressure sample (control/angle.py)
+        self.angle = AngleAt()
         self.sample_at = None  # monotonic time of the last pressure sample
         self.pressures = (math.nan, math.nan)
         self.inner_latency = LatestValues(30000)  # PDO on the bus -> its valve decision made (and written) [s]
@@ -349,7 +351,8 @@ class ValveDriver(ManagedPamNode):
 
     # --- the pressure loop: runs in the CAN receive thread, on each pressure PDO ---------------
     def on_counts(self, counts, t):
-        self.phi = self.escale.counts_to_angle(counts)
+        wire = self.rx.wire_delay() if self.rx is not None else None
+        self.angle.add(t if wire is None else t - wire, self.escale.counts_to_angle(counts))
 
     def on_pressures(self, p1_abs, p2_abs, t):
         if self._rt_thread != threading.get_ident():
@@ -368,6 +371,7 @@ class ValveDriver(ManagedPamNode):
             age = None if wire is None else min(max(wire, 0.0), 0.1)
             # when it was taken, unbounded (a stalled receive thread delivers samples bunched)
             taken = t if wire is None else t - wire
+            self.phi = self.angle.at(taken)  # the angle when these pressures were taken
             if self._command_fresh(t):
                 set_points = self.loop.set_points
                 self.commanded = self.loop.update(t, self.pressures[0], self.pressures[1], self.phi, age, taken)

@@ -1,0 +1,44 @@
+"""The arm angle at a pressure sample's instant, from the encoder's last two samples.
+
+The I/O module and the encoder send separate PDOs (the simulated rig sends the pressures first in
+each cycle), so when a pressure sample arrives the newest angle is one period older. The checks
+remove the arm's motion from a closed muscle's pressure through its volume at that angle: on an arm
+swinging at 170–360 °/s one period's lag (2–8 ms) is 0.3–3° (0.1–1 % of a muscle's volume) and
+showed as 5–80 kPa/s of closed-valve "drift" with no fault. Extrapolating linearly to the sample's
+time leaves only the acceleration's term. Pure: times are arguments [s], angles rad.
+"""
+from __future__ import annotations
+
+import math
+
+
+class AngleAt:
+    """``max_gap``: the longest time between two encoder samples, and from the newest to a pressure
+    sample, across which the angle is extrapolated (beyond it the encoder stalled: its last angle)."""
+
+    def __init__(self, max_gap: float = 0.02):
+        self.max_gap = max_gap
+        self._last = self._prev = None  # (t, phi) of the newest two encoder samples
+
+    def add(self, t: float, phi: float):
+        if not (math.isfinite(t) and math.isfinite(phi)):
+            self._last = self._prev = None
+            return
+        self._prev, self._last = self._last, (t, phi)
+
+    @property
+    def last(self) -> float:
+        return math.nan if self._last is None else self._last[1]
+
+    def at(self, t: float) -> float:
+        """The angle at ``t``: on the line through the last two samples, from the older one's time
+        to ``max_gap`` after the newest one; the newest angle otherwise."""
+        if self._last is None:
+            return math.nan
+        t1, phi1 = self._last
+        if self._prev is None or not math.isfinite(t):
+            return phi1
+        t0, phi0 = self._prev
+        if not 0.0 < t1 - t0 <= self.max_gap or not t0 <= t <= t1 + self.max_gap:
+            return phi1
+        return phi1 + (phi1 - phi0) / (t1 - t0) * (t - t1)
