@@ -59,6 +59,22 @@ def test_a_trace_file_reads_back_as_written(tmp_path):
     assert rows[2]["bits"] is None and math.isnan(rows[2]["set_point_1_pa"])
 
 
+@pytest.mark.core
+def test_a_trace_file_appears_whole_or_not_at_all(tmp_path):
+    """A reader watching the directory (the graph fault test) once replayed a file mid-write."""
+    target = tmp_path / "fault_trace_x.csv"
+    seen_while_writing = []
+
+    def rows():
+        for i in range(3):
+            seen_while_writing.append(target.exists())
+            yield (float(i), "write", "", "", "", "", "", "", 1)
+
+    write_csv(target, rows(), ["h"])
+    assert seen_while_writing == [False, False, False] and len(read_csv(target)) == 3
+    assert [f.name for f in tmp_path.iterdir()] == [target.name]  # no partial file left
+
+
 def recorded_hold(faults, seed, seconds=3.0, at=1.0, swing=30e3, stall_every=0.1, gap=0.04, hold=0.012):
     """The loop regulating moving set-points (300 kPa ±``swing``, 0.7 Hz) on a plant whose arm
     cannot move, recorded as the valve driver records it: each sample with the loop's decision, each

@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 from collections import deque
 from pathlib import Path
 
@@ -61,13 +62,18 @@ class FaultTrace:
 
 
 def write_csv(path: Path, rows, header: list[str]) -> Path:
+    """Written under a temporary name and renamed: whoever watches the directory (a test, a log
+    collector) sees a whole file or none (a reader once replayed 128 of 998 rows, mid-write)."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
+    part = path.with_name(path.name + ".part")
+    with part.open("w", newline="") as f:
         for line in header:
             f.write(f"# {line}\n")
         w = csv.writer(f)
         w.writerow(COLUMNS)
         w.writerows(rows)
+    os.replace(part, path)
     return path
 
 
