@@ -176,3 +176,14 @@ def test_the_fault_trace_command_refuses_what_it_cannot_judge(tmp_path, capsys):
     assert "--set 'drift.setle=0.02'" in capsys.readouterr().err
     assert main(["fault-trace", str(path), "--set", "drift.settle=-1"]) == 2
     assert "drift.settle" in capsys.readouterr().err
+
+
+@pytest.mark.core
+@pytest.mark.parametrize("seed", range(3))
+def test_a_replay_finds_a_plausibility_trip_too(tmp_path, seed):
+    """A lost supply: the open inlet does not fill, which the plausibility check sees (0.3 s of it)
+    about when the air balance does; the replay finds the trip as well as the balance's loss."""
+    _, rows = recorded_hold({"supply_loss": True}, seed)
+    again = replay(read_csv(write_csv(tmp_path / "supply.csv", rows, [])), PressureLoop(ACT, RP))
+    assert any(m.startswith("pressure not following valves (") and "inlet open, pressure not rising" in m
+               for _, m in again), again

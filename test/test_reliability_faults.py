@@ -37,9 +37,9 @@ What each fault does in the plant -> how it is detected -> the handling -> the r
   closed -> re-armed after plausibility.retry (2 s).
 
 Each fault the valve driver reports leaves its fault trace (the pressure samples and valve writes
-of the last 2 s, control/fault_trace.py) beside the graph's logs; for the closed-valve drift's
-faults (the stuck valves, the leaks) a replay of that trace through a fresh pressure loop finds it
-again: the file holds what the detection rested on.
+of the last 2 s, control/fault_trace.py) beside the graph's logs, and a replay of its first trace
+through a fresh pressure loop (its drift and plausibility checks) finds a detection again: the file
+holds what the detection rested on.
 
 Safety invariants checked for every fault: no inlet+outlet overlap in what the driver writes
 (valves/state; on the plant's sim/valve_outputs too unless a valve is stuck — a stuck valve is
@@ -61,7 +61,7 @@ from _infra import FAST_STATUS, domain_id, ready, rebuild_after_failure  # noqa:
 
 from pam_actuator_ros.bringup import NodeGraph  # noqa: E402
 from pam_actuator_ros.control.closed_loop import default_actuator  # noqa: E402
-from pam_actuator_ros.control.fault_trace import read_csv, read_header, replay  # noqa: E402
+from pam_actuator_ros.control.fault_trace import read_csv, replay  # noqa: E402
 from pam_actuator_ros.control.params import REGULATOR_PARAMS  # noqa: E402
 from pam_actuator_ros.control.pressure_loop import PressureLoop  # noqa: E402
 from pam_actuator_ros.params import validate  # noqa: E402
@@ -411,8 +411,6 @@ PLANT_FAULTS = {
 }
 
 
-#: faults the closed-valve drift (or the air balance) reports, whose trace is replayed
-DRIFT_FAULTS = {"valve_stuck_open_m1_inlet", "valve_stuck_open_m1_outlet", "leak_1_large"}
 _VD = yaml.safe_load(config_file("sim.yaml").read_text())["/**/valve_driver"]["ros__parameters"]
 RP = validate(REGULATOR_PARAMS, {p.name: _VD[p.name] for p in REGULATOR_PARAMS if p.name in _VD})  # the driver's
 
@@ -444,20 +442,16 @@ def test_plant_fault(graph, name):
             assert det, f"{name} not reported as {expect} (arm swing {swing:.1f}°): {msgs}; valve_driver saw {seen}"
     if expect and (len(expect) < 3 or expect[2] == "valve_driver"):  # the driver's own report: its trace
         def new_traces():
-            return sorted(set(g.log_dir.glob("fault_trace_*.csv")) - traces_before)
+            return sorted(set(g.log_dir.glob("fault_trace_*.csv")) - traces_before,
+                          key=lambda f: int(f.stem.rsplit("_", 1)[1]))  # the driver's count: oldest first
         probe.spin_until(lambda: new_traces(), 1.0, each=each)
         assert new_traces(), f"{name}: no fault trace in {g.log_dir}"
-        res["trace_rows"] = len(read_csv(new_traces()[0]))
-        if name in DRIFT_FAULTS:  # what the drift check found, found again from the file alone
-            # (the plausibility check may come first, in a trace of its own: the drift's follows)
-            def drift_traces():
-                return [f for f in new_traces() if any(k.startswith("drift detection at") for k in read_header(f))]
-            probe.spin_until(lambda: drift_traces(), 1.0, each=each)
-            assert drift_traces(), f"{name}: no trace of a drift detection: {[f.name for f in new_traces()]}"
-            rows = read_csv(drift_traces()[0])
-            again = replay(rows, PressureLoop(default_actuator(), RP))
-            res["replayed"] = again[0][1] if again else None
-            assert again, f"{name}: the replay of {drift_traces()[0].name} ({len(rows)} rows) found nothing"
+        # what the driver found, found again from the file alone (its drift or plausibility check)
+        rows = read_csv(new_traces()[0])
+        res["trace_rows"] = len(rows)
+        again = replay(rows, PressureLoop(default_actuator(), RP))
+        res["replayed"] = again[0][1] if again else None
+        assert again, f"{name}: the replay of {new_traces()[0].name} ({len(rows)} rows) found nothing"
     if expect:
         t_check = time.monotonic() + 0.1  # what was written before the report arrived has passed
         probe.spin_for(0.6, each=each)

@@ -119,9 +119,11 @@ def read_csv(path: str | Path) -> list[dict]:
 
 
 def replay(rows, loop) -> list[tuple[float, str]]:
-    """Feed a trace's rows to the drift check of ``loop`` (a fresh PressureLoop with the driver's
-    actuator and parameters) as the driver fed its own; returns the detections (t, message) it
-    makes. What a detection rests on can then be judged, and a change of the check tried on it."""
+    """Feed a trace's rows to the drift check and the plausibility check of ``loop`` (a fresh
+    PressureLoop with the driver's actuator and parameters) as the driver fed its own; returns the
+    detections and trips (t, message) they make. What a detection rests on can then be judged, and
+    a change of the check tried on it. (The plausibility is fed the decisions as recorded: until it
+    trips those are what it was given, less a muscle another check had closed.)"""
     from .pressure_loop import _open
     from .valves import actions_of
     drift, found = loop.drift, []
@@ -145,6 +147,9 @@ def replay(rows, loop) -> list[tuple[float, str]]:
         drift.update(t, _open(opened | written), (p1, p2), (float(k1), float(k2)))
         if drift.detections > n:
             found.append(drift.last)
+        before = loop.plausibility.faults
+        loop.plausibility.update(t, actions_of(r["bits"]), (p1, p2))
+        found += [(t, m) for m in loop.plausibility.faults if m not in before]
         written = r["bits"]  # the loop's decision, as it takes it (PressureLoop.wrote)
         opened = written
         drift.wrote(t, actions_of(written))
