@@ -1,7 +1,7 @@
 """The angle at a pressure sample's instant (control/angle.py): on an arm swung with its valves
 closed the drift check sees no drift with it, but does with the previous sample's angle (as the
-rig's PDO order gives); a stalled or broken encoder is not extrapolated. Simulated plant, fixed
-times: deterministic."""
+rig's PDO order gives); a stalled or broken encoder, or a one-count flicker, is not extrapolated.
+Simulated plant, fixed times: deterministic."""
 from __future__ import annotations
 
 import math
@@ -77,3 +77,15 @@ def test_a_stalled_or_broken_encoder_is_not_extrapolated():
     assert track.at(0.052) == 0.20
     track.add(0.052, math.nan)  # a broken reading forgets both
     assert math.isnan(track.at(0.054))
+
+
+@pytest.mark.core
+def test_a_one_count_flicker_is_not_extrapolated():
+    """An arm at rest flickers by a count; a line through it would double the flicker."""
+    count = 2 * math.pi / 4096
+    track = AngleAt(min_step=count)
+    track.add(0.000, 10 * count)
+    track.add(0.002, 11 * count)
+    assert track.at(0.004) == 11 * count  # one count: at rest, as far as the encoder can tell
+    track.add(0.004, 13 * count)
+    assert track.at(0.006) == pytest.approx(15 * count)  # two counts: moving, on the line

@@ -14,10 +14,14 @@ import math
 
 class AngleAt:
     """``max_gap``: the longest time between two encoder samples, and from the newest to a pressure
-    sample, across which the angle is extrapolated (beyond it the encoder stalled: its last angle)."""
+    sample, across which the angle is extrapolated (beyond it the encoder stalled: its last angle);
+    ``min_step``: the encoder's count [rad]. Two samples that differ by one count or none are not
+    drawn a line through: an arm at rest flickers by a count, and a line through a flicker doubles
+    it (the pressure regulator learns its flow only from pulses during which the arm moved less
+    than about two counts)."""
 
-    def __init__(self, max_gap: float = 0.02):
-        self.max_gap = max_gap
+    def __init__(self, max_gap: float = 0.02, min_step: float = 0.0):
+        self.max_gap, self.min_step = max_gap, min_step
         self._last = self._prev = None  # (t, phi) of the newest two encoder samples
 
     def add(self, t: float, phi: float):
@@ -40,5 +44,7 @@ class AngleAt:
             return phi1
         t0, phi0 = self._prev
         if not 0.0 < t1 - t0 <= self.max_gap or not t0 <= t <= t1 + self.max_gap:
+            return phi1
+        if abs(phi1 - phi0) <= self.min_step * 1.001:  # (a count, less the float's rounding)
             return phi1
         return phi1 + (phi1 - phi0) / (t1 - t0) * (t - t1)

@@ -138,7 +138,7 @@ class ValveDriver(ManagedPamNode):
         self._lock = threading.Lock()  # the CAN callback and the executor both write outputs
         self.pressure_command = [None, None]  # gauge Pa
         self.phi = math.nan  # the encoder angle at the latest pressure sample (control/angle.py)
-        self.angle = AngleAt()
+        self.angle = AngleAt(min_step=2.0 * math.pi / self.escale.counts_per_rev)
         self.sample_at = None  # monotonic time of the last pressure sample
         self.pressures = (math.nan, math.nan)
         self.inner_latency = LatestValues(30000)  # PDO on the bus -> its valve decision made (and written) [s]
