@@ -235,12 +235,17 @@ def test_a_leak_warning_gone_before_its_line_is_still_logged():
     standing is logged as it stands."""
     from types import SimpleNamespace
 
+    from pam_actuator_ros.control.pressure_loop import PressureLoop
     from pam_actuator_ros.nodes.valve_driver import ValveDriver
+
+    class Loop(SimpleNamespace):
+        fault_counts = PressureLoop.fault_counts  # the real counts, of the fake checks below
+
     lines = []
     logger = SimpleNamespace(error=lambda m: lines.append(("ERROR", m)), warning=lambda m: lines.append(("WARN", m)))
     drift = SimpleNamespace(detections=1, last=(3.25, "muscle 1: leak 6.1 kPa/s"), verdict=[None, None])
-    loop = SimpleNamespace(drift=drift, plausibility=SimpleNamespace(trips=0),
-                           reading=SimpleNamespace(detections=0, faults=[], last=None), faults=[])
+    loop = Loop(drift=drift, plausibility=SimpleNamespace(trips=0),
+                reading=SimpleNamespace(detections=0, faults=[], last=None), faults=[])
     node = SimpleNamespace(loop=loop, _faults_seen=(0, 0, 0), get_logger=lambda: logger)
     ValveDriver._log_faults(node)
     assert lines == [("WARN", "muscle 1: leak 6.1 kPa/s (detected at 3.250 s, gone again since)")]

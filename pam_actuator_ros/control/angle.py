@@ -30,10 +30,6 @@ class AngleAt:
             return
         self._prev, self._last = self._last, (t, phi)
 
-    @property
-    def last(self) -> float:
-        return math.nan if self._last is None else self._last[1]
-
     def at(self, t: float) -> float:
         """The angle at ``t``: on the line through the last two samples, from the older one's time
         to ``max_gap`` after the newest one; the newest angle otherwise."""

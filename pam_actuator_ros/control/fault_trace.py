@@ -161,19 +161,17 @@ def closed_stretches(rows, loop, muscle: int, since: float) -> list[tuple[float,
     (first sample's time, last's, samples, slope [Pa/s] with the arm's motion removed as the
     drift check removes it): where a "rises / falls with its valves closed" came from. The samples
     the check skips after a closing (``drift.settle``) are skipped here too."""
+    from .drift import _Interval  # the check's own sums: the same slope as it takes
     mask = 0x3 if muscle == 0 else 0xC
     settle, model = loop.drift.drift.settle, loop.drift.drift.model
-    out, cur, closed_at = [], [], None
+    out, cur, closed_at = [], None, None
 
     def close_stretch():
-        if len(cur) >= 3:
-            t = [c[0] for c in cur]
-            x = [c[1] for c in cur]
-            tm, xm = sum(t) / len(t), sum(x) / len(x)
-            stt = sum((a - tm) ** 2 for a in t)
-            slope = sum((a - tm) * (b - xm) for a, b in zip(t, x)) / stt if stt > 0 else math.nan
-            out.append((t[0], t[-1], len(cur), slope))
-        cur.clear()
+        nonlocal cur
+        if cur is not None and cur.n >= 3:
+            stt, stx, _ = cur.centred()
+            out.append((cur.t0, cur.t_end, int(cur.n), stx / stt if stt > 0 else math.nan))
+        cur = None
 
     for r in rows:
         if r["kind"] == "write":
@@ -189,7 +187,8 @@ def closed_stretches(rows, loop, muscle: int, since: float) -> list[tuple[float,
         if not (math.isfinite(p) and math.isfinite(phi)):
             continue
         v = model.volume(float(loop.act.contractions(phi)[muscle]))
-        v0 = cur[0][2] if cur else v
-        cur.append((r["t_s"], model.carried(p, v, v0), v0))
+        if cur is None:
+            cur = _Interval(r["t_s"], v, p)
+        cur.add(r["t_s"], model.carried(p, v, cur.v0))
     close_stretch()
     return out

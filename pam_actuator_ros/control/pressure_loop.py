@@ -114,6 +114,12 @@ class PressureLoop:
         return self.bits
 
     @property
+    def fault_counts(self) -> tuple[int, int, int]:
+        """(drift detections, plausibility trips, reading steps), each counted since start: a
+        change says a check fired (the driver logs it and writes its fault trace)."""
+        return self.drift.detections, self.plausibility.trips, self.reading.detections
+
+    @property
     def faults(self) -> list[tuple[str, str]]:
         """(level, message) of every fault the loop sees now: reading steps and plausibility trips
         (ERROR), closed-valve drift (leak WARN, large leak / stuck inlet ERROR)."""

@@ -482,8 +482,7 @@ class ValveDriver(ManagedPamNode):
         """One log line per new detection of the pressure loop's checks (leak, stuck valve,
         pressure not following, reading step): the diagnostics say it at their rate, the log keeps
         it. A reading step is logged as detected (a spike may be gone by now)."""
-        seen = (self.loop.drift.detections, self.loop.plausibility.trips,  # all counted since start
-                self.loop.reading.detections)
+        seen = self.loop.fault_counts
         if seen != self._faults_seen:
             new = [n > m for n, m in zip(seen, self._faults_seen)]
             if new[0] or new[1]:
@@ -512,7 +511,7 @@ class ValveDriver(ManagedPamNode):
         """On a new detection of the pressure loop's checks: its last seconds to a CSV
         (control/fault_trace.py), named in the log. A file that cannot be written is said, not raised."""
         loop = self.loop
-        seen = (loop.drift.detections, loop.plausibility.trips, loop.reading.detections)
+        seen = loop.fault_counts
         if seen == self._traced_seen:
             return
         before, self._traced_seen = self._traced_seen, seen
