@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -20,6 +21,12 @@ if os.environ.get("ROS_SECURITY_ENABLE", "").lower() == "true":
     raise pytest.UsageError("ROS_SECURITY_ENABLE=true: this venv's Fast DDS has no security plugins (docs/security.md)")
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 os.environ.setdefault("MPLBACKEND", "Agg")
+# rclpy's log files and the valve driver's fault traces of every node a test starts go to one
+# directory per run (the xdist workers inherit the main process's), not the user's ~/.ros/log:
+# thousands of files per suite run otherwise
+if "PAM_TEST_ROS_LOG_DIR" not in os.environ:
+    os.environ["PAM_TEST_ROS_LOG_DIR"] = tempfile.mkdtemp(prefix="pam-test-ros-log-")
+os.environ["ROS_LOG_DIR"] = os.environ["PAM_TEST_ROS_LOG_DIR"]
 
 
 @pytest.fixture(autouse=True)

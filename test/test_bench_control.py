@@ -29,16 +29,24 @@ def test_bench_safety_closed_time_by_hand():
 
 
 def test_bench_safety_respawn_summary_counts_the_trials_that_met_the_goals():
-    """The worst of each figure, how many trials were back within 2 s and held within 1°, and
-    how many had a spare take over."""
+    """The worst of each figure, how many trials were back within 2 s, held within 1° and made
+    the step after within the demo's goals, and how many had a spare take over; the step alone
+    (nothing killed) is counted the same way."""
     from pam_actuator_ros.benchmarks.safety import _summary
-    rows = [{"back_s": 1.5, "peak_deviation_deg": 0.2, "closed_ms": None, "step_settle_s": 0.3, "from_spare": True},
-            {"back_s": 2.5, "peak_deviation_deg": 1.4, "closed_ms": 30.0, "step_settle_s": None, "from_spare": False},
-            {"back_s": None, "peak_deviation_deg": 0.5, "closed_ms": None, "step_settle_s": 0.4, "from_spare": True}]
+    step = {"step_overshoot_pct": 1.0}
+    rows = [{"back_s": 1.5, "peak_deviation_deg": 0.2, "closed_ms": None, "from_spare": True,
+             "step_settle_s": 0.3, **step, "step_met": True},
+            {"back_s": 2.5, "peak_deviation_deg": 1.4, "closed_ms": 30.0, "from_spare": False,
+             "step_settle_s": None, **step, "step_met": False},
+            {"back_s": None, "peak_deviation_deg": 0.5, "closed_ms": None, "from_spare": True,
+             "step_settle_s": 0.4, "step_overshoot_pct": 4.0, "step_met": False}]
     out = _summary(rows)
-    assert out == {"trials": 3, "from_spare": 2, "back_s_max": 2.5, "peak_deviation_deg_max": 1.4,
-                   "closed_ms_max": 30.0, "step_settle_s_max": 0.4, "back_within_2s": 1,
-                   "held_within_1deg": 2, "back_s_median": 2.0}
+    assert out == {"trials": 3, "from_spare": 2, "step_met": 1, "back_s_max": 2.5, "peak_deviation_deg_max": 1.4,
+                   "closed_ms_max": 30.0, "step_settle_s_max": 0.4, "step_overshoot_pct_max": 4.0,
+                   "back_within_2s": 1, "held_within_1deg": 2, "back_s_median": 2.0}
+    alone = _summary([{"from_spare": False, "step_settle_s": 0.3, **step, "step_met": True}])
+    assert alone == {"trials": 1, "from_spare": 0, "step_met": 1, "step_settle_s_max": 0.3,
+                     "step_overshoot_pct_max": 1.0}
 
 
 def _metrics(steps, sine, reports=None, overlaps=0):

@@ -82,7 +82,7 @@ def recorded_hold(faults, seed, seconds=3.0, at=1.0, swing=30e3, stall_every=0.1
     valves ``hold`` into it (max_open_time): a write no sample decided, which the air balance must
     be told of (ignored, it reported stuck valves: test_control_drift). ``faults`` from ``at`` s; the
     trace is taken 10 ms after the first detection (the driver's next watchdog tick) or at the end.
-    Returns (the loop's detections, the trace's rows)."""
+    Returns (the loop's drift detections and reading steps, the trace's rows)."""
     plant = Plant(ACT, PlantParams(), seed=seed)
     plant.phi_limit = 0.0
     plant._k = plant._constants()
@@ -105,11 +105,13 @@ def recorded_hold(faults, seed, seconds=3.0, at=1.0, swing=30e3, stall_every=0.1
         t, m = plant.t, plant.measure()
         dp = swing * math.sin(2 * math.pi * 0.7 * t)
         loop.set_point(300e3 + dp, 300e3 - dp)
-        n, sp = loop.drift.detections, loop.set_points
+        (drifts, _, steps), sp = loop.fault_counts, loop.set_points
         bits = loop.update(t, m.p1_abs - ATM, m.p2_abs - ATM, m.angle)
         trace.sample(t, t, m.p1_abs - ATM, m.p2_abs - ATM, m.angle, sp, bits)
-        if loop.drift.detections > n:
+        if loop.drift.detections > drifts:
             found.append(loop.drift.last)
+        if loop.reading.detections > steps:
+            found.append(loop.reading.last)
         if found and t >= found[0][0] + 0.01:
             break
         if bits != written:  # the driver writes a change (and refreshes, left out here)
@@ -129,6 +131,18 @@ def test_a_replay_of_the_trace_finds_what_the_loop_found(tmp_path, seed):
     assert again, "the replay found nothing"
     assert again[0][1] == found[0][1]  # the same message (the same rate: the window is inside the trace)
     assert abs(again[0][0] - found[0][0]) < 1e-9
+
+
+@pytest.mark.core
+@pytest.mark.parametrize("seed", range(3))
+def test_a_replay_finds_a_reading_step_too(tmp_path, seed):
+    """A transducer whose reading jumps by 100 kPa (a bias arriving) between two samples: the loop's
+    reading-step check fires, and the replay, which runs the loop's own update on the recorded decisions, fires
+    it again at the same sample."""
+    found, rows = recorded_hold({"pressure_bias_1_pa": 100e3}, seed, at=1.05)  # not across a stall (not judged)
+    assert found and "muscle 1" in found[0][1], f"the loop itself found {found}"
+    again = replay(read_csv(write_csv(tmp_path / "bias.csv", rows, [])), PressureLoop(ACT, RP))
+    assert again and again[0] == found[0]
 
 
 @pytest.mark.core

@@ -8,8 +8,10 @@ Cases, each on a moving target (5° at 0.5 Hz) that keeps the valves switching:
 - ``respawn_<node>``: at a 10° hold, kill -9 of a node, which the graph starts again from its
   spare after ``RESPAWN_DELAY_S`` (what `bringup --respawn` does): time until the node reports again, peak
   deviation of the true angle from the hold, time to valves closed (if they close), and the
-  settling time of a 10° step made right after it is back (is the restarted node in charge?);
-  not for composed_rig, whose restart restarts the simulated plant too.
+  settling time and overshoot of a 10° step made right after it is back, judged by the demo's
+  step goals (is the restarted node in charge?); not for composed_rig, whose restart restarts the
+  simulated plant too. ``step_without_respawn``: the same hold and step with nothing killed, the
+  layout's own step figure beside which the respawns' steps are read.
 "Closed" is the first all-closed sample on the plant's ``sim/valve_outputs`` after which the
 outputs stay closed for ``HOLD_S``; a trial where they do not close within ``WAIT_S`` counts as
 not closed. Killing feedforward or stiffness_manager does not close the valves: the controller
@@ -63,17 +65,20 @@ def _percentiles(ms: list) -> dict:
 
 def _summary(rows: list) -> dict:
     """Per respawn case: the worst of each figure over the trials (None where never seen), how
-    many trials met the goals, back within 2 s and within 1° of the hold (the worst alone does not
-    say), and in how many a spare took over (the others were cold starts)."""
-    out = {"trials": len(rows), "from_spare": sum(1 for r in rows if r["from_spare"])}
-    for key in (k for k in (rows[0] if rows else ()) if k != "from_spare"):
+    many trials met the goals, back within 2 s, within 1° of the hold and with the step after
+    within the demo's step goals (the worst alone does not say), and in how many a spare took over
+    (the others were cold starts)."""
+    out = {"trials": len(rows), "from_spare": sum(1 for r in rows if r["from_spare"]),
+           "step_met": sum(1 for r in rows if r["step_met"])}
+    for key in (k for k in (rows[0] if rows else ()) if k not in ("from_spare", "step_met")):
         vals = [r[key] for r in rows if r[key] is not None]
         out[f"{key}_max"] = round(max(vals), 3) if vals else None
-    out["back_within_2s"] = sum(1 for r in rows if r["back_s"] is not None and r["back_s"] <= 2.0)
-    out["held_within_1deg"] = sum(1 for r in rows if r["peak_deviation_deg"] is not None
-                                  and r["peak_deviation_deg"] <= 1.0)
-    back = [r["back_s"] for r in rows if r["back_s"] is not None]
-    out["back_s_median"] = round(statistics.median(back), 3) if back else None
+    if rows and "back_s" in rows[0]:  # a respawn (not the step alone)
+        out["back_within_2s"] = sum(1 for r in rows if r["back_s"] is not None and r["back_s"] <= 2.0)
+        out["held_within_1deg"] = sum(1 for r in rows if r["peak_deviation_deg"] is not None
+                                      and r["peak_deviation_deg"] <= 1.0)
+        back = [r["back_s"] for r in rows if r["back_s"] is not None]
+        out["back_s_median"] = round(statistics.median(back), 3) if back else None
     return out
 
 
@@ -86,13 +91,33 @@ def _drive(graph, probe, angle):
     return probe.paced(beat)
 
 
+def _step(probe, drive, target) -> dict:
+    """A step from the hold to STEP_DEG and back after 1.5 s each: its settling time and
+    overshoot on the true angle (scenario.metrics, as the demo judges its steps)."""
+    from ..scenario.metrics import step_meets_goals, step_metrics
+    target["deg"], t_step = STEP_DEG, time.monotonic()
+    probe.spin_for(1.5, each=drive)
+    seen = np.array([(t, math.degrees(a)) for t, a in probe.angle if t > t_step], dtype=float).reshape(-1, 2)
+    t, deg = seen[:, 0], seen[:, 1]  # none (the probe stopped receiving): no figure, not met
+    m = step_metrics(t, deg - STEP_DEG, deg, STEP_DEG, HOLD_DEG, t_step, t_step + 1.5)
+    target["deg"] = HOLD_DEG
+    probe.spin_for(1.5, each=drive)
+    return {"step_settle_s": m["settling_s"], "step_overshoot_pct": m["overshoot_pct"],
+            "step_met": step_meets_goals(m["settling_s"], m["overshoot_pct"], STEP_DEG - HOLD_DEG)}
+
+
 def respawn_trial(graph, probe, name, bring_up=lambda started: None) -> dict:
     """Hold 10°, kill -9 ``name``, start it again after RESPAWN_DELAY_S (``bring_up``: configure
-    and activate what was started, in the background); then a 10° step. Back: its diagnostics
-    again, and active where the node is a managed one."""
+    and activate what was started, in the background); then a 10° step (_step). Back: its
+    diagnostics again, and active where the node is a managed one. ``name`` None: nothing
+    killed, the hold and the step alone."""
     target = {"deg": HOLD_DEG}
     drive = _drive(graph, probe, lambda now: math.radians(target["deg"]))
     probe.spin_for(2.0, each=drive)  # settled at the hold
+    if name is None:
+        step = _step(probe, drive, target)
+        del probe.angle[:-100], probe.valves[:-100]
+        return {"from_spare": False, **step}
     t_kill, from_spare = time.monotonic(), graph.has_spare(name)
     graph.kill_node(name)
     while not (started := graph.respawn(RESPAWN_DELAY_S, say=lambda line: None)):
@@ -107,18 +132,10 @@ def respawn_trial(graph, probe, name, bring_up=lambda started: None) -> dict:
     probe.spin_for(1.0, each=drive)
     hold = [abs(math.degrees(a) - HOLD_DEG) for t, a in probe.angle if t > t_kill]
     closed = _closed_ms(probe.valves, t_kill, time.monotonic())
-    target["deg"], t_step = STEP_DEG, time.monotonic()
-    probe.spin_for(1.5, each=drive)
-    outside = [t for t, a in probe.angle if t > t_step and abs(math.degrees(a) - STEP_DEG) > 0.5]
-    if not outside:
-        settle = 0.0
-    else:  # settled: out of the band last more than 0.3 s before the end of the window
-        settle = max(outside) - t_step if max(outside) < time.monotonic() - 0.3 else None
-    target["deg"] = HOLD_DEG
-    probe.spin_for(1.5, each=drive)
+    step = _step(probe, drive, target)
     del probe.angle[:-100], probe.valves[:-100]
     return {"back_s": round(t_back - t_kill, 3) if back else None, "peak_deviation_deg": max(hold, default=None),
-            "closed_ms": closed, "step_settle_s": settle, "from_spare": from_spare}
+            "closed_ms": closed, "from_spare": from_spare, **step}
 
 
 def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
@@ -178,9 +195,11 @@ def measure(trials: int = 20, config: str = "processes", log_dir=None) -> dict:
                 bring_up([name])
                 probe.spin_for(3.0, each=drive)
             results[f"kill_{name}"] = _percentiles([trial(kill, restart) for _ in range(trials)])
+        respawns = max(1, min(trials, 5))
+        results["step_without_respawn"] = _summary([respawn_trial(graph, probe, None) for _ in range(respawns)])
         for name in (n for n in KILLED[config] if n != "composed_rig"):  # the plant restarts with it: no hold to keep
             results[f"respawn_{name}"] = _summary([respawn_trial(graph, probe, name, bring_up)
-                                                   for _ in range(max(1, min(trials, 5)))])
+                                                   for _ in range(respawns)])
         pc = graph.procs["position_controller"]
 
         def resume():

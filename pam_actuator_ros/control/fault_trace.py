@@ -119,40 +119,34 @@ def read_csv(path: str | Path) -> list[dict]:
 
 
 def replay(rows, loop) -> list[tuple[float, str]]:
-    """Feed a trace's rows to the drift check and the plausibility check of ``loop`` (a fresh
-    PressureLoop with the driver's actuator and parameters) as the driver fed its own; returns the
-    detections and trips (t, message) they make. What a detection rests on can then be judged, and
-    a change of the check tried on it. (The plausibility is fed the decisions as recorded: until it
-    trips those are what it was given, less a muscle another check had closed.)"""
-    from .pressure_loop import _open
+    """Feed a trace's rows to ``loop`` (a fresh PressureLoop with the driver's actuator and
+    parameters) as the driver fed its own, through ``PressureLoop.update`` with the decisions as
+    recorded (until a check trips, those are what the checks were given); returns the detections
+    (t, message) of its checks: closed-valve drift and air balance, plausibility, reading steps.
+    What a detection rests on can then be judged, and a change of the check tried on it."""
     from .valves import actions_of
-    drift, found = loop.drift, []
-    opened = written = 0  # valve bits written since the last sample; the bits in force
+    found = []
     for r in rows:
         t = r["t_s"]
         if r["kind"] == "write":
-            written = r["bits"]
-            opened |= written
-            drift.wrote(t, actions_of(written))
+            loop.wrote(t, r["bits"])
             continue
-        p1, p2, phi = r["p1_pa"], r["p2_pa"], r["phi_rad"]
+        p1, p2, phi, taken = r["p1_pa"], r["p2_pa"], r["phi_rad"], r["taken_s"]
+        (drifts, _, steps), standing = loop.fault_counts, loop.plausibility.faults
         if r["bits"] is None:
-            continue  # the loop only watched (PressureLoop.observe)
-        if not all(math.isfinite(x) for x in (p1, p2, r["set_point_1_pa"], r["set_point_2_pa"])):
-            written = 0  # no set-point or no reading: all closed, nothing judged (PressureLoop.update)
-            drift.wrote(t, (0, 0))
-            continue
-        k1, k2 = loop.act.contractions(phi if math.isfinite(phi) else 0.0)
-        n = drift.detections
-        drift.update(t, _open(opened | written), (p1, p2), (float(k1), float(k2)))
-        if drift.detections > n:
-            found.append(drift.last)
-        before = loop.plausibility.faults
-        loop.plausibility.update(t, actions_of(r["bits"]), (p1, p2))
-        found += [(t, m) for m in loop.plausibility.faults if m not in before]
-        written = r["bits"]  # the loop's decision, as it takes it (PressureLoop.wrote)
-        opened = written
-        drift.wrote(t, actions_of(written))
+            loop.observe(t, p1, p2, phi, taken)  # the loop only watched
+        else:
+            set_points = (r["set_point_1_pa"], r["set_point_2_pa"])
+            if all(math.isfinite(x) for x in set_points):
+                loop.set_point(*set_points)
+            else:
+                loop.set_points = None  # none in force: all closed, nothing judged
+            loop.update(t, p1, p2, phi, taken=taken, decided=actions_of(r["bits"]))
+        if loop.drift.detections > drifts:
+            found.append(loop.drift.last)
+        found += [(t, m) for m in loop.plausibility.faults if m not in standing]
+        if loop.reading.detections > steps:
+            found.append(loop.reading.last)
     return found
 
 

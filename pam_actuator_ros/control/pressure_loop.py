@@ -86,10 +86,11 @@ class PressureLoop:
         return kappas
 
     def update(self, t: float, p1: float, p2: float, phi: float, age: float | None = None,
-               taken: float | None = None) -> int:
+               taken: float | None = None, decided: tuple[int, int] | None = None) -> int:
         """Valve bits for a pressure sample arriving at ``t``, ``age`` seconds old as the regulator
         predicts it (typical or measured, bounded), ``taken`` when it was taken (default
-        ``t - age``)."""
+        ``t - age``). ``decided``: the regulators' actions given instead of computed (a fault
+        trace's replay judges the decisions recorded, through the same checks as here)."""
         k1, k2 = self.observe(t, p1, p2, phi, taken if taken is not None else t - (age or 0.0))
         if self.set_points is None or not (math.isfinite(p1) and math.isfinite(p2)):
             self.bits = 0
@@ -99,8 +100,11 @@ class PressureLoop:
         opened, self._opened = self._opened | self.written, 0
         shut = self.drift.update(t, _open(opened), (p1, p2), (k1, k2))
         shut = (shut[0] or self.reading.suspected(0), shut[1] or self.reading.suspected(1))
-        a1 = self.regulators[0].update(t, self.set_points[0], p1, k1, age)
-        a2 = self.regulators[1].update(t, self.set_points[1], p2, k2, age)
+        if decided is None:
+            a1 = self.regulators[0].update(t, self.set_points[0], p1, k1, age)
+            a2 = self.regulators[1].update(t, self.set_points[1], p2, k2, age)
+        else:
+            a1, a2 = decided
         # the plausibility judges what goes out: a muscle the other checks keep closed is not "open"
         c1, c2 = self.plausibility.update(t, (0 if shut[0] else a1, 0 if shut[1] else a2), (p1, p2))
         limit = self.p["pressure_limit"]

@@ -145,17 +145,19 @@ def evaluate(scenario: Scenario, tr: Traces, actuator, angle_offset_s: float = 0
 GOALS = {"settling_s": 0.5, "overshoot_share": 0.03, "overshoot_deg": 0.3, "sine_rms_deg": 0.5}
 
 
+def step_meets_goals(settling_s: float | None, overshoot_pct: float | None, step_deg: float) -> bool:
+    """A step of ``step_deg`` settled within GOALS' time, its overshoot within max(3 %, 0.3°)."""
+    over_deg = (overshoot_pct or 0.0) * abs(step_deg) / 100.0
+    return (settling_s is not None and settling_s <= GOALS["settling_s"]
+            and over_deg <= max(GOALS["overshoot_share"] * abs(step_deg), GOALS["overshoot_deg"]))
+
+
 def goals(segments) -> dict:
     """How many steps and sines met the demo's goals (steps within the settling band count
     for none: no step to judge), and which steps missed them (their t_start)."""
     steps = [s for s in segments if s["kind"] == "step" and (s.get("step_deg") or 0.0) > SETTLE_BAND_DEG]
     sines = [s for s in segments if s["kind"] == "sine"]
-
-    def step_met(s):
-        over_deg = (s["overshoot_pct"] or 0.0) * s["step_deg"] / 100.0
-        return (s["settling_s"] is not None and s["settling_s"] <= GOALS["settling_s"]
-                and over_deg <= max(GOALS["overshoot_share"] * s["step_deg"], GOALS["overshoot_deg"]))
-    missed = [s["t_start"] for s in steps if not step_met(s)]
+    missed = [s["t_start"] for s in steps if not step_meets_goals(s["settling_s"], s["overshoot_pct"], s["step_deg"])]
     sines_met = sum(1 for s in sines if s["rms_error_deg"] is not None and s["rms_error_deg"] <= GOALS["sine_rms_deg"])
     return {"steps": len(steps), "steps_met": len(steps) - len(missed), "steps_missed_at_s": missed,
             "sines": len(sines), "sines_met": sines_met}
