@@ -65,3 +65,33 @@ def set_cpu_affinity(cpus) -> tuple[bool, str]:
 #: the simulated plant's device_thread_priority in the composed process (bringup --composed, demo):
 #: below the valve driver's loop (50), above the CAN bridge (40); the GIL bounds it there
 COMPOSED_DEVICE_PRIORITY = 45
+
+
+CAP_SYS_NICE = 23
+
+
+def set_nice(nice: int, pid: int = 0) -> None:
+    """Nice value ``nice`` for process ``pid`` (0: this one) and for its autogroup. With autogroups
+    on (sched(7); most desktop kernels, and this host), a process in a session of its own, as
+    bringup starts each node, competes as a group of its own, in which its own nice value weighs
+    nothing: three busy loops on 2 CPUs got 0.71, 0.56 and 0.72 of a CPU with the third at nice 19,
+    and 0.98, 0.98 and 0.03 with its autogroup at 19 too. Raises OSError where it is refused."""
+    os.setpriority(os.PRIO_PROCESS, pid, nice)
+    group = Path(f"/proc/{pid or 'self'}/autogroup")
+    if group.exists():  # no file: a kernel without autogroups, where the process's own value is all
+        group.write_text(str(nice))
+
+
+def may_lower_nice_to(nice: int) -> bool:
+    """Whether this process (and what it starts) may set a nice value back down to ``nice``:
+    CAP_SYS_NICE, or an RLIMIT_NICE of at least 20 − nice (limits.conf's ``nice`` item), as
+    setpriority(2) and an autogroup's nice both require. Raising it is always allowed."""
+    import resource
+    try:
+        caps = next(line for line in Path("/proc/self/status").read_text().splitlines() if line.startswith("CapEff:"))
+        if int(caps.split()[1], 16) >> CAP_SYS_NICE & 1:
+            return True
+    except (OSError, StopIteration, ValueError):
+        pass
+    soft = resource.getrlimit(resource.RLIMIT_NICE)[0]
+    return soft == resource.RLIM_INFINITY or soft >= 20 - nice

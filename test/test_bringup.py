@@ -292,11 +292,35 @@ def _is_spare(proc: psutil.Process) -> bool:
     return SPARE_ENV in proc.environ()
 
 
+def _nice(proc: psutil.Process) -> tuple[int, int | None]:
+    """(its nice value, its autogroup's; None without autogroups)."""
+    group = Path(f"/proc/{proc.pid}/autogroup")
+    return proc.nice(), int(group.read_text().split()[-1]) if group.exists() else None
+
+
+def test_a_niced_node_is_niced_in_its_own_autogroup_too():
+    """A node runs in a session of its own, hence (autogroups on) in a CPU group of its own,
+    where its own nice value weighs nothing: child_setup sets the group's too."""
+    from pam_actuator_ros.bringup.graph import child_setup
+    p = subprocess.Popen(["sleep", "5"], start_new_session=True, preexec_fn=child_setup(7))
+    try:
+        proc = psutil.Process(p.pid)
+        assert wait_for(lambda: proc.nice() == 7, 5)
+        assert _nice(proc)[1] in (7, None)
+    finally:
+        p.kill()
+        p.wait()
+
+
 def test_respawn_starts_a_killed_node_again(bringup):
     """--respawn: each process gets a spare; kill -9 of feedforward is logged, its spare becomes
     the node (with its parameters) and a new spare follows; the graph runs on; a spare that dies is
     said and not replaced; a normal stop still ends everything, spares too, with exit 0. Without
-    --respawn the same kill stops the whole graph (exit 1, the node named)."""
+    --respawn the same kill stops the whole graph (exit 1, the node named). Where the priority can
+    be given back (CAP_SYS_NICE or RLIMIT_NICE), spares wait at nice 19 and the one that takes
+    over runs at its node's."""
+    from pam_actuator_ros.bringup.graph import SPARE_NICE
+    from pam_actuator_ros.realtime import may_lower_nice_to
     b = bringup("--sim", "--composed", "--respawn", "--respawn-delay", "0.3")
     b.snapshot(4)
     probe, topics, ok = drive_and_wait_for_data("/pam")
@@ -305,10 +329,15 @@ def test_respawn_starts_a_killed_node_again(bringup):
         by_role = b.snapshot(8)  # the four processes and their spares
         assert all(sorted(map(_is_spare, ps)) == [False, True] for ps in by_role.values()), by_role
         old, spare = sorted(by_role["feedforward"], key=_is_spare)
+        lowly = may_lower_nice_to(0)
+        if lowly:
+            assert _nice(spare) in ((SPARE_NICE, SPARE_NICE), (SPARE_NICE, None)), _nice(spare)
         old.kill()
         assert wait_for(lambda: "node feedforward started again" in b.output(), 15), b.output()
         assert "node feedforward exited with code -9" in b.output()
         assert spare.is_running() and not _gone(spare)
+        if lowly:
+            assert _nice(spare) in ((0, 0), (0, None)), _nice(spare)
         assert wait_for(lambda: len(b.snapshot(8)["feedforward"]) == 2, 15)  # the next spare
         assert spare.pid in [p.pid for p in b.children]
         n = len(topics["js"])

@@ -139,6 +139,30 @@ def test_round_trip_safety_and_command_timeout(rig, probe, driver):
     assert all(not (m.data & 0x01 and m.data & 0x02) and not (m.data & 0x04 and m.data & 0x08) for m in states)
 
 
+def test_a_second_commander_is_said(rig, probe, driver):
+    """Two publishers of valves/command (here a second one in the probe; in the field another
+    graph in the same namespace and ROS domain) take turns at the valves: after MANY_COMMANDERS_S
+    the driver says so (WARN, ``command_publishers``), and stops saying it when one is gone."""
+    from std_msgs.msg import UInt8
+
+    from pam_actuator_ros.nodes.valve_driver import MANY_COMMANDERS_S
+
+    def status():
+        level, message, values = probe.diag.get(DIAG, (None, "", {}))
+        return level, message, values.get("command_publishers")
+    assert wait_for(lambda: rig.states == {"io": "OPERATIONAL", "encoder": "OPERATIONAL"}, 15)
+    assert wait_for(lambda: status()[2] == "1", 10), status()
+    assert status()[0] == 0, status()  # one publisher: nothing said
+    second = probe.node.create_publisher(UInt8, "valves/command", 10)
+    assert wait_for(lambda: status()[2] == "2", 10), status()
+    seen_two = time.monotonic()
+    assert wait_for(lambda: status()[0] == 1, MANY_COMMANDERS_S + 5), status()
+    assert time.monotonic() - seen_two >= MANY_COMMANDERS_S - 2.0  # not at once (a diagnostics period early at most)
+    assert "2 publishers of /pam/valves/command" in status()[1]
+    probe.node.destroy_publisher(second)
+    assert wait_for(lambda: status()[0] == 0 and status()[2] == "1", 10), status()
+
+
 def test_sigterm_writes_all_closed(rig, probe, driver):
     assert wait_for(lambda: rig.states["io"] == "OPERATIONAL", 15)
     assert wait_for(lambda: rig.consumer_timeout_s == pytest.approx(0.5), 3)

@@ -40,6 +40,7 @@ HOLD_S = 0.3
 WAIT_S = 3.0
 RESPAWN_DELAY_S = 0.5
 HOLD_DEG, STEP_DEG = 10.0, 20.0
+BACK_TO_STEP_S = 1.0  # from a respawned node's first report to the step
 KILLED = {"processes": ("valve_driver", "sensor_bridge", "position_controller", "feedforward", "stiffness_manager"),
           "composed": ("composed_rig", "position_controller", "feedforward", "stiffness_manager")}
 
@@ -129,7 +130,7 @@ def respawn_trial(graph, probe, name, bring_up=lambda started: None) -> dict:
         return t > t_kill + RESPAWN_DELAY_S and values.get("lifecycle", "active") == "active"
     back = probe.spin_until(reports_active, 10.0, each=drive)
     t_back = time.monotonic()
-    probe.spin_for(1.0, each=drive)
+    probe.spin_for(BACK_TO_STEP_S, each=drive)
     hold = [abs(math.degrees(a) - HOLD_DEG) for t, a in probe.angle if t > t_kill]
     closed = _closed_ms(probe.valves, t_kill, time.monotonic())
     step = _step(probe, drive, target)

@@ -13,11 +13,17 @@ from pathlib import Path
 import yaml
 
 from ..nodes.registry import HARDWARE_NODES, NODES, SPARE_ENV, hosts  # noqa: F401  (HARDWARE_NODES: for cli.bringup)
+from ..realtime import may_lower_nice_to, set_nice
 
 #: a spare is started this long after the graph's start or after its predecessor took over, and
 #: at most one per SPARE_EVERY_S: its imports take a core for 0.3-1 s, kept away from a node's own
 #: start and from each other on 2 cores
 SPARE_AFTER_S, SPARE_EVERY_S = 2.0, 1.0
+#: a spare waits at this nice value (its autogroup too) where it can be given its node's back when
+#: it takes over (realtime.may_lower_nice_to): its imports (0.45 s of CPU) then take only what the
+#: graph leaves. At nice 0, the step made a second after a respawn met the goals in 2 of 5 trials
+#: (controller) and the pressure commands, 250 Hz otherwise, had gaps of 100-586 ms while it started.
+SPARE_NICE = 19
 
 NODE_ORDER = tuple(NODES)  # start order: the plant (devices on the bus) first, the controller last
 
@@ -85,14 +91,19 @@ def native_stacks(pid: int, timeout: float = 30.0) -> None:
 
 
 def child_setup(niceness: int = 0):
-    """preexec_fn for a node process: SIGINT at its default, and ``niceness``. A shell's background
-    job runs with SIGINT ignored and its children inherit that; Python then installs no handler, so
-    a SIGINT that came before the node's own handler (during its imports) was lost and the node ran
-    on for good (fresh-clone run IB, 2026-12-22: three nodes still running an hour later)."""
+    """preexec_fn for a node process: SIGINT at its default, and ``niceness`` added to this
+    process's nice value, for the node and its autogroup (realtime.set_nice: in a session of its
+    own, the node's own value alone does nothing). A shell's background job runs with SIGINT
+    ignored and its children inherit that; Python then installs no handler, so a SIGINT that came
+    before the node's own handler (during its imports) was lost and the node ran on for good
+    (fresh-clone run IB, 2026-12-22: three nodes still running an hour later)."""
     def setup():
         signal.signal(signal.SIGINT, signal.SIG_DFL)
         if niceness:
-            os.nice(niceness)
+            try:
+                set_nice(min(os.getpriority(os.PRIO_PROCESS, 0) + niceness, 19))
+            except OSError:
+                pass  # as os.nice's: raising a nice value is allowed; an odd /proc goes on without
     return setup
 
 
@@ -195,6 +206,8 @@ class NodeGraph:
             self.overlay["use_sim_time"] = True
             self.node_args.setdefault("simulated_plant", {})["lockstep"] = True
         self.niceness = niceness or {}
+        # spares wait at SPARE_NICE only where each can be given its node's priority back
+        self._lowly_spares = spares and may_lower_nice_to(min(self._nice(n) for n in self.nodes))
         self.procs: dict[str, subprocess.Popen] = {}
         self.bridge = None
         self.channel = None
@@ -273,12 +286,14 @@ class NodeGraph:
         spare = self._spares.pop(name, None)
         if spare and spare[0].poll() is None:
             try:
+                if self._lowly_spares:  # the node's own priority back before it starts
+                    set_nice(self._nice(name), spare[0].pid)
                 spare[0].stdin.write(b"go\n")
                 spare[0].stdin.flush()
                 self.procs[name], self._logs[name] = spare
                 self._spare_due[name] = time.monotonic() + SPARE_AFTER_S
                 return self.procs[name]
-            except OSError:  # it died just now: a new process instead
+            except OSError:  # it died just now (or kept its low priority): a new process instead
                 pass
         if spare:
             _close(*spare)
@@ -292,12 +307,16 @@ class NodeGraph:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             tag = self.namespace.strip("/").replace("/", "_")
             out = open(self.log_dir / f"{tag}_{name}.log", "a")
-        inc = self.niceness.get(name, 0)
+        inc = SPARE_NICE if spare and self._lowly_spares else self.niceness.get(name, 0)
         proc = subprocess.Popen(self.command(name), env={**self.env, SPARE_ENV: "1"} if spare else self.env,
                                 stdout=out or subprocess.DEVNULL, stderr=subprocess.STDOUT,
                                 stdin=subprocess.PIPE if spare else None, start_new_session=True,
                                 preexec_fn=child_setup(inc))
         return proc, out
+
+    def _nice(self, name: str) -> int:
+        """The nice value ``name``'s process runs at: this process's plus its ``niceness``."""
+        return min(os.getpriority(os.PRIO_PROCESS, 0) + self.niceness.get(name, 0), 19)
 
     def has_spare(self, name: str) -> bool:
         """Whether a spare of ``name`` is running, ready to take over (a respawn without one is a

@@ -67,6 +67,10 @@ from ._runtime import (
 )
 
 INNER_DEADLINE_S = 0.005  # a pressure sample whose valve decision took longer is a deadline miss (counted)
+#: more than one publisher of the commands this long is said (WARN): two controllers (another graph
+#: in this namespace and ROS domain, a stray publisher) take turns at the valves. Longer than the
+#: 3-s lease in which a respawned controller's killed process still counts.
+MANY_COMMANDERS_S = 5.0
 
 # as ros2_control's controller_manager (Jazzy) names them; they apply to the CAN receive thread that
 # runs the pressure loop (thread_priority) and to the whole process (lock_memory, cpu_affinity)
@@ -162,10 +166,12 @@ class ValveDriver(ManagedPamNode):
         self.command_rate = RateMeter()
         self.fault = "bus not open"
         self.state_pub = self.create_publisher(UInt8, "valves/state", 10)
-        self.create_subscription(UInt8, "valves/command", self.on_command, 10)
-        for i in (0, 1):
-            self.create_subscription(FluidPressure, f"muscle_{i + 1}/pressure_command",
-                                     lambda m, i=i: self.on_pressure_command(i, m), 10)
+        direct = self.create_subscription(UInt8, "valves/command", self.on_command, 10)
+        pressure = [self.create_subscription(FluidPressure, f"muscle_{i + 1}/pressure_command",
+                                             lambda m, i=i: self.on_pressure_command(i, m), 10) for i in (0, 1)]
+        # the command topics (resolved, remapped) whose publishers are counted: (direct, pressure mode)
+        self._command_topics = ([direct.topic_name], [s.topic_name for s in pressure])
+        self._many_commanders_since = None
         self.create_timer(p["watchdog_period"], self.tick)
         if self.sim_time:
             from std_msgs.msg import Header
@@ -625,10 +631,28 @@ class ValveDriver(ManagedPamNode):
             return level, "; ".join(m for _, m in faults), vals
         if any(self.master.state(n) != "OPERATIONAL" for n in self.master.nodes):
             return WARN, "devices not OPERATIONAL yet", vals
+        many = self._many_commanders(now, vals)
+        if many:
+            return WARN, many, vals
         what = "pressure command" if self.pressure_mode else "valves/command"
         if self.timed_out:
             return OK, f"idle ({self.p['mode']} mode): no fresh {what}, all valves closed", vals
         return OK, "regulating pressures" if self.pressure_mode else "driving valves (direct mode)", vals
+
+    def _many_commanders(self, now, vals) -> str | None:
+        """What to say when a command topic has had more than one publisher for MANY_COMMANDERS_S
+        (``command_publishers`` in ``vals``: the most on any of them); None otherwise."""
+        counts = {t: self.count_publishers(t) for t in self._command_topics[self.pressure_mode]}
+        topic, n = max(counts.items(), key=lambda kv: kv[1])
+        vals["command_publishers"] = n
+        if n <= 1:
+            self._many_commanders_since = None
+            return None
+        self._many_commanders_since = self._many_commanders_since or now
+        if now - self._many_commanders_since < MANY_COMMANDERS_S:
+            return None
+        return (f"{n} publishers of {topic} for {now - self._many_commanders_since:.0f} s: commands from more "
+                "than one source take turns at the valves (another graph in this namespace and ROS domain?)")
 
     def on_exit(self):
         """Whatever the state: "all closed" out, heartbeat stopped, bus closed."""
