@@ -18,7 +18,6 @@ import time
 
 import numpy as np
 from lifecycle_msgs.msg import TransitionEvent
-from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -51,15 +50,9 @@ class PositionControllerNode(PamNode):
         self.sample_age = LatestValues(30000)
         self.pub = [self.create_publisher(FluidPressure, f"muscle_{i}/pressure_command", 10) for i in (1, 2)]
         self._cmd = [FluidPressure(), FluidPressure()]  # reused: built once, refilled per sample
-        # the sensor streams as sensor data (REP 2003: best effort, the latest samples): a reliable
-        # reader that dies, as at a kill -9, kept the sensor bridge's writers busy with it until its
-        # participant's lease ended, +25-30 % of a CPU for 2 s on 2 cores; a best-effort reader asks
-        # for no acknowledgements, so the writers (reliable for everyone else) have nothing to chase
-        self.create_subscription(JointState, "joint_states", self._on_joint_states, qos_profile_sensor_data)
-        self.create_subscription(FluidPressure, "muscle_1/pressure", lambda m: self._on_pressure(0, m),
-                                 qos_profile_sensor_data)
-        self.create_subscription(FluidPressure, "muscle_2/pressure", lambda m: self._on_pressure(1, m),
-                                 qos_profile_sensor_data)
+        self.create_subscription(JointState, "joint_states", self._on_joint_states, 10)
+        self.create_subscription(FluidPressure, "muscle_1/pressure", lambda m: self._on_pressure(0, m), 10)
+        self.create_subscription(FluidPressure, "muscle_2/pressure", lambda m: self._on_pressure(1, m), 10)
         self.create_subscription(Float64MultiArray, "feedforward/set_point", self._on_set_point, 10)
         # the managed nodes' lifecycle transitions (~/transition_event): data that ends because the
         # sensor bridge, or the valve driver that starts and stops the devices, left 'active' is a
