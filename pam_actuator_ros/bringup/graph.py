@@ -168,10 +168,9 @@ class NodeGraph:
 
     def __init__(self, params_file, *, namespace="/pam", nodes=NODE_ORDER, log_dir=None, env=None,
                  overlay: dict | None = None, bridge=True, node_args: dict | None = None,
-                 niceness: dict | None = None, overlays=(), lockstep: bool = False, clock: str = "/clock",
+                 overlays=(), lockstep: bool = False, clock: str = "/clock",
                  spares: bool = False):
         """``overlay``: parameters for every node; ``node_args``: {node name: {param: value}};
-        ``niceness``: {node name: increment} for nodes that may yield the CPU to the loop;
         ``overlays``: params files loaded after ``params_file`` (e.g. `identify --out`);
         ``lockstep``: the plant steps with the controllers on /clock, every node on use_sim_time;
         ``clock``: that clock's topic (each arm of several in lockstep has its own plant and time);
@@ -205,9 +204,10 @@ class NodeGraph:
         if lockstep:
             self.overlay["use_sim_time"] = True
             self.node_args.setdefault("simulated_plant", {})["lockstep"] = True
-        self.niceness = niceness or {}
-        # spares wait at SPARE_NICE only where each can be given its node's priority back
-        self._lowly_spares = spares and may_lower_nice_to(min(self._nice(n) for n in self.nodes))
+        # spares wait at SPARE_NICE only where they can be given the nodes' priority (this
+        # process's) back
+        self._nice = os.getpriority(os.PRIO_PROCESS, 0)
+        self._lowly_spares = spares and may_lower_nice_to(self._nice)
         self.procs: dict[str, subprocess.Popen] = {}
         self.bridge = None
         self.channel = None
@@ -287,7 +287,7 @@ class NodeGraph:
         if spare and spare[0].poll() is None:
             try:
                 if self._lowly_spares:  # the node's own priority back before it starts
-                    set_nice(self._nice(name), spare[0].pid)
+                    set_nice(self._nice, spare[0].pid)
                 spare[0].stdin.write(b"go\n")
                 spare[0].stdin.flush()
                 self.procs[name], self._logs[name] = spare
@@ -307,16 +307,12 @@ class NodeGraph:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             tag = self.namespace.strip("/").replace("/", "_")
             out = open(self.log_dir / f"{tag}_{name}.log", "a")
-        inc = SPARE_NICE if spare and self._lowly_spares else self.niceness.get(name, 0)
+        inc = SPARE_NICE - self._nice if spare and self._lowly_spares else 0
         proc = subprocess.Popen(self.command(name), env={**self.env, SPARE_ENV: "1"} if spare else self.env,
                                 stdout=out or subprocess.DEVNULL, stderr=subprocess.STDOUT,
                                 stdin=subprocess.PIPE if spare else None, start_new_session=True,
                                 preexec_fn=child_setup(inc))
         return proc, out
-
-    def _nice(self, name: str) -> int:
-        """The nice value ``name``'s process runs at: this process's plus its ``niceness``."""
-        return min(os.getpriority(os.PRIO_PROCESS, 0) + self.niceness.get(name, 0), 19)
 
     def has_spare(self, name: str) -> bool:
         """Whether a spare of ``name`` is running, ready to take over (a respawn without one is a

@@ -208,15 +208,13 @@ def make_graph(args, params_file: Path, plant_file: Path | None):
     from ..bringup import NodeGraph
     ns, out = args.namespace.rstrip("/"), Path(args.out)
     node_args = {"simulated_plant": {"plant_file": str(plant_file)}} if plant_file else None
-    slow = {"stiffness_manager": 5, "feedforward": 5}
     overlays = [config_file(f) for f in getattr(args, "overlay", [])]
     if args.config != "processes":
         return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", bridge=False, node_args=node_args,
                          nodes=composed_nodes(process=config_process(args.config)),
                          overlay=composed_overlay("pam_demo", composed_cpu(0, [params_file, *overlays])),
-                         niceness=slow,
                          overlays=overlays, lockstep=getattr(args, "lockstep", False))
-    return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", niceness=slow, node_args=node_args,
+    return NodeGraph(params_file, namespace=ns, log_dir=out / "logs", node_args=node_args,
                      overlays=overlays, lockstep=getattr(args, "lockstep", False))
 
 
