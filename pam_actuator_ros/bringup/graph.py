@@ -90,20 +90,20 @@ def native_stacks(pid: int, timeout: float = 30.0) -> None:
         pass  # a diagnosis only: the stop goes on
 
 
-def child_setup(niceness: int = 0):
-    """preexec_fn for a node process: SIGINT at its default, and ``niceness`` added to this
-    process's nice value, for the node and its autogroup (realtime.set_nice: in a session of its
-    own, the node's own value alone does nothing). A shell's background job runs with SIGINT
-    ignored and its children inherit that; Python then installs no handler, so a SIGINT that came
-    before the node's own handler (during its imports) was lost and the node ran on for good
-    (fresh-clone run IB, 2026-12-22: three nodes still running an hour later)."""
+def child_setup(nice: int | None = None):
+    """preexec_fn for a node process: SIGINT at its default, and nice value ``nice`` (None: this
+    process's) for the node and its autogroup (realtime.set_nice: in a session of its own, the
+    node's own value alone does nothing). A shell's background job runs with SIGINT ignored and
+    its children inherit that; Python then installs no handler, so a SIGINT that came before the
+    node's own handler (during its imports) was lost and the node ran on for good (fresh-clone run
+    IB, 2026-12-22: three nodes still running an hour later)."""
     def setup():
         signal.signal(signal.SIGINT, signal.SIG_DFL)
-        if niceness:
+        if nice is not None:
             try:
-                set_nice(min(os.getpriority(os.PRIO_PROCESS, 0) + niceness, 19))
+                set_nice(nice)
             except OSError:
-                pass  # as os.nice's: raising a nice value is allowed; an odd /proc goes on without
+                pass  # raising a nice value is allowed; an odd /proc goes on without
     return setup
 
 
@@ -307,11 +307,11 @@ class NodeGraph:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             tag = self.namespace.strip("/").replace("/", "_")
             out = open(self.log_dir / f"{tag}_{name}.log", "a")
-        inc = SPARE_NICE - self._nice if spare and self._lowly_spares else 0
+        nice = SPARE_NICE if spare and self._lowly_spares else None
         proc = subprocess.Popen(self.command(name), env={**self.env, SPARE_ENV: "1"} if spare else self.env,
                                 stdout=out or subprocess.DEVNULL, stderr=subprocess.STDOUT,
                                 stdin=subprocess.PIPE if spare else None, start_new_session=True,
-                                preexec_fn=child_setup(inc))
+                                preexec_fn=child_setup(nice))
         return proc, out
 
     def has_spare(self, name: str) -> bool:
