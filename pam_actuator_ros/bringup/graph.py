@@ -72,7 +72,7 @@ def interrupt_all(procs: list[subprocess.Popen], timeout: float = 8.0) -> list[i
     return [p.returncode for p in procs]
 
 
-def native_stacks(pid: int, timeout: float = 30.0) -> None:
+def native_stacks(pid: int, timeout: float = 30.0, why: str = "which did not stop when signalled") -> None:
     """Every thread's native stack of a hung process (gdb, where installed), written to the
     process's own stderr (its log): the Python tracebacks show only the call that did not return
     (a node's exit hung in rclpy's ``destroy_node``, 2026-12-24), not which lock it waits for, nor
@@ -82,7 +82,7 @@ def native_stacks(pid: int, timeout: float = 30.0) -> None:
         return
     try:
         with open(f"/proc/{pid}/fd/2", "a") as err:
-            err.write(f"\n--- native stacks of process {pid}, which did not stop when signalled (gdb) ---\n")
+            err.write(f"\n--- native stacks of process {pid}, {why} (gdb) ---\n")
             err.flush()
             cmd = [gdb, "-p", str(pid), "-batch", "-nx", "-iex", "set auto-load off", "-ex", "thread apply all bt"]
             subprocess.run(cmd, stdout=err, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, timeout=timeout)

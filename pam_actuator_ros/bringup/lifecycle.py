@@ -105,6 +105,18 @@ class LifecycleManager:
                 failed.append(str(e))
         return failed
 
+    def watch_diagnostics(self, callback):
+        """``callback(status_name)`` for every status on /diagnostics, while this node spins
+        (``spin_for``, and during the lifecycle calls)."""
+        from diagnostic_msgs.msg import DiagnosticArray
+        self.node.create_subscription(DiagnosticArray, "/diagnostics",
+                                      lambda m: [callback(st.name) for st in m.status], 100)
+
+    def spin_for(self, seconds: float):
+        end = time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0:
+            self.ex.spin_once(timeout_sec=left)
+
     def close(self):
         from ..nodes.signals import close_ros
         close_ros(self.ex, [self.node], self._ctx)

@@ -13,6 +13,10 @@ composed only, /pam/arm_K/clock each).
 process kept ready for it (its imports made, in the DDS domain as <node>_spare); without it
 any exit stops the graph: a rig half running is worse than one stopped, and the valve driver and
 the I/O module close the valves meanwhile either way.
+--hang-timeout S (default 10): a node process that runs but none of whose nodes has sent
+/diagnostics for S s is hung (a Fast DDS participant can deadlock: bringup/hang.py): with
+--respawn its threads' native stacks go to its log and it is killed, hence started again; without,
+it is reported. 0: not watched.
 The managed nodes (valve_driver, sensor_bridge) start with autostart off; bringup configures
 them, then activates them, through their `~/change_state` services. Shutdown deactivates the valve
 drivers first (all valves closed, devices PRE-OPERATIONAL), then stops the processes in the safe
@@ -58,6 +62,9 @@ def add_arguments(p):
     p.add_argument("--respawn", action="store_true",
                    help="start a node that exits again (launch_ros' respawn), with its parameters, from a spare "
                         "process kept ready for it; without it any exit stops the whole graph")
+    p.add_argument("--hang-timeout", type=float, default=10.0, metavar="S",
+                   help="a node process whose nodes sent no /diagnostics for S s while it runs is hung: with "
+                        "--respawn it is killed and started again, without it is reported (0: not watched)")
     p.add_argument("--respawn-delay", type=float, default=0.5, metavar="S",
                    help="with --respawn: seconds between a node's exit and its new start (launch_ros' respawn_delay)")
 
@@ -178,6 +185,9 @@ def run(args) -> int:
         raise UsageError("--composed needs --sim (the composed process hosts the simulated plant)")
     if args.plant_file and not args.sim:
         raise UsageError("--plant-file needs --sim (the hardware has no simulated plant)")
+    hang_timeout = getattr(args, "hang_timeout", 10.0)
+    if hang_timeout < 0:
+        raise UsageError("--hang-timeout must be >= 0 (0: not watched)")
     if getattr(args, "lockstep", False) and (not args.sim or (args.actuators > 1 and not args.composed)):
         # each arm's plant sends its simulated time in CANopen TIME frames: on one shared bus the
         # arms' frames would mix; composed, every arm has its own bus (and its own clock topic)
@@ -199,12 +209,15 @@ def run(args) -> int:
     bridge = None
     from ..bringup.lifecycle import LifecycleError, LifecycleManager
     manager = LifecycleManager()
+    watch = _hang_watch(hang_timeout, graphs)
+    manager.watch_diagnostics(lambda name: watch.heard(name, time.monotonic()))
     try:
         bridge = connect_bus(graphs, params_file, args.composed)
         if bridge is not None:
             print(f"[bringup] CAN bridge (python-can-remote) at {graphs[0].overlay['can.channel']}", flush=True)
         for g in graphs:
             g.start()
+            _watch_started(watch, g, g.nodes)
             cpu = g.overlay.get("cpu_affinity")
             bound = f", bound to CPU {cpu[0]}" if cpu else ""
             print(f"[bringup] {g.namespace}: started {', '.join(g.nodes)}{bound} (logs in {args.log_dir})", flush=True)
@@ -214,11 +227,14 @@ def run(args) -> int:
         if args.foxglove:
             live = _start_live(args, graphs[0].env)
         t_end = None if args.duration is None else time.monotonic() + args.duration
+        reported: set = set()
         while not stop["now"] and (t_end is None or time.monotonic() < t_end):
-            time.sleep(0.05 if args.respawn else 0.2)
+            manager.spin_for(0.05 if args.respawn else 0.2)  # its /diagnostics reader too
             for g in graphs:
+                _handle_hangs(watch, g, kill=args.respawn, reported=reported)
                 if args.respawn:
                     started = g.respawn(args.respawn_delay, say=lambda line: print(line, flush=True))
+                    _watch_started(watch, g, started)
                     driven = _bring_up(manager, g, started) if started else []
                     if driven:
                         print(f"[bringup] {g.namespace}: {', '.join(driven)} configured and active (lifecycle)",
@@ -245,6 +261,51 @@ def run(args) -> int:
             from ..bus.bridge import stop_bridge
             stop_bridge(bridge)
     return 0
+
+
+def _hang_watch(timeout: float, graphs):
+    """A HangWatch (bringup/hang.py) with ``timeout``, raised to three diagnostics periods of the
+    slowest node where the params give one that long (a node reporting every 5 s is not hung
+    after 10 s of silence)."""
+    from ..bringup.graph import node_file_params
+    from ..bringup.hang import HangWatch
+    if timeout <= 0:
+        return HangWatch(0.0)
+    slowest = max((float(node_file_params(f, n).get("diagnostic_updater.period", 1.0))
+                   for g in graphs for f in [g.params_file, *g.overlays] for n in _hosted(g.nodes)), default=1.0)
+    if 3.0 * slowest > timeout:
+        print(f"[bringup] --hang-timeout {timeout:g} s raised to {3.0 * slowest:g} s: three periods of the "
+              f"slowest node's diagnostics ({slowest:g} s)", flush=True)
+    return HangWatch(max(timeout, 3.0 * slowest))
+
+
+def _watch_started(watch, graph, processes):
+    ns = graph.namespace.rstrip("/")
+    now = time.monotonic()
+    for p in processes:
+        watch.started((graph.namespace, p), [f"{ns}/{n}" for n in _hosted([p])], now)
+
+
+def _handle_hangs(watch, graph, kill: bool, reported: set):
+    """Processes of ``graph`` that run but have gone silent (HangWatch): with ``kill`` (--respawn)
+    their native stacks go to their logs and they are killed, so that the respawn starts them
+    again; otherwise each silence is reported once."""
+    from ..bringup.graph import native_stacks
+    now = time.monotonic()
+    alive = [(graph.namespace, n) for n, p in graph.procs.items() if p.poll() is None]
+    hung = watch.hung(now, alive)
+    reported.intersection_update(hung)  # a process that reported again may be reported again
+    for key in hung:
+        name, silent = key[1], watch.silent_for(key, now)
+        if kill:
+            print(f"[bringup] {graph.namespace}: node {name} runs but sent no diagnostics for {silent:.1f} s: "
+                  f"hung; its threads' stacks go to its log, then it is killed and started again", flush=True)
+            native_stacks(graph.procs[name].pid, why="which stopped reporting", timeout=10.0)
+            graph.kill_node(name)
+        elif key not in reported:
+            reported.add(key)
+            print(f"[bringup] {graph.namespace}: node {name} runs but sent no diagnostics for {silent:.1f} s: "
+                  f"hung? (with --respawn it would be killed and started again)", flush=True)
 
 
 def _hosted(processes) -> list[str]:
