@@ -435,22 +435,23 @@ def test_respawn_configures_a_killed_valve_driver_again(bringup):
     b.assert_no_orphans()
 
 
-def test_respawn_restarts_a_node_that_runs_but_no_longer_reports(bringup):
+def test_respawn_restarts_a_node_that_runs_but_left_the_graph(bringup):
     """A process alive but gone for the graph (a deadlocked Fast DDS participant no longer
-    announces itself, so it neither sends nor hears; SIGSTOP stands in for it here): with
-    --respawn, once none of its nodes has sent /diagnostics for --hang-timeout s, bringup writes
-    its threads' stacks to its log, kills it and its spare takes over; the new node reports.
-    Without --respawn the silence is reported once and the process left as it is."""
+    announces itself, its peers drop it when its lease ends; SIGSTOP stands in for it here): with
+    --respawn, once none of its nodes has been in bringup's view of the graph for --hang-timeout
+    s, bringup writes its threads' stacks to its log, kills it and its spare takes over; the new
+    node reports. Without --respawn the absence is reported once and the process left as it is."""
     b = bringup("--sim", "--composed", "--respawn", "--hang-timeout", "3")
     b.snapshot(8)
     assert wait_for(lambda: "configured and active (lifecycle)" in b.output(), 40), b.output()
     old, spare = sorted(b.snapshot(8)["feedforward"], key=_is_spare)
     old.suspend()
-    assert wait_for(lambda: "node feedforward runs but sent no diagnostics" in b.output(), 20), b.output()
+    assert wait_for(lambda: "node feedforward runs but left the ROS graph" in b.output(), 20), b.output()
     assert wait_for(lambda: "node feedforward started again" in b.output(), 20), b.output()
     assert "node feedforward exited with code -9" in b.output()
     assert wait_for(lambda: _gone(old), 5)
-    assert "stopped reporting (gdb)" in (b.log_dir / "pam_feedforward.log").read_text() or not shutil.which("gdb")
+    log = (b.log_dir / "pam_feedforward.log").read_text()
+    assert "which had left the ROS graph (gdb)" in log or not shutil.which("gdb")
     probe = RosProbe(ns="/pam")
     try:
         from diagnostic_msgs.msg import DiagnosticArray
@@ -461,7 +462,7 @@ def test_respawn_restarts_a_node_that_runs_but_no_longer_reports(bringup):
         assert spare.is_running() and not _gone(spare)
     finally:
         probe.close()
-    assert b.output().count("runs but sent no diagnostics") == 1, b.output()  # the others kept reporting
+    assert b.output().count("runs but left the ROS graph") == 1, b.output()  # the others stayed
     rc, _ = b.stop(signal.SIGINT)
     assert rc == 0, b.output()
     b.assert_no_orphans()
@@ -471,9 +472,9 @@ def test_respawn_restarts_a_node_that_runs_but_no_longer_reports(bringup):
     assert wait_for(lambda: "configured and active (lifecycle)" in quiet.output(), 40), quiet.output()
     stopped = by_role["stiffness_manager"][0]
     stopped.suspend()
-    assert wait_for(lambda: "node stiffness_manager runs but sent no diagnostics" in quiet.output(), 20)
+    assert wait_for(lambda: "node stiffness_manager runs but left the ROS graph" in quiet.output(), 20)
     time.sleep(4.0)  # longer than the timeout again: still once, and not killed
-    assert quiet.output().count("runs but sent no diagnostics") == 1, quiet.output()
+    assert quiet.output().count("runs but left the ROS graph") == 1, quiet.output()
     assert "hung?" in quiet.output() and not _gone(stopped)
     stopped.resume()
     rc, _ = quiet.stop(signal.SIGINT)

@@ -1,5 +1,5 @@
-"""bringup's watch for processes that run but have gone silent on /diagnostics (bringup/hang.py):
-which process is hung, when, and when nothing may be concluded (bringup itself hears nothing)."""
+"""bringup's watch for processes that run but have left the ROS graph (bringup/hang.py):
+which process is hung, when, and when nothing may be concluded (bringup itself sees no node)."""
 from __future__ import annotations
 
 import pytest

@@ -1,56 +1,57 @@
-"""Which running node processes have gone silent: bringup's watch over /diagnostics.
+"""Which running node processes have left the ROS graph: bringup's watch for hung participants.
 
 A process can stay alive and yet be gone for the graph. Fast DDS 2.14 can deadlock a participant's
 event thread (docs/reliability.md, nineteenth session): a receive thread holding the discovery
 mutex waits for the event thread, which waits for that mutex. The process then no longer
-announces itself, its peers drop it when its lease ends, and it neither sends nor hears a sample
-again; bringup's exit-based respawn never sees it. Every node publishes /diagnostics once a
-second, so a process none of whose nodes has reported for ``timeout`` s is taken as hung, and
-bringup --respawn kills it to start it again.
+announces itself, its peers drop it when its lease ends (3 s), and it neither sends nor hears a
+sample again; bringup's exit-based respawn never sees it. So a process none of whose nodes has
+been in bringup's view of the graph for ``timeout`` s is taken as hung, and bringup --respawn
+kills it to start it again. (Silence on /diagnostics is not the sign: two nodes whose statuses
+stopped reaching bringup for 10 s on a loaded host were in the graph, and killing them did harm.)
 
-Not where bringup itself hears nothing: then its own reception may be the one stuck, and killing
+Not where bringup sees no node at all: then its own discovery may be the one stuck, and killing
 every node for it would be wrong (so a graph of one process is not watched in effect). A process
-not yet heard from since its start has ``start_grace`` s (its imports and discovery beside a busy
-graph). Pure bookkeeping, no ROS: the times come from the caller."""
+not yet seen since its start has ``start_grace`` s (its imports and discovery beside a busy
+graph). Pure bookkeeping, no ROS: the caller says what it sees, and when."""
 from __future__ import annotations
 
 
 class HangWatch:
     """Processes keyed by any hashable name (bringup: (namespace, process)); ``nodes`` are the
-    diagnostics status names each one reports under (its hosted nodes)."""
+    fully qualified names of the nodes each one hosts."""
 
     def __init__(self, timeout: float, start_grace: float = 30.0):
         self.timeout = timeout
         self.start_grace = max(timeout, start_grace)
-        self._since: dict = {}  # process -> time it was (re)started or last reported
-        self._reported: set = set()  # processes heard from since their (re)start
+        self._since: dict = {}  # process -> time it was (re)started or last seen
+        self._reported: set = set()  # processes seen since their (re)start
         self._nodes: dict = {}  # process -> its status names
-        self._owner: dict[str, object] = {}  # status name -> process
-        self._last_heard = None  # any report at all: bringup's own reception works
+        self._owner: dict[str, object] = {}  # node name -> process
+        self._last_heard = None  # any node seen at all: bringup's own discovery works
 
     def started(self, process, nodes, now: float):
-        """A process (re)started at ``now``: it has ``timeout`` s to report."""
+        """A process (re)started at ``now``: it has ``start_grace`` s to be seen."""
         self._since[process] = now
         self._reported.discard(process)
         self._nodes[process] = tuple(nodes)
         for n in nodes:
             self._owner[n] = process
 
-    def heard(self, status_name: str, now: float):
-        """A /diagnostics status named ``status_name`` arrived at ``now``."""
-        process = self._owner.get(status_name)
+    def heard(self, node: str, now: float):
+        """Node ``node`` (fully qualified) is in the graph at ``now``."""
+        process = self._owner.get(node)
         if process is not None:
             self._since[process] = max(self._since[process], now)
             self._reported.add(process)
             self._last_heard = now if self._last_heard is None else max(self._last_heard, now)
 
     def hearing(self, now: float) -> bool:
-        """Whether any watched node reported within ``timeout`` (bringup's reception works)."""
+        """Whether any watched node was seen within ``timeout`` (bringup's discovery works)."""
         return self._last_heard is not None and now - self._last_heard <= self.timeout
 
     def hung(self, now: float, alive) -> list:
-        """The processes of ``alive`` silent for more than ``timeout`` s (``start_grace`` before
-        their first report); none while bringup itself hears nothing (``hearing``)."""
+        """The processes of ``alive`` not seen for more than ``timeout`` s (``start_grace`` before
+        they are first seen); none while bringup itself sees no node (``hearing``)."""
         if self.timeout <= 0 or not self.hearing(now):
             return []
         return [p for p in alive if p in self._since

@@ -105,17 +105,9 @@ class LifecycleManager:
                 failed.append(str(e))
         return failed
 
-    def watch_diagnostics(self, callback):
-        """``callback(status_name)`` for every status on /diagnostics, while this node spins
-        (``spin_for``, and during the lifecycle calls)."""
-        from diagnostic_msgs.msg import DiagnosticArray
-        self.node.create_subscription(DiagnosticArray, "/diagnostics",
-                                      lambda m: [callback(st.name) for st in m.status], 100)
-
-    def spin_for(self, seconds: float):
-        end = time.monotonic() + seconds
-        while (left := end - time.monotonic()) > 0:
-            self.ex.spin_once(timeout_sec=left)
+    def nodes_in_graph(self) -> set[str]:
+        """Fully qualified names of the nodes this participant's discovery knows now."""
+        return {f"{ns.rstrip('/')}/{n}" for n, ns in self.node.get_node_names_and_namespaces()}
 
     def close(self):
         from ..nodes.signals import close_ros

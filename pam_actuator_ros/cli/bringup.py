@@ -13,10 +13,10 @@ composed only, /pam/arm_K/clock each).
 process kept ready for it (its imports made, in the DDS domain as <node>_spare); without it
 any exit stops the graph: a rig half running is worse than one stopped, and the valve driver and
 the I/O module close the valves meanwhile either way.
---hang-timeout S (default 10): a node process that runs but none of whose nodes has sent
-/diagnostics for S s is hung (a Fast DDS participant can deadlock: bringup/hang.py): with
---respawn its threads' native stacks go to its log and it is killed, hence started again; without,
-it is reported. 0: not watched.
+--hang-timeout S (default 10): a node process that runs but none of whose nodes has been in the
+ROS graph for S s is hung (a Fast DDS participant can deadlock: bringup/hang.py): with --respawn
+its threads' native stacks go to its log and it is killed, hence started again; without, it is
+reported. 0: not watched.
 The managed nodes (valve_driver, sensor_bridge) start with autostart off; bringup configures
 them, then activates them, through their `~/change_state` services. Shutdown deactivates the valve
 drivers first (all valves closed, devices PRE-OPERATIONAL), then stops the processes in the safe
@@ -63,7 +63,7 @@ def add_arguments(p):
                    help="start a node that exits again (launch_ros' respawn), with its parameters, from a spare "
                         "process kept ready for it; without it any exit stops the whole graph")
     p.add_argument("--hang-timeout", type=float, default=10.0, metavar="S",
-                   help="a node process whose nodes sent no /diagnostics for S s while it runs is hung: with "
+                   help="a node process that runs but whose nodes have left the ROS graph for S s is hung: with "
                         "--respawn it is killed and started again, without it is reported (0: not watched)")
     p.add_argument("--respawn-delay", type=float, default=0.5, metavar="S",
                    help="with --respawn: seconds between a node's exit and its new start (launch_ros' respawn_delay)")
@@ -209,8 +209,8 @@ def run(args) -> int:
     bridge = None
     from ..bringup.lifecycle import LifecycleError, LifecycleManager
     manager = LifecycleManager()
-    watch = _hang_watch(hang_timeout, graphs)
-    manager.watch_diagnostics(lambda name: watch.heard(name, time.monotonic()))
+    from ..bringup.hang import HangWatch
+    watch = HangWatch(hang_timeout)
     try:
         bridge = connect_bus(graphs, params_file, args.composed)
         if bridge is not None:
@@ -229,8 +229,9 @@ def run(args) -> int:
         t_end = None if args.duration is None else time.monotonic() + args.duration
         reported: set = set()
         while not stop["now"] and (t_end is None or time.monotonic() < t_end):
-            manager.spin_for(0.05 if args.respawn else 0.2)  # its /diagnostics reader too
+            time.sleep(0.05 if args.respawn else 0.2)
             for g in graphs:
+                _look_at_graph(watch, manager)  # just before judging: a lifecycle call may have taken 30 s
                 _handle_hangs(watch, g, kill=args.respawn, reported=reported)
                 if args.respawn:
                     started = g.respawn(args.respawn_delay, say=lambda line: print(line, flush=True))
@@ -249,7 +250,6 @@ def run(args) -> int:
         for g in graphs:
             for why in manager.deactivate(g.namespace, _hosted(g.nodes)):
                 print(f"[bringup] {why}: stopping its process closes the valves", flush=True)
-        manager.close()
         for g in graphs:
             codes = g.stop()
             bad = {n: c for n, c in codes.items() if c not in (0, None)}
@@ -260,23 +260,29 @@ def run(args) -> int:
         if bridge is not None:
             from ..bus.bridge import stop_bridge
             stop_bridge(bridge)
+        _close_last(manager)
     return 0
 
 
-def _hang_watch(timeout: float, graphs):
-    """A HangWatch (bringup/hang.py) with ``timeout``, raised to three diagnostics periods of the
-    slowest node where the params give one that long (a node reporting every 5 s is not hung
-    after 10 s of silence)."""
-    from ..bringup.graph import node_file_params
-    from ..bringup.hang import HangWatch
-    if timeout <= 0:
-        return HangWatch(0.0)
-    slowest = max((float(node_file_params(f, n).get("diagnostic_updater.period", 1.0))
-                   for g in graphs for f in [g.params_file, *g.overlays] for n in _hosted(g.nodes)), default=1.0)
-    if 3.0 * slowest > timeout:
-        print(f"[bringup] --hang-timeout {timeout:g} s raised to {3.0 * slowest:g} s: three periods of the "
-              f"slowest node's diagnostics ({slowest:g} s)", flush=True)
-    return HangWatch(max(timeout, 3.0 * slowest))
+#: bringup's own participant can be the one Fast DDS deadlocked (bringup/hang.py); its close then never
+#: returns (seen: bringup hung there for good, and the nodes it was still to stop ran on). So it is
+#: closed after every process has stopped, and SIGALRM, whose default action ends the process, bounds it.
+MANAGER_CLOSE_S = 10
+
+
+def _close_last(manager):
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    signal.alarm(MANAGER_CLOSE_S)
+    manager.close()
+    signal.alarm(0)
+
+
+def _look_at_graph(watch, manager):
+    """Tell ``watch`` which nodes bringup's discovery knows now."""
+    if watch.timeout > 0:
+        now = time.monotonic()
+        for name in manager.nodes_in_graph():
+            watch.heard(name, now)
 
 
 def _watch_started(watch, graph, processes):
@@ -287,24 +293,24 @@ def _watch_started(watch, graph, processes):
 
 
 def _handle_hangs(watch, graph, kill: bool, reported: set):
-    """Processes of ``graph`` that run but have gone silent (HangWatch): with ``kill`` (--respawn)
-    their native stacks go to their logs and they are killed, so that the respawn starts them
-    again; otherwise each silence is reported once."""
+    """Processes of ``graph`` that run but have left the ROS graph (HangWatch): with ``kill``
+    (--respawn) their native stacks go to their logs and they are killed, so that the respawn
+    starts them again; otherwise each absence is reported once."""
     from ..bringup.graph import native_stacks
     now = time.monotonic()
     alive = [(graph.namespace, n) for n, p in graph.procs.items() if p.poll() is None]
     hung = watch.hung(now, alive)
-    reported.intersection_update(hung)  # a process that reported again may be reported again
+    reported.intersection_update(hung)  # one seen again may be reported again
     for key in hung:
         name, silent = key[1], watch.silent_for(key, now)
         if kill:
-            print(f"[bringup] {graph.namespace}: node {name} runs but sent no diagnostics for {silent:.1f} s: "
+            print(f"[bringup] {graph.namespace}: node {name} runs but left the ROS graph {silent:.1f} s ago: "
                   f"hung; its threads' stacks go to its log, then it is killed and started again", flush=True)
-            native_stacks(graph.procs[name].pid, why="which stopped reporting", timeout=10.0)
+            native_stacks(graph.procs[name].pid, why="which had left the ROS graph", timeout=10.0)
             graph.kill_node(name)
         elif key not in reported:
             reported.add(key)
-            print(f"[bringup] {graph.namespace}: node {name} runs but sent no diagnostics for {silent:.1f} s: "
+            print(f"[bringup] {graph.namespace}: node {name} runs but left the ROS graph {silent:.1f} s ago: "
                   f"hung? (with --respawn it would be killed and started again)", flush=True)
 
 
