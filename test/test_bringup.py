@@ -460,9 +460,20 @@ def test_respawn_restarts_a_node_that_runs_but_left_the_graph(bringup):
                                        lambda m: seen.extend(st.name for st in m.status), 10)
         assert wait_for(lambda: "/pam/feedforward" in seen, 15)  # the spare, now the node, reports
         assert spare.is_running() and not _gone(spare)
+        # a spare is watched by its placeholder node, /pam/<process>_spare: each one is in the graph
+        def spares_seen():
+            return {f"{ns.rstrip('/')}/{n}" for n, ns in probe.node.get_node_names_and_namespaces()}
+        assert wait_for(lambda: {f"/pam/{r}_spare" for r in ("composed_rig", "stiffness_manager", "position_controller",
+                                                            "feedforward")} <= spares_seen(), 15), spares_seen()
+        stopped_spare = next(p for p in b.snapshot(8)["stiffness_manager"] if _is_spare(p))
+        stopped_spare.suspend()  # a hung spare would take over into a participant no one hears: replaced
+        assert wait_for(lambda: "the spare of stiffness_manager left the ROS graph" in b.output(), 20), b.output()
+        assert wait_for(lambda: _gone(stopped_spare), 5)
+        assert wait_for(lambda: len(b.snapshot(7)["stiffness_manager"]) == 2, 15)  # the next spare
     finally:
         probe.close()
     assert b.output().count("runs but left the ROS graph") == 1, b.output()  # the others stayed
+    assert b.output().count("left the ROS graph") == 2, b.output()
     rc, _ = b.stop(signal.SIGINT)
     assert rc == 0, b.output()
     b.assert_no_orphans()

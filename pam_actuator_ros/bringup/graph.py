@@ -323,6 +323,21 @@ class NodeGraph:
     def _close_spare(self, name: str):
         _close(*self._spares.pop(name))
 
+    def spare_pids(self) -> dict[str, int]:
+        """Node -> pid of its running spare."""
+        return {n: p.pid for n, (p, _) in self._spares.items() if p.poll() is None}
+
+    def replace_spare(self, name: str):
+        """Kill the spare of ``name`` (SIGKILL: it holds nothing, and a hung one does not answer
+        SIGINT) and start another SPARE_AFTER_S later."""
+        proc, log = self._spares.pop(name)
+        proc.kill()
+        proc.wait(timeout=10)
+        proc.stdin.close()
+        if log:
+            log.close()
+        self._spare_due[name] = time.monotonic() + SPARE_AFTER_S
+
     def exited(self) -> dict[str, int]:
         """Nodes whose process has ended: name -> exit code."""
         return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}

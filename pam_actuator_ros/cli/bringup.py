@@ -227,12 +227,12 @@ def run(args) -> int:
         if args.foxglove:
             live = _start_live(args, graphs[0].env)
         t_end = None if args.duration is None else time.monotonic() + args.duration
-        reported: set = set()
+        seen = {"reported": set(), "spares": {}}
         while not stop["now"] and (t_end is None or time.monotonic() < t_end):
             time.sleep(0.05 if args.respawn else 0.2)
             for g in graphs:
                 _look_at_graph(watch, manager)  # just before judging: a lifecycle call may have taken 30 s
-                _handle_hangs(watch, g, kill=args.respawn, reported=reported)
+                _handle_hangs(watch, g, kill=args.respawn, seen=seen)
                 if args.respawn:
                     started = g.respawn(args.respawn_delay, say=lambda line: print(line, flush=True))
                     _watch_started(watch, g, started)
@@ -292,15 +292,28 @@ def _watch_started(watch, graph, processes):
         watch.started((graph.namespace, p), [f"{ns}/{n}" for n in _hosted([p])], now)
 
 
-def _handle_hangs(watch, graph, kill: bool, reported: set):
+def _handle_hangs(watch, graph, kill: bool, seen: dict):
     """Processes of ``graph`` that run but have left the ROS graph (HangWatch): with ``kill``
     (--respawn) their native stacks go to their logs and they are killed, so that the respawn
-    starts them again; otherwise each absence is reported once."""
+    starts them again; otherwise each absence is reported once. A spare that left the graph
+    (its placeholder node, <process>_spare) is replaced: taking over, it would build its node in
+    a participant no one hears. ``seen``: what is remembered from call to call."""
     from ..bringup.graph import native_stacks
-    now = time.monotonic()
+    now, ns = time.monotonic(), graph.namespace.rstrip("/")
+    spares = graph.spare_pids()
+    for name, pid in spares.items():  # a new spare: watched from its start
+        if seen["spares"].get((graph.namespace, name)) != pid:
+            seen["spares"][(graph.namespace, name)] = pid
+            watch.started((graph.namespace, name, "spare"), [f"{ns}/{name}_spare"], now)
+    for key in watch.hung(now, [(graph.namespace, n, "spare") for n in spares]):
+        name = key[1]
+        print(f"[bringup] {graph.namespace}: the spare of {name} left the ROS graph {watch.silent_for(key, now):.1f} "
+              f"s ago: hung; its stacks go to its log, another spare follows", flush=True)
+        native_stacks(spares[name], why="a spare which had left the ROS graph", timeout=10.0)
+        graph.replace_spare(name)
     alive = [(graph.namespace, n) for n, p in graph.procs.items() if p.poll() is None]
     hung = watch.hung(now, alive)
-    reported.intersection_update(hung)  # one seen again may be reported again
+    seen["reported"].intersection_update(hung)  # one seen again may be reported again
     for key in hung:
         name, silent = key[1], watch.silent_for(key, now)
         if kill:
@@ -308,8 +321,8 @@ def _handle_hangs(watch, graph, kill: bool, reported: set):
                   f"hung; its threads' stacks go to its log, then it is killed and started again", flush=True)
             native_stacks(graph.procs[name].pid, why="which had left the ROS graph", timeout=10.0)
             graph.kill_node(name)
-        elif key not in reported:
-            reported.add(key)
+        elif key not in seen["reported"]:
+            seen["reported"].add(key)
             print(f"[bringup] {graph.namespace}: node {name} runs but left the ROS graph {silent:.1f} s ago: "
                   f"hung? (with --respawn it would be killed and started again)", flush=True)
 
