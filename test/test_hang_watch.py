@@ -2,6 +2,8 @@
 which process is hung, when, and when nothing may be concluded (bringup itself sees no node)."""
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from pam_actuator_ros.bringup.hang import HangWatch
@@ -82,3 +84,17 @@ def test_status_names_of_no_watched_process_and_a_zero_timeout_change_nothing():
     off.started("driver", ["/pam/valve_driver"], 0.0)
     off.heard("/pam/valve_driver", 1.0)
     assert off.hung(100.0, ["driver"]) == []
+
+
+def test_a_spare_is_judged_only_once_it_has_been_seen():
+    """A spare not yet in the graph (slow at nice 19 beside CPU hogs) is no worse than a cold
+    start: never judged before it was seen; after, as any process."""
+    w = _graph()
+    w.started("spare", ["/pam/valve_driver_spare"], 0.0, grace=math.inf)
+    for t in range(1, 100):
+        _report(w, float(t))
+    assert w.hung(99.0, ALL + ("spare",)) == []
+    w.heard("/pam/valve_driver_spare", 99.0)
+    for t in range(100, 111):
+        _report(w, float(t))
+    assert w.hung(109.0, ("spare",)) == [] and w.hung(109.5, ("spare",)) == ["spare"]

@@ -25,12 +25,16 @@ class HangWatch:
         self.start_grace = max(timeout, start_grace)
         self._since: dict = {}  # process -> time it was (re)started or last seen
         self._reported: set = set()  # processes seen since their (re)start
+        self._grace: dict = {}  # process -> its start grace, where not start_grace
         self._nodes: dict = {}  # process -> its status names
         self._owner: dict[str, object] = {}  # node name -> process
         self._last_heard = None  # any node seen at all: bringup's own discovery works
 
-    def started(self, process, nodes, now: float):
-        """A process (re)started at ``now``: it has ``start_grace`` s to be seen."""
+    def started(self, process, nodes, now: float, grace: float | None = None):
+        """A process (re)started at ``now``: it has ``grace`` s (``start_grace``) to be seen. bringup
+        gives a spare math.inf: one not yet in the graph is no worse than a cold start, and at nice
+        19 beside CPU hogs its imports alone can take longer than any fixed grace."""
+        self._grace[process] = self.start_grace if grace is None else grace
         self._since[process] = now
         self._reported.discard(process)
         self._nodes[process] = tuple(nodes)
@@ -55,7 +59,7 @@ class HangWatch:
         if self.timeout <= 0 or not self.hearing(now):
             return []
         return [p for p in alive if p in self._since
-                and now - self._since[p] > (self.timeout if p in self._reported else self.start_grace)]
+                and now - self._since[p] > (self.timeout if p in self._reported else self._grace[p])]
 
     def silent_for(self, process, now: float) -> float:
         return now - self._since[process]

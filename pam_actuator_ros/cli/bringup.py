@@ -24,6 +24,7 @@ order; exit code 0.
 """
 from __future__ import annotations
 
+import math
 import os
 import signal
 import time
@@ -304,7 +305,7 @@ def _handle_hangs(watch, graph, kill: bool, seen: dict):
     for name, pid in spares.items():  # a new spare: watched from its start
         if seen["spares"].get((graph.namespace, name)) != pid:
             seen["spares"][(graph.namespace, name)] = pid
-            watch.started((graph.namespace, name, "spare"), [f"{ns}/{name}_spare"], now)
+            watch.started((graph.namespace, name, "spare"), [f"{ns}/{name}_spare"], now, grace=math.inf)
     for key in watch.hung(now, [(graph.namespace, n, "spare") for n in spares]):
         name = key[1]
         print(f"[bringup] {graph.namespace}: the spare of {name} left the ROS graph {watch.silent_for(key, now):.1f} "
