@@ -21,7 +21,7 @@ def _graph(timeout=10.0, start_grace=30.0):
 
 def _report(w, t, names=("/pam/valve_driver", "/pam/simulated_plant", "/pam/position_controller")):
     for n in names:
-        w.heard(n, t)
+        w.seen(n, t)
 
 
 ALL = ("driver", "rig", "controller")
@@ -35,7 +35,7 @@ def test_a_process_silent_for_longer_than_the_timeout_is_hung_while_the_others_r
         _report(w, float(t), ("/pam/valve_driver", "/pam/sensor_bridge"))
     assert w.hung(15.0, ALL) == []  # silent 10 s: not more than the timeout
     assert w.hung(15.5, ALL) == ["controller"]
-    assert w.silent_for("controller", 15.5) == pytest.approx(10.5)
+    assert w.unseen_for("controller", 15.5) == pytest.approx(10.5)
 
 
 def test_one_node_of_a_composed_process_reporting_keeps_it_alive():
@@ -49,7 +49,7 @@ def test_nothing_is_hung_while_bringup_itself_hears_nothing():
     """Every process silent at once: bringup's own reception may be the one stuck."""
     w = _graph()
     _report(w, 1.0)
-    assert w.hearing(5.0) and not w.hearing(11.5)
+    assert w.sees_any(5.0) and not w.sees_any(11.5)
     assert w.hung(40.0, ALL) == []
 
 
@@ -78,11 +78,11 @@ def test_a_restart_gives_a_process_the_start_grace_again_and_dead_ones_are_not_j
 def test_status_names_of_no_watched_process_and_a_zero_timeout_change_nothing():
     w = _graph()
     for t in range(1, 40):
-        w.heard("/other/robot/driver", float(t))  # another graph in the domain
-    assert not w.hearing(39.0) and w.hung(39.0, ALL) == []
+        w.seen("/other/robot/driver", float(t))  # another graph in the domain
+    assert not w.sees_any(39.0) and w.hung(39.0, ALL) == []
     off = HangWatch(0.0)
     off.started("driver", ["/pam/valve_driver"], 0.0)
-    off.heard("/pam/valve_driver", 1.0)
+    off.seen("/pam/valve_driver", 1.0)
     assert off.hung(100.0, ["driver"]) == []
 
 
@@ -94,7 +94,7 @@ def test_a_spare_is_judged_only_once_it_has_been_seen():
     for t in range(1, 100):
         _report(w, float(t))
     assert w.hung(99.0, ALL + ("spare",)) == []
-    w.heard("/pam/valve_driver_spare", 99.0)
+    w.seen("/pam/valve_driver_spare", 99.0)
     for t in range(100, 111):
         _report(w, float(t))
     assert w.hung(109.0, ("spare",)) == [] and w.hung(109.5, ("spare",)) == ["spare"]

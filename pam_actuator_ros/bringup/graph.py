@@ -107,9 +107,14 @@ def child_setup(nice: int | None = None):
     return setup
 
 
-def _close(proc: subprocess.Popen, log):
-    """Stop a spare (it leaves at SIGINT within 0.1 s) and close its pipe and log."""
-    interrupt(proc)
+def _close(proc: subprocess.Popen, log, kill: bool = False):
+    """Stop a spare (it leaves at SIGINT within 0.1 s; ``kill``: SIGKILL, for a hung one, which
+    does not answer SIGINT and holds nothing) and close its pipe and log."""
+    if kill:
+        proc.kill()
+        proc.wait(timeout=10)
+    else:
+        interrupt(proc)
     proc.stdin.close()
     if log:
         log.close()
@@ -328,14 +333,8 @@ class NodeGraph:
         return {n: p.pid for n, (p, _) in self._spares.items() if p.poll() is None}
 
     def replace_spare(self, name: str):
-        """Kill the spare of ``name`` (SIGKILL: it holds nothing, and a hung one does not answer
-        SIGINT) and start another SPARE_AFTER_S later."""
-        proc, log = self._spares.pop(name)
-        proc.kill()
-        proc.wait(timeout=10)
-        proc.stdin.close()
-        if log:
-            log.close()
+        """Kill the (hung) spare of ``name`` and start another SPARE_AFTER_S later."""
+        _close(*self._spares.pop(name), kill=True)
         self._spare_due[name] = time.monotonic() + SPARE_AFTER_S
 
     def exited(self) -> dict[str, int]:

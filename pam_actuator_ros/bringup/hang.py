@@ -24,11 +24,10 @@ class HangWatch:
         self.timeout = timeout
         self.start_grace = max(timeout, start_grace)
         self._since: dict = {}  # process -> time it was (re)started or last seen
-        self._reported: set = set()  # processes seen since their (re)start
-        self._grace: dict = {}  # process -> its start grace, where not start_grace
-        self._nodes: dict = {}  # process -> its status names
+        self._seen_once: set = set()  # processes seen since their (re)start
+        self._grace: dict = {}  # process -> its start grace
         self._owner: dict[str, object] = {}  # node name -> process
-        self._last_heard = None  # any node seen at all: bringup's own discovery works
+        self._last_seen = None  # any node seen at all: bringup's own discovery works
 
     def started(self, process, nodes, now: float, grace: float | None = None):
         """A process (re)started at ``now``: it has ``grace`` s (``start_grace``) to be seen. bringup
@@ -36,30 +35,32 @@ class HangWatch:
         19 beside CPU hogs its imports alone can take longer than any fixed grace."""
         self._grace[process] = self.start_grace if grace is None else grace
         self._since[process] = now
-        self._reported.discard(process)
-        self._nodes[process] = tuple(nodes)
+        self._seen_once.discard(process)
         for n in nodes:
             self._owner[n] = process
 
-    def heard(self, node: str, now: float):
+    def watching(self, process) -> bool:
+        return process in self._since
+
+    def seen(self, node: str, now: float):
         """Node ``node`` (fully qualified) is in the graph at ``now``."""
         process = self._owner.get(node)
         if process is not None:
             self._since[process] = max(self._since[process], now)
-            self._reported.add(process)
-            self._last_heard = now if self._last_heard is None else max(self._last_heard, now)
+            self._seen_once.add(process)
+            self._last_seen = now if self._last_seen is None else max(self._last_seen, now)
 
-    def hearing(self, now: float) -> bool:
+    def sees_any(self, now: float) -> bool:
         """Whether any watched node was seen within ``timeout`` (bringup's discovery works)."""
-        return self._last_heard is not None and now - self._last_heard <= self.timeout
+        return self._last_seen is not None and now - self._last_seen <= self.timeout
 
     def hung(self, now: float, alive) -> list:
         """The processes of ``alive`` not seen for more than ``timeout`` s (``start_grace`` before
-        they are first seen); none while bringup itself sees no node (``hearing``)."""
-        if self.timeout <= 0 or not self.hearing(now):
+        they are first seen); none while bringup itself sees no node (``sees_any``)."""
+        if self.timeout <= 0 or not self.sees_any(now):
             return []
         return [p for p in alive if p in self._since
-                and now - self._since[p] > (self.timeout if p in self._reported else self._grace[p])]
+                and now - self._since[p] > (self.timeout if p in self._seen_once else self._grace[p])]
 
-    def silent_for(self, process, now: float) -> float:
+    def unseen_for(self, process, now: float) -> float:
         return now - self._since[process]

@@ -34,6 +34,7 @@ from ..paths import config_file
 from .main import UsageError
 
 IO_NODE_ID, ENCODER_NODE_ID, MASTER_NODE_ID = 0x10, 0x20, 0x01
+HANG_TIMEOUT_S = 10.0  # --hang-timeout's default
 
 
 def add_arguments(p):
@@ -63,7 +64,7 @@ def add_arguments(p):
     p.add_argument("--respawn", action="store_true",
                    help="start a node that exits again (launch_ros' respawn), with its parameters, from a spare "
                         "process kept ready for it; without it any exit stops the whole graph")
-    p.add_argument("--hang-timeout", type=float, default=10.0, metavar="S",
+    p.add_argument("--hang-timeout", type=float, default=HANG_TIMEOUT_S, metavar="S",
                    help="a node process that runs but whose nodes have left the ROS graph for S s is hung: with "
                         "--respawn it is killed and started again, without it is reported (0: not watched)")
     p.add_argument("--respawn-delay", type=float, default=0.5, metavar="S",
@@ -186,7 +187,7 @@ def run(args) -> int:
         raise UsageError("--composed needs --sim (the composed process hosts the simulated plant)")
     if args.plant_file and not args.sim:
         raise UsageError("--plant-file needs --sim (the hardware has no simulated plant)")
-    hang_timeout = getattr(args, "hang_timeout", 10.0)
+    hang_timeout = getattr(args, "hang_timeout", HANG_TIMEOUT_S)
     if hang_timeout < 0:
         raise UsageError("--hang-timeout must be >= 0 (0: not watched)")
     if getattr(args, "lockstep", False) and (not args.sim or (args.actuators > 1 and not args.composed)):
@@ -228,12 +229,12 @@ def run(args) -> int:
         if args.foxglove:
             live = _start_live(args, graphs[0].env)
         t_end = None if args.duration is None else time.monotonic() + args.duration
-        seen = {"reported": set(), "spares": {}}
+        reported: set = set()
         while not stop["now"] and (t_end is None or time.monotonic() < t_end):
             time.sleep(0.05 if args.respawn else 0.2)
             for g in graphs:
                 _look_at_graph(watch, manager)  # just before judging: a lifecycle call may have taken 30 s
-                _handle_hangs(watch, g, kill=args.respawn, seen=seen)
+                _handle_hangs(watch, g, kill=args.respawn, reported=reported)
                 if args.respawn:
                     started = g.respawn(args.respawn_delay, say=lambda line: print(line, flush=True))
                     _watch_started(watch, g, started)
@@ -283,7 +284,7 @@ def _look_at_graph(watch, manager):
     if watch.timeout > 0:
         now = time.monotonic()
         for name in manager.nodes_in_graph():
-            watch.heard(name, now)
+            watch.seen(name, now)
 
 
 def _watch_started(watch, graph, processes):
@@ -293,38 +294,36 @@ def _watch_started(watch, graph, processes):
         watch.started((graph.namespace, p), [f"{ns}/{n}" for n in _hosted([p])], now)
 
 
-def _handle_hangs(watch, graph, kill: bool, seen: dict):
+def _handle_hangs(watch, graph, kill: bool, reported: set):
     """Processes of ``graph`` that run but have left the ROS graph (HangWatch): with ``kill``
     (--respawn) their native stacks go to their logs and they are killed, so that the respawn
-    starts them again; otherwise each absence is reported once. A spare that left the graph
-    (its placeholder node, <process>_spare) is replaced: taking over, it would build its node in
-    a participant no one hears. ``seen``: what is remembered from call to call."""
+    starts them again; otherwise each absence is reported once (``reported``: those said). A
+    spare that left the graph (its placeholder node, <process>_spare) is replaced: taking over, it
+    would build its node in a participant no one hears. A spare is watched under its pid."""
     from ..bringup.graph import native_stacks
     now, ns = time.monotonic(), graph.namespace.rstrip("/")
-    spares = graph.spare_pids()
-    for name, pid in spares.items():  # a new spare: watched from its start
-        if seen["spares"].get((graph.namespace, name)) != pid:
-            seen["spares"][(graph.namespace, name)] = pid
-            watch.started((graph.namespace, name, "spare"), [f"{ns}/{name}_spare"], now, grace=math.inf)
-    for key in watch.hung(now, [(graph.namespace, n, "spare") for n in spares]):
-        name = key[1]
-        print(f"[bringup] {graph.namespace}: the spare of {name} left the ROS graph {watch.silent_for(key, now):.1f} "
+    spares = {(graph.namespace, name, pid): name for name, pid in graph.spare_pids().items()}
+    for key, name in spares.items():
+        if not watch.watching(key):  # a new spare: watched from its start
+            watch.started(key, [f"{ns}/{name}_spare"], now, grace=math.inf)
+    for key in watch.hung(now, spares):
+        print(f"[bringup] {graph.namespace}: the spare of {key[1]} left the ROS graph {watch.unseen_for(key, now):.1f} "
               f"s ago: hung; its stacks go to its log, another spare follows", flush=True)
-        native_stacks(spares[name], why="a spare which had left the ROS graph", timeout=10.0)
-        graph.replace_spare(name)
+        native_stacks(key[2], why="a spare which had left the ROS graph", timeout=10.0)
+        graph.replace_spare(key[1])
     alive = [(graph.namespace, n) for n, p in graph.procs.items() if p.poll() is None]
     hung = watch.hung(now, alive)
-    seen["reported"].intersection_update(hung)  # one seen again may be reported again
+    reported.intersection_update(hung)  # one seen again may be reported again
     for key in hung:
-        name, silent = key[1], watch.silent_for(key, now)
+        name, unseen = key[1], watch.unseen_for(key, now)
         if kill:
-            print(f"[bringup] {graph.namespace}: node {name} runs but left the ROS graph {silent:.1f} s ago: "
+            print(f"[bringup] {graph.namespace}: node {name} runs but left the ROS graph {unseen:.1f} s ago: "
                   f"hung; its threads' stacks go to its log, then it is killed and started again", flush=True)
             native_stacks(graph.procs[name].pid, why="which had left the ROS graph", timeout=10.0)
             graph.kill_node(name)
-        elif key not in seen["reported"]:
-            seen["reported"].add(key)
-            print(f"[bringup] {graph.namespace}: node {name} runs but left the ROS graph {silent:.1f} s ago: "
+        elif key not in reported:
+            reported.add(key)
+            print(f"[bringup] {graph.namespace}: node {name} runs but left the ROS graph {unseen:.1f} s ago: "
                   f"hung? (with --respawn it would be killed and started again)", flush=True)
 
 
