@@ -483,7 +483,7 @@ def test_respawn_restarts_a_node_that_runs_but_left_the_graph(bringup):
     assert wait_for(lambda: "configured and active (lifecycle)" in quiet.output(), 40), quiet.output()
     stopped = by_role["stiffness_manager"][0]
     stopped.suspend()
-    assert wait_for(lambda: "node stiffness_manager runs but left the ROS graph" in quiet.output(), 20)
+    assert wait_for(lambda: "node stiffness_manager runs but left the ROS graph" in quiet.output(), 20), quiet.output()
     time.sleep(4.0)  # longer than the timeout again: still once, and not killed
     assert quiet.output().count("runs but left the ROS graph") == 1, quiet.output()
     assert "hung?" in quiet.output() and not _gone(stopped)
