@@ -89,3 +89,36 @@ def test_a_one_count_flicker_is_not_extrapolated():
     assert track.at(0.004) == 11 * count  # one count: at rest, as far as the encoder can tell
     track.add(0.004, 13 * count)
     assert track.at(0.006) == pytest.approx(15 * count)  # two counts: moving, on the line
+
+
+@pytest.mark.core
+def test_samples_stamped_close_together_are_not_drawn_far_beyond_them():
+    """Two encoder samples a microsecond apart (bunched on arrival) gave a line that put the arm
+    18 rad away 4 ms on: the extrapolation goes no further past the newest sample than the two are
+    apart."""
+    count = 2 * math.pi / 4096
+    track = AngleAt(min_step=count)
+    track.add(1.0, 0.17)
+    track.add(1.0 + 1e-6, 0.17 + 3 * count)
+    assert 0.17 + 3 * count <= track.at(1.004) <= 0.17 + 6 * count + 1e-12
+    track.add(1.002, 0.17 + 6 * count)  # regular samples again: on the line, one period ahead
+    assert track.at(1.004) == pytest.approx(0.17 + 9 * count)
+
+
+@pytest.mark.core
+@pytest.mark.parametrize("phi", [18.6, -18.6, 1e9, math.inf, math.nan])
+def test_an_angle_the_arm_cannot_have_is_no_failure_of_the_pressure_loop(phi):
+    """An angle beyond the end stops made the checks' braid volume negative and their polytropic
+    ratio complex: every later sample raised for the drift window (a valve driver's loop stopped
+    deciding for 2 s). The loop takes it at the end stop; its checks stay real numbers."""
+    from pam_actuator_ros.control.pressure_loop import PressureLoop
+    loop = PressureLoop(ACT, RP)
+    loop.set_point(300e3, 300e3)
+    t = 0.0
+    for k in range(1000):
+        t += PERIOD
+        bits = loop.update(t, 300e3, 300e3, phi if k == 600 else 0.17, 0.001)
+        assert bits in range(16)
+    rates = loop.drift.rates()
+    assert all(r is None or isinstance(r, float) for r in rates), rates
+    assert all(level in ("WARN", "ERROR") for level, _ in loop.faults)

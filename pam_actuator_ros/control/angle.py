@@ -32,7 +32,8 @@ class AngleAt:
 
     def at(self, t: float) -> float:
         """The angle at ``t``: on the line through the last two samples, from the older one's time
-        to ``max_gap`` after the newest one; the newest angle otherwise."""
+        to ``max_gap`` after the newest one (no further past it than the two are apart); the
+        newest angle otherwise."""
         if self._last is None:
             return math.nan
         t1, phi1 = self._last
@@ -43,4 +44,7 @@ class AngleAt:
             return phi1
         if abs(phi1 - phi0) <= self.min_step * 1.001:  # (a count, less the float's rounding)
             return phi1
-        return phi1 + (phi1 - phi0) / (t1 - t0) * (t - t1)
+        # ahead of the newest sample by at most the two samples' own interval: two samples stamped
+        # a microsecond apart drew a line that put the arm 18 rad away, 4 ms on (a valve driver's
+        # checks then failed on every sample for 2 s, docs/reliability.md)
+        return phi1 + (phi1 - phi0) * min(t - t1, t1 - t0) / (t1 - t0)

@@ -77,13 +77,22 @@ class PressureLoop:
         """Every pressure sample, driven or not: the reading-step check, on ``taken``, when the
         sample was taken (default ``t``; samples that arrive bunched are no fast change). Returns
         the muscles' contractions at ``phi``."""
-        k1, k2 = self.act.contractions(phi if math.isfinite(phi) else 0.0)
+        k1, k2 = self.act.contractions(self._within_stroke(phi))
         kappas = (float(k1), float(k2))
         stepped = self.reading.update(t if taken is None else taken, (p1, p2), kappas)
         for i in (0, 1):
             if stepped[i]:
                 self.drift.forget(i)
         return kappas
+
+    def _within_stroke(self, phi: float) -> float:
+        """The angle as the arm can have it: within its end stops (±rig.stroke_angle_rad, where each
+        muscle's contraction stays within 0 … max_contraction); 0 when unknown. Beyond them the
+        braid volume model goes negative and the checks' polytropic ratio complex."""
+        if not math.isfinite(phi):
+            return 0.0
+        stroke = self.act.rig.stroke_angle_rad
+        return min(max(phi, -stroke), stroke)
 
     def update(self, t: float, p1: float, p2: float, phi: float, age: float | None = None,
                taken: float | None = None, decided: tuple[int, int] | None = None) -> int:

@@ -10,6 +10,7 @@ import re
 import select
 import sys
 import time
+import traceback
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -334,7 +335,13 @@ class PamNode(Node):
         self._publish_diagnostics()
 
     def _publish_diagnostics(self):
-        level, message, values = self.diagnostics()
+        try:
+            level, message, values = self.diagnostics()
+        except Exception as e:  # a bug in a report must not end the node (a valve driver once did so)
+            level, message, values = ERROR, f"diagnostics failed: {type(e).__name__}: {e}", {}
+            self.count("diagnostics_errors")
+            if self.counters["diagnostics_errors"] == 1:
+                self.get_logger().error(f"{message}\n" + "".join(traceback.format_exception(e)))
         st = DiagnosticStatus(level=level, name=f"{self.get_namespace().rstrip('/')}/{self.get_name()}",
                               message=message, hardware_id="pam_actuator")
         merged = {**self.counters, **{f"rejected.{k}": v for k, v in self.rejections.items()}, **values}

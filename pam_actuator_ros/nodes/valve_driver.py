@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+import traceback
 from pathlib import Path
 
 from sensor_msgs.msg import FluidPressure
@@ -71,6 +72,8 @@ INNER_DEADLINE_S = 0.005  # a pressure sample whose valve decision took longer i
 #: in this namespace and ROS domain, a stray publisher) take turns at the valves. Longer than the
 #: 3-s lease in which a respawned controller's killed process still counts.
 MANY_COMMANDERS_S = 5.0
+#: a failure of the pressure loop is logged at most this often and reported (ERROR) this long after
+LOOP_ERROR_LOG_S = 2.0
 
 # as ros2_control's controller_manager (Jazzy) names them; they apply to the CAN receive thread that
 # runs the pressure loop (thread_priority) and to the whole process (lock_memory, cpu_affinity)
@@ -144,6 +147,8 @@ class ValveDriver(ManagedPamNode):
         self.phi = math.nan  # the encoder angle at the latest pressure sample (control/angle.py)
         self.angle = AngleAt(min_step=2.0 * math.pi / self.escale.counts_per_rev)
         self.sample_at = None  # monotonic time of the last pressure sample
+        self.loop_error = None  # (time, what) of the pressure loop's last failure
+        self._loop_error_logged = -1e9
         self.pressures = (math.nan, math.nan)
         self.inner_latency = LatestValues(30000)  # PDO on the bus -> its valve decision made (and written) [s]
         # the outer loop as it acts: sensor sample on the bus -> its pressure command taken here [s]
@@ -378,19 +383,37 @@ class ValveDriver(ManagedPamNode):
             # when it was taken, unbounded (a stalled receive thread delivers samples bunched)
             taken = t if wire is None else t - wire
             self.phi = self.angle.at(taken)  # the angle when these pressures were taken
-            if self._command_fresh(t):
-                set_points = self.loop.set_points
-                self.commanded = self.loop.update(t, self.pressures[0], self.pressures[1], self.phi, age, taken)
-                self.trace.sample(t, taken, *self.pressures, self.phi, set_points, self.loop.bits)
-            else:  # not driven: the reading is still watched (a sensor fault that comes and goes meanwhile)
-                self.loop.observe(t, self.pressures[0], self.pressures[1], self.phi, taken)
-                self.trace.sample(t, taken, *self.pressures, self.phi, None, None)
+            try:
+                if self._command_fresh(t):
+                    set_points = self.loop.set_points
+                    self.commanded = self.loop.update(t, self.pressures[0], self.pressures[1], self.phi, age, taken)
+                    self.trace.sample(t, taken, *self.pressures, self.phi, set_points, self.loop.bits)
+                else:  # not driven: the reading is still watched (a sensor fault that comes and goes meanwhile)
+                    self.loop.observe(t, self.pressures[0], self.pressures[1], self.phi, taken)
+                    self.trace.sample(t, taken, *self.pressures, self.phi, None, None)
+            except Exception as e:
+                self._loop_failed(e)
             self._apply(t, force=self.sim_time)  # lockstep: every sample is answered on the bus
             if sent is not None:  # this sample's decision is on the bus (or nothing needed changing)
                 lat = time.time() - sent
                 self.inner_latency.append(lat)
                 if lat > INNER_DEADLINE_S:
                     self.count("inner_deadline_misses")
+
+    def _loop_failed(self, e: Exception):
+        """The pressure loop raised on a sample (a bug): all closed, its state started afresh, ERROR.
+        Left alone, the CAN thread's notifier only logged each failure, and the valves stayed as
+        the last decision had set them (in a respawn trial for 2 s, until the node ended: docs/reliability.md)."""
+        now = time.monotonic()  # (``t`` is simulated time in lockstep; the diagnostics judge on this clock)
+        self.commanded = 0
+        self.loop.reset(rearm=True)
+        self.count("loop_errors")
+        self.loop_error = (now, f"{type(e).__name__}: {e}")
+        if now - self._loop_error_logged >= LOOP_ERROR_LOG_S:
+            self._loop_error_logged = now
+            self.get_logger().error(f"pressure loop failed: {self.loop_error[1]}: all valves closed, the loop started "
+                                    f"afresh (failures so far: {self.counters['loop_errors']})\n"
+                                    + "".join(traceback.format_exception(e)))
 
     def _command_age(self, stamp) -> float:
         """Age [s] of a pressure command by its stamp (the sensor sample it answers, system clock
@@ -624,6 +647,8 @@ class ValveDriver(ManagedPamNode):
             vals[f"{n}.heartbeat_age_ms"] = round(1000 * min(self.master.heartbeat_age(n, now), 1e6), 1)
         if self.fault:
             return ERROR, f"{self.fault}: all valves closed", vals
+        if self.loop_error is not None and now - self.loop_error[0] < LOOP_ERROR_LOG_S:
+            return ERROR, f"pressure loop failed ({self.loop_error[1]}): all valves closed", vals
         if not self.active:
             return WARN, "inactive: all valves closed, devices PRE-OPERATIONAL (waiting for activate)", vals
         if faults:  # plausibility trips and closed-valve drift (leaks, stuck valves)
