@@ -33,20 +33,54 @@ def test_bench_safety_respawn_summary_counts_the_trials_that_met_the_goals():
     the step after within the demo's goals, and how many had a spare take over; the step alone
     (nothing killed) is counted the same way."""
     from pam_actuator_ros.benchmarks.safety import _summary
-    step = {"step_overshoot_pct": 1.0}
+    step = {"step_overshoot_pct": 1.0, "step_judged": True}
     rows = [{"back_s": 1.5, "peak_deviation_deg": 0.2, "closed_ms": None, "from_spare": True,
              "step_settle_s": 0.3, **step, "step_met": True},
             {"back_s": 2.5, "peak_deviation_deg": 1.4, "closed_ms": 30.0, "from_spare": False,
              "step_settle_s": None, **step, "step_met": False},
             {"back_s": None, "peak_deviation_deg": 0.5, "closed_ms": None, "from_spare": True,
-             "step_settle_s": 0.4, "step_overshoot_pct": 4.0, "step_met": False}]
+             "step_settle_s": 0.4, "step_overshoot_pct": 4.0, "step_judged": True, "step_met": False}]
     out = _summary(rows)
-    assert out == {"trials": 3, "from_spare": 2, "step_met": 1, "back_s_max": 2.5, "peak_deviation_deg_max": 1.4,
-                   "closed_ms_max": 30.0, "step_settle_s_max": 0.4, "step_overshoot_pct_max": 4.0,
+    assert out == {"trials": 3, "from_spare": 2, "step_met": 1, "step_judged": 3, "back_s_max": 2.5,
+                   "peak_deviation_deg_max": 1.4, "closed_ms_max": 30.0, "step_settle_s_max": 0.4,
+                   "step_overshoot_pct_max": 4.0,
                    "back_within_2s": 1, "held_within_1deg": 2, "back_s_median": 2.0}
     alone = _summary([{"from_spare": False, "step_settle_s": 0.3, **step, "step_met": True}])
-    assert alone == {"trials": 1, "from_spare": 0, "step_met": 1, "step_settle_s_max": 0.3,
+    assert alone == {"trials": 1, "from_spare": 0, "step_met": 1, "step_judged": 1, "step_settle_s_max": 0.3,
                      "step_overshoot_pct_max": 1.0}
+
+
+class _ScriptedProbe:
+    """As GraphProbe for bench safety's _step: ``arm(t)`` gives the true angle [deg] at each
+    20-ms beat (None: nothing received), on a fake clock."""
+
+    def __init__(self, arm, monkeypatch):
+        import pam_actuator_ros.benchmarks.safety as safety
+        self.now, self.arm, self.angle = 100.0, arm, []
+        monkeypatch.setattr(safety.time, "monotonic", lambda: self.now)
+        self.spin_for(1.0)
+
+    def spin_for(self, seconds, each=None):
+        end = self.now + seconds
+        while self.now < end:
+            self.now += 0.02
+            deg = self.arm(self.now)
+            if deg is not None:
+                self.angle.append((self.now, math.radians(deg)))
+
+
+@pytest.mark.parametrize("arm, judged, met", [
+    (lambda t: 10.0 if t < 101.1 else 20.0, True, True),  # from the hold to the target at once
+    (lambda t: 10.0 if t < 101.1 else 21.0, True, False),  # 10 % beyond: a real miss
+    (lambda t: 20.0, False, False),  # already at the target: the loop had stopped there
+    (lambda t: 10.0 if t < 101.1 else None, False, False),  # the probe heard nothing more
+])
+def test_bench_safety_judges_a_step_only_from_the_hold_and_with_the_angle_received(arm, judged, met, monkeypatch):
+    from pam_actuator_ros.benchmarks.safety import _step
+    probe = _ScriptedProbe(arm, monkeypatch)
+    r = _step(probe, None, {"deg": 10.0})
+    assert (r["step_judged"], r["step_met"]) == (judged, met), r
+    assert judged or r["step_settle_s"] is None and r["step_overshoot_pct"] is None  # no figure
 
 
 def _metrics(steps, sine, reports=None, overlaps=0):

@@ -41,6 +41,8 @@ WAIT_S = 3.0
 RESPAWN_DELAY_S = 0.5
 HOLD_DEG, STEP_DEG = 10.0, 20.0
 BACK_TO_STEP_S = 1.0  # from a respawned node's first report to the step
+#: a step whose angle record has a longer gap than this is not judged (the probe, or the graph, stopped)
+STEP_GAP_S = 0.2
 KILLED = {"processes": ("valve_driver", "sensor_bridge", "position_controller", "feedforward", "stiffness_manager"),
           "composed": ("composed_rig", "position_controller", "feedforward", "stiffness_manager")}
 
@@ -70,8 +72,8 @@ def _summary(rows: list) -> dict:
     within the demo's step goals (the worst alone does not say), and in how many a spare took over
     (the others were cold starts)."""
     out = {"trials": len(rows), "from_spare": sum(1 for r in rows if r["from_spare"]),
-           "step_met": sum(1 for r in rows if r["step_met"])}
-    for key in (k for k in (rows[0] if rows else ()) if k not in ("from_spare", "step_met")):
+           "step_met": sum(1 for r in rows if r["step_met"]), "step_judged": sum(1 for r in rows if r["step_judged"])}
+    for key in (k for k in (rows[0] if rows else ()) if k not in ("from_spare", "step_met", "step_judged")):
         vals = [r[key] for r in rows if r[key] is not None]
         out[f"{key}_max"] = round(max(vals), 3) if vals else None
     if rows and "back_s" in rows[0]:  # a respawn (not the step alone)
@@ -94,17 +96,26 @@ def _drive(graph, probe, angle):
 
 def _step(probe, drive, target) -> dict:
     """A step from the hold to STEP_DEG and back after 1.5 s each: its settling time and
-    overshoot on the true angle (scenario.metrics, as the demo judges its steps)."""
-    from ..scenario.metrics import step_meets_goals, step_metrics
-    target["deg"], t_step = STEP_DEG, time.monotonic()
+    overshoot on the true angle (scenario.metrics, as the demo judges its steps). Not met, with
+    no figure, unless the arm was at the hold when it began and the probe received the angle
+    throughout (``step_judged``): a graph whose loop had stopped left the arm at the step's
+    target, and each later "step" there counted as met, settled in 0 s."""
+    from ..scenario.metrics import SETTLE_BAND_DEG, step_meets_goals, step_metrics
+    t_step = time.monotonic()
+    before = [math.degrees(a) for t, a in probe.angle if t > t_step - 0.2]
+    at_hold = bool(before) and max(abs(d - HOLD_DEG) for d in before) <= SETTLE_BAND_DEG
+    target["deg"] = STEP_DEG
     probe.spin_for(1.5, each=drive)
     seen = np.array([(t, math.degrees(a)) for t, a in probe.angle if t > t_step], dtype=float).reshape(-1, 2)
-    t, deg = seen[:, 0], seen[:, 1]  # none (the probe stopped receiving): no figure, not met
+    t, deg = seen[:, 0], seen[:, 1]
+    received = t.size >= 2 and float(np.max(np.diff(np.concatenate(([t_step], t, [t_step + 1.5]))))) <= STEP_GAP_S
     m = step_metrics(t, deg - STEP_DEG, deg, STEP_DEG, HOLD_DEG, t_step, t_step + 1.5)
     target["deg"] = HOLD_DEG
     probe.spin_for(1.5, each=drive)
-    return {"step_settle_s": m["settling_s"], "step_overshoot_pct": m["overshoot_pct"],
-            "step_met": step_meets_goals(m["settling_s"], m["overshoot_pct"], STEP_DEG - HOLD_DEG)}
+    judged = at_hold and received
+    return {"step_settle_s": m["settling_s"] if judged else None,
+            "step_overshoot_pct": m["overshoot_pct"] if judged else None, "step_judged": judged,
+            "step_met": judged and step_meets_goals(m["settling_s"], m["overshoot_pct"], STEP_DEG - HOLD_DEG)}
 
 
 def respawn_trial(graph, probe, name, bring_up=lambda started: None) -> dict:
