@@ -43,6 +43,31 @@ def test_fast_dds_parses_the_profile(monkeypatch):
     assert "XMLPARSER" not in out and "Error" not in out, out  # (a broken file prints both)
 
 
+def test_topic_data_goes_over_udp_not_shared_memory(monkeypatch):
+    """With the package's profile a participant opens no shared-memory port for topic data: a
+    subscriber killed -9 while its port's lock was held stalled its publishers for 0.3-2 s (once
+    for good) in Fast DDS 2.14 (docs/reliability.md, twentieth session). Its samples still
+    arrive (over UDP)."""
+    for var in PROFILE_VARS:
+        monkeypatch.delenv(var, raising=False)
+    network_defaults()
+    code = ("import os, time, rclpy\n"
+            "from std_msgs.msg import Float64\n"
+            "rclpy.init(); n = rclpy.create_node('udp_check')\n"
+            "got = []; n.create_subscription(Float64, 'udp_check', got.append, 10)\n"
+            "pub = n.create_publisher(Float64, 'udp_check', 10)\n"
+            "end = time.monotonic() + 20\n"
+            "while len(got) < 5 and time.monotonic() < end:\n"
+            "    pub.publish(Float64(data=1.0)); rclpy.spin_once(n, timeout_sec=0.05)\n"
+            "ports = sorted({l.split()[-1] for l in open('/proc/self/maps') if 'fastrtps_port' in l})\n"
+            "print('received', len(got), 'ports', ports)\n")
+    r = subprocess.run([sys.executable, "-c", code], env=dict(os.environ), capture_output=True, text=True,
+                       timeout=60)
+    out = r.stdout + r.stderr
+    assert r.returncode == 0, out
+    assert "received 5 ports []" in out, out
+
+
 def test_first_status_once_someone_listens_not_one_period_later(bin_dir):
     """With a 30-s diagnostics period the only status within 15 s is the first one."""
     h = Harness()
