@@ -44,7 +44,7 @@ class AngleAt:
             return phi1
         if abs(phi1 - phi0) <= self.min_step * 1.001:  # (a count, less the float's rounding)
             return phi1
-        # ahead of the newest sample by at most the two samples' own interval: two samples stamped
-        # a microsecond apart drew a line that put the arm 18 rad away, 4 ms on (a valve driver's
-        # checks then failed on every sample for 2 s, docs/reliability.md)
+        # ahead of the newest sample by at most the two samples' own interval: through two samples
+        # stamped a microsecond apart the line put the arm 18 rad away 4 ms on (headless), and an
+        # angle beyond the end stops once made a valve driver's checks fail for 2 s (docs/reliability.md)
         return phi1 + (phi1 - phi0) * min(t - t1, t1 - t0) / (t1 - t0)
