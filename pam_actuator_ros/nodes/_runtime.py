@@ -340,8 +340,7 @@ class PamNode(Node):
         except Exception as e:  # a bug in a report must not end the node (a valve driver once did so)
             level, message, values = ERROR, f"diagnostics failed: {type(e).__name__}: {e}", {}
             self.count("diagnostics_errors")
-            if self.counters["diagnostics_errors"] == 1:
-                self.get_logger().error(f"{message}\n" + "".join(traceback.format_exception(e)))
+            self.get_logger().error(f"{message}\n" + "".join(traceback.format_exception(e)), once=True)
         st = DiagnosticStatus(level=level, name=f"{self.get_namespace().rstrip('/')}/{self.get_name()}",
                               message=message, hardware_id="pam_actuator")
         merged = {**self.counters, **{f"rejected.{k}": v for k, v in self.rejections.items()}, **values}

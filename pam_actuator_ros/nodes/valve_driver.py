@@ -148,7 +148,6 @@ class ValveDriver(ManagedPamNode):
         self.angle = AngleAt(min_step=2.0 * math.pi / self.escale.counts_per_rev)
         self.sample_at = None  # monotonic time of the last pressure sample
         self.loop_error = None  # (time, what) of the pressure loop's last failure
-        self._loop_error_logged = -1e9
         self.pressures = (math.nan, math.nan)
         self.inner_latency = LatestValues(30000)  # PDO on the bus -> its valve decision made (and written) [s]
         # the outer loop as it acts: sensor sample on the bus -> its pressure command taken here [s]
@@ -409,11 +408,9 @@ class ValveDriver(ManagedPamNode):
         self.loop.reset(rearm=True)
         self.count("loop_errors")
         self.loop_error = (now, f"{type(e).__name__}: {e}")
-        if now - self._loop_error_logged >= LOOP_ERROR_LOG_S:
-            self._loop_error_logged = now
-            self.get_logger().error(f"pressure loop failed: {self.loop_error[1]}: all valves closed, the loop started "
-                                    f"afresh (failures so far: {self.counters['loop_errors']})\n"
-                                    + "".join(traceback.format_exception(e)))
+        self.get_logger().error(f"pressure loop failed: {self.loop_error[1]}: all valves closed, the loop started "
+                                f"afresh (failures so far: {self.counters['loop_errors']})\n"
+                                + "".join(traceback.format_exception(e)), throttle_duration_sec=LOOP_ERROR_LOG_S)
 
     def _command_age(self, stamp) -> float:
         """Age [s] of a pressure command by its stamp (the sensor sample it answers, system clock
